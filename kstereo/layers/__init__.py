@@ -1,0 +1,22 @@
+"""Differentiable layers of the refiner, usable in any stereo network."""
+
+from kstereo.layers.activations import LeakyHardswish, leaky_hardswish
+from kstereo.layers.context import FastContextAggregation, min_max_avg_pool
+from kstereo.layers.dropout import MCDropout, mc_dropout
+from kstereo.layers.outlier_head import SeparableOutlierHead
+from kstereo.layers.truncate import CostVolumeTruncate, cost_volume_truncate
+from kstereo.layers.variational import VariationalConv1x1, gaussian_kl
+
+__all__ = [
+    "CostVolumeTruncate",
+    "FastContextAggregation",
+    "LeakyHardswish",
+    "MCDropout",
+    "SeparableOutlierHead",
+    "VariationalConv1x1",
+    "cost_volume_truncate",
+    "gaussian_kl",
+    "leaky_hardswish",
+    "mc_dropout",
+    "min_max_avg_pool",
+]

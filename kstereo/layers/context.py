@@ -1,0 +1,101 @@
+"""Fast context aggregation (Section 3.2.1): an hourglass whose inner levels are bypassed."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+
+__all__ = ["FastContextAggregation", "min_max_avg_pool"]
+
+
+def min_max_avg_pool(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Max, average and min pooling over ``window x window`` blocks, concatenated.
+
+    The three statistics give a rough distribution of the features in each block. Blocks
+    at the right and bottom borders are partial (``ceil_mode``), so any H and W work.
+
+    Shape:
+        - Input: :math:`(B, C, H, W)`
+        - Output: :math:`(B, 3C, \\lceil H / w \\rceil, \\lceil W / w \\rceil)`
+
+    Example:
+        >>> min_max_avg_pool(torch.arange(4.0).view(1, 1, 1, 4), 2).flatten().tolist()
+        [1.0, 3.0, 0.5, 2.5, 0.0, 2.0]
+    """
+    check_shape(x, "x", ["B", "C", "H", "W"])
+    check_float_tensor(x, "x")
+    check_finite_number(window, "window", minimum=1, integer=True)
+    high = F.max_pool2d(x, window, ceil_mode=True)
+    low = -F.max_pool2d(-x, window, ceil_mode=True)
+    # avg_pool2d with ceil_mode averages partial blocks over their in-image pixels only.
+    mean = F.avg_pool2d(x, window, ceil_mode=True, count_include_pad=False)
+    return torch.cat([high, mean, low], 1)
+
+
+class FastContextAggregation(nn.Module):
+    r"""Multi-level pooled context, upsampled straight back and concatenated with the input.
+
+    For each pool window :math:`w_l` (2, 4, 8, ... by default) the input is max-, average-
+    and min-pooled, one convolution maps the :math:`3C` statistics to ``level_channels``,
+    and the result is upsampled (bilinear) to full resolution. The output is the input
+    followed by every level: the hourglass bypass without its inner layers.
+
+    Args:
+        in_channels: input channels :math:`C`.
+        level_channels: output channels of each level's convolution.
+        windows: pool window of each level.
+        kernel_size: odd size of each level's convolution (on the pooled grid).
+
+    Shape:
+        - Input: :math:`(B, C, H, W)`
+        - Output: :math:`(B, C + L \cdot \text{level_channels}, H, W)`
+
+    Example:
+        >>> layer = FastContextAggregation(8, level_channels=4, windows=(2, 4, 8))
+        >>> layer(torch.rand(1, 8, 37, 51)).shape
+        torch.Size([1, 20, 37, 51])
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        level_channels: int = 8,
+        windows: Sequence[int] = (2, 4, 8, 16),
+        kernel_size: int = 3,
+    ) -> None:
+        super().__init__()
+        check_finite_number(in_channels, "in_channels", minimum=1, integer=True)
+        check_finite_number(level_channels, "level_channels", minimum=1, integer=True)
+        check_finite_number(kernel_size, "kernel_size", minimum=1, integer=True)
+        if kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        windows = tuple(windows)
+        if not windows:
+            raise ValueError("windows must name at least one pool window")
+        for w in windows:
+            check_finite_number(w, "each pool window", minimum=1, integer=True)
+        self.in_channels = in_channels
+        self.windows = windows
+        self.level_convs = nn.ModuleList(
+            nn.Conv2d(3 * in_channels, level_channels, kernel_size, padding=kernel_size // 2, padding_mode="replicate")
+            for _ in windows
+        )
+        self.out_channels = in_channels + len(windows) * level_channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        check_shape(x, "x", ["B", str(self.in_channels), "H", "W"])
+        check_float_tensor(x, "x")
+        size = x.shape[-2:]
+        levels = [x]
+        for window, conv in zip(self.windows, self.level_convs):
+            pooled = conv(min_max_avg_pool(x, window))
+            levels.append(F.interpolate(pooled, size=size, mode="bilinear", align_corners=False))
+        return torch.cat(levels, 1)
+
+    def extra_repr(self) -> str:
+        return f"windows={self.windows}"

@@ -1,0 +1,59 @@
+"""Separable 5x5 outlier head: 1x1 (25 -> 1), then 1x5, then 5x1, then a sigmoid."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+
+__all__ = ["SeparableOutlierHead"]
+
+
+class SeparableOutlierHead(nn.Module):
+    r"""Outlier probability from features, with a 5x5 receptive field in 35 weights.
+
+    The paper widens the last layer of the outlier branch to 5x5 so that pixels at the
+    border between inliers and outliers do not tip the classifier into flagging everything;
+    the separable form costs ``in_channels + 2 * kernel_size`` weights instead of
+    ``in_channels * kernel_size ** 2`` (35 instead of 625 for 25 channels).
+
+    Args:
+        in_channels: feature channels (25 in the reference model).
+        kernel_size: odd size of the spatial filter (5).
+        return_logits: return the pre-sigmoid logit instead of :math:`p_{out}`.
+
+    Shape:
+        - Input: :math:`(B, C_{in}, H, W)`
+        - Output: :math:`(B, 1, H, W)`, in ``[0, 1]`` unless ``return_logits``
+
+    Example:
+        >>> head = SeparableOutlierHead(25)
+        >>> sum(p.numel() for n, p in head.named_parameters() if "weight" in n)
+        35
+        >>> head(torch.rand(2, 25, 7, 9)).shape
+        torch.Size([2, 1, 7, 9])
+    """
+
+    def __init__(self, in_channels: int = 25, kernel_size: int = 5, return_logits: bool = False) -> None:
+        super().__init__()
+        check_finite_number(in_channels, "in_channels", minimum=1, integer=True)
+        check_finite_number(kernel_size, "kernel_size", minimum=1, integer=True)
+        if kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        pad = kernel_size // 2
+        self.in_channels = in_channels
+        self.return_logits = return_logits
+        self.reduce = nn.Conv2d(in_channels, 1, 1)
+        self.horizontal = nn.Conv2d(1, 1, (1, kernel_size), padding=(0, pad), bias=False)
+        self.vertical = nn.Conv2d(1, 1, (kernel_size, 1), padding=(pad, 0), bias=False)
+        # Start as a 1x1 head (centre taps 1) so early training sees per-pixel evidence.
+        with torch.no_grad():
+            self.horizontal.weight.zero_()[..., pad] = 1.0
+            self.vertical.weight.zero_()[..., pad, :] = 1.0
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        check_shape(x, "features", ["B", str(self.in_channels), "H", "W"])
+        check_float_tensor(x, "features")
+        logits = self.vertical(self.horizontal(self.reduce(x)))
+        return logits if self.return_logits else torch.sigmoid(logits)

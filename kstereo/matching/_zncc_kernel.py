@@ -1,0 +1,218 @@
+"""Compiled CPU kernels (numba) that evaluate ZNCC at per-pixel candidate disparities.
+
+They compute exactly what :func:`kstereo.matching.zncc.zncc_cost_volume` defines, but on
+the candidates only: the coarse-to-fine matcher needs ``O(radius)`` candidates per pixel
+instead of the whole range, which no dense tensor formulation exploits on a CPU. Windows
+inside both images take a fast path with precomputed window statistics (one multiply-add
+per window element); the others are summed over the overlap as the PyTorch reference does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, parallel=True)
+def window_stats(image: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance of every full ``(2*half+1)^2`` window over all channels.
+
+    Only entries whose window lies inside the image are filled (and used by the kernels).
+    """
+    channels, height, width = image.shape
+    n = channels * (2 * half + 1) ** 2
+    mean = np.zeros((height, width), np.float64)
+    var = np.zeros((height, width), np.float64)
+    for y in prange(half, height - half):
+        col_s = np.zeros(width, np.float64)
+        col_ss = np.zeros(width, np.float64)
+        for c in range(channels):
+            for i in range(-half, half + 1):
+                for x in range(width):
+                    v = image[c, y + i, x]
+                    col_s[x] += v
+                    col_ss[x] += v * v
+        s = 0.0
+        ss = 0.0
+        for x in range(width):  # running sum over 2*half+1 columns
+            s += col_s[x]
+            ss += col_ss[x]
+            if x >= 2 * half + 1:
+                s -= col_s[x - 2 * half - 1]
+                ss -= col_ss[x - 2 * half - 1]
+            if x >= 2 * half:
+                m = s / n
+                mean[y, x - half] = m
+                var[y, x - half] = max(ss / n - m * m, 0.0)
+    return mean, var
+
+
+@njit(cache=True, inline="always")
+def _zncc_overlap(left, right, y, x, d, half, eps):
+    channels, height, width = left.shape
+    cnt = 0
+    s_l = 0.0
+    s_r = 0.0
+    s_ll = 0.0
+    s_rr = 0.0
+    s_lr = 0.0
+    for i in range(-half, half + 1):
+        yy = y + i
+        if yy < 0 or yy >= height:
+            continue
+        for j in range(-half, half + 1):
+            xx = x + j
+            if xx < 0 or xx >= width or xx - d < 0 or xx - d >= width:
+                continue
+            cnt += 1
+            for c in range(channels):
+                a = left[c, yy, xx]
+                b = right[c, yy, xx - d]
+                s_l += a
+                s_r += b
+                s_ll += a * a
+                s_rr += b * b
+                s_lr += a * b
+    if cnt == 0:
+        return 0.0, False
+    n = cnt * channels
+    m_l = s_l / n
+    m_r = s_r / n
+    v_l = max(s_ll / n - m_l * m_l, 0.0)
+    v_r = max(s_rr / n - m_r * m_r, 0.0)
+    prod = v_l * v_r
+    if prod <= eps:
+        return 0.0, False
+    z = (s_lr / n - m_l * m_r) / np.sqrt(prod)
+    return min(max(z, -1.0), 1.0), cnt == (2 * half + 1) ** 2
+
+
+@njit(cache=True, inline="always")
+def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):
+    """ZNCC at one pixel and disparity; (value, window fully inside and textured)."""
+    channels, height, width = left.shape
+    if d < 0 or d > x + half:
+        return 0.0, False
+    if y >= half and y < height - half and x >= half and x < width - half and x - d - half >= 0:
+        prod = var_l[y, x] * var_r[y, x - d]
+        if prod <= eps:
+            return 0.0, False
+        s_lr = 0.0
+        for c in range(channels):
+            for i in range(-half, half + 1):
+                row_l = left[c, y + i]
+                row_r = right[c, y + i]
+                for j in range(-half, half + 1):
+                    s_lr += row_l[x + j] * row_r[x + j - d]
+        n = channels * (2 * half + 1) ** 2
+        z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
+        return min(max(z, -1.0), 1.0), True
+    return _zncc_overlap(left, right, y, x, d, half, eps)
+
+
+@njit(cache=True, parallel=True)
+def zncc_at_candidates(left, right, candidates, half, eps, mean_l, var_l, mean_r, var_r):
+    """ZNCC of ``left`` (C,H,W) against ``right`` at ``candidates`` (K,H,W) int disparities."""
+    _, height, width = left.shape
+    k_count = candidates.shape[0]
+    out = np.zeros((k_count, height, width), np.float32)
+    valid = np.zeros((k_count, height, width), np.bool_)
+    for y in prange(height):
+        for x in range(width):
+            for k in range(k_count):
+                z, ok = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, candidates[k, y, x], half, eps)
+                out[k, y, x] = z
+                valid[k, y, x] = ok
+    return out, valid
+
+
+@njit(cache=True, inline="always")
+def _column_product(left, right, y, xc, d, half):
+    """Sum over the window's rows and all channels of left(., xc) * right(., xc - d)."""
+    acc = 0.0
+    for c in range(left.shape[0]):
+        for i in range(-half, half + 1):
+            acc += left[c, y + i, xc] * right[c, y + i, xc - d]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _zncc_pixel_cached(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp):
+    """As :func:`_zncc_pixel`, reusing column products of neighbouring pixels of the row.
+
+    ``cols[d, xc]`` holds the column product of row ``y`` when ``stamp[d, xc] == y``: pixels
+    of a row that test the same disparity share all but one column of their windows.
+    """
+    channels, height, width = left.shape
+    if d < 0 or d > x + half:
+        return 0.0, False
+    if y >= half and y < height - half and x >= half and x < width - half and x - d - half >= 0:
+        prod = var_l[y, x] * var_r[y, x - d]
+        if prod <= eps:
+            return 0.0, False
+        s_lr = 0.0
+        for j in range(-half, half + 1):
+            xc = x + j
+            if stamp[d, xc] != y:
+                cols[d, xc] = _column_product(left, right, y, xc, d, half)
+                stamp[d, xc] = y
+            s_lr += cols[d, xc]
+        n = channels * (2 * half + 1) ** 2
+        z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
+        return min(max(z, -1.0), 1.0), True
+    return _zncc_overlap(left, right, y, x, d, half, eps)
+
+
+@njit(cache=True, parallel=True)
+def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, n_chunks):
+    """Best disparity in ``center +- radius`` (clipped to ``[0, d_max]``) at every pixel.
+
+    With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
+    (0 outside ``[0, d_max]``) and the support mask, reusing the search's evaluations.
+    Rows are split into ``n_chunks`` parallel chunks, each with its own column cache.
+    """
+    _, height, width = left.shape
+    taps = 2 * radius + 1
+    best = np.zeros((height, width), np.int64)
+    volume = np.zeros((taps if truncate else 0, height, width), np.float32)
+    support = np.zeros((taps if truncate else 0, height, width), np.bool_)
+    n_chunks = max(1, min(height, n_chunks))
+    for chunk in prange(n_chunks):
+        cols = np.empty((d_max + 1, width), np.float64)
+        stamp = np.full((d_max + 1, width), -1, np.int64)
+        cache = np.empty(4 * radius + 1, np.float64)
+        for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+            for x in range(width):
+                c = center[y, x]
+                cache[:] = np.nan
+                best_d = -1
+                best_z = -np.inf
+                for k in range(-radius, radius + 1):
+                    d = c + k
+                    if d < 0 or d > d_max:
+                        continue
+                    z, _ = _zncc_pixel_cached(
+                        left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
+                    )
+                    cache[k + 2 * radius] = z
+                    if z > best_z:
+                        best_z = z
+                        best_d = d
+                if best_d < 0:  # empty band (centre far outside the range): fall back to 0
+                    best_d = 0
+                best[y, x] = best_d
+                if truncate:
+                    for k in range(-radius, radius + 1):
+                        d = best_d + k
+                        if d < 0 or d > d_max:
+                            continue
+                        slot = d - c + 2 * radius
+                        if 0 <= slot < 4 * radius + 1 and not np.isnan(cache[slot]):
+                            z = cache[slot]
+                        else:
+                            z, _ = _zncc_pixel_cached(
+                                left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
+                            )
+                        volume[k + radius, y, x] = z
+                        support[k + radius, y, x] = True
+    return best, volume, support

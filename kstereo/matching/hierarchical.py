@@ -1,0 +1,228 @@
+"""Coarse-to-fine ZNCC block matching: the raw disparity and truncated cost volume."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number
+from kstereo.layers.truncate import cost_volume_truncate
+from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, _zncc_volume, check_stereo_pair
+
+__all__ = ["HierarchicalZNCCMatcher", "MatchResult", "numba_available"]
+
+
+class MatchResult(NamedTuple):
+    """Output of :class:`HierarchicalZNCCMatcher`.
+
+    Attributes:
+        disparity: integer-valued raw disparity :math:`d_{raw}`, float, :math:`(B, 1, H, W)`.
+        cost_volume: truncated ZNCC volume :math:`V^t` at ``d_raw + k``, :math:`(B, 2r+1, H, W)`.
+        support: :math:`\\chi`, 1 where ``d_raw + k`` lies in ``[0, max_disparity]``, :math:`(B, 2r+1, H, W)`.
+    """
+
+    disparity: torch.Tensor
+    cost_volume: torch.Tensor
+    support: torch.Tensor
+
+
+def numba_available() -> bool:
+    """Whether the compiled CPU kernel can be used (numba is installed)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _pyramid(image: torch.Tensor, levels: int) -> list[torch.Tensor]:
+    out = [image]
+    for _ in range(levels - 1):
+        out.append(F.avg_pool2d(out[-1], 2))
+    return out
+
+
+def _upsample_center(coarse: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Centre of the finer search: twice the coarse disparity of the parent pixel."""
+    rows = (torch.arange(height, device=coarse.device) // 2).clamp(max=coarse.shape[-2] - 1)
+    cols = (torch.arange(width, device=coarse.device) // 2).clamp(max=coarse.shape[-1] - 1)
+    return 2 * coarse[..., rows[:, None], cols[None, :]]
+
+
+class HierarchicalZNCCMatcher(nn.Module):
+    r"""Coarse-to-fine ZNCC matcher (Faugeras et al.) giving the refiner's inputs.
+
+    The pair is halved ``levels - 1`` times (2x2 average). The coarsest level is searched
+    over its whole range ``0..ceil(max_disparity / 2^(levels-1))``; each finer level
+    doubles the parent's disparity and searches ``+- radius`` around it with exact
+    windows. At full resolution the ZNCC at ``d_raw + k``, ``k = -radius..radius``, forms the
+    truncated volume :math:`V^t` and its support :math:`\chi` (eqs. 1-2 of the paper).
+
+    Two back ends compute the same numbers: a compiled numba kernel that evaluates only the
+    candidates (CPU, the fast path, chosen by ``backend="auto"`` for CPU tensors that need no
+    gradient) and a PyTorch path built on :func:`~kstereo.matching.zncc.zncc_cost_volume`
+    (any device, differentiable in the volume).
+
+    Args:
+        max_disparity: largest disparity searched (inclusive), below the image width.
+        window: odd side of the correlation window.
+        levels: pyramid levels (1 means a full search at full resolution).
+        radius: search half-width at the finer levels and half-width of :math:`V^t`.
+        eps: textureless floor on the product of window variances.
+        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
+
+    Shape:
+        - Input: left, right :math:`(B, C, H, W)`
+        - Output: :class:`MatchResult` with :math:`(B, 1, H, W)` and two :math:`(B, 2r+1, H, W)`
+
+    Example:
+        >>> left = torch.rand(1, 1, 32, 48)
+        >>> right = torch.roll(left, -6, dims=-1)
+        >>> matcher = HierarchicalZNCCMatcher(max_disparity=16, window=5, levels=2, radius=2)
+        >>> result = matcher(left, right)
+        >>> result.disparity.shape, result.cost_volume.shape
+        (torch.Size([1, 1, 32, 48]), torch.Size([1, 5, 32, 48]))
+        >>> float(result.disparity[0, 0, 16, 30])
+        6.0
+    """
+
+    def __init__(
+        self,
+        max_disparity: int = 160,
+        window: int = 7,
+        levels: int = 4,
+        radius: int = 3,
+        eps: float = DEFAULT_EPS,
+        backend: str = "auto",
+    ) -> None:
+        super().__init__()
+        check_finite_number(max_disparity, "max_disparity", minimum=1, integer=True)
+        check_finite_number(window, "window", minimum=1, integer=True)
+        check_finite_number(levels, "levels", minimum=1, integer=True)
+        check_finite_number(radius, "radius", minimum=1, integer=True)
+        check_finite_number(eps, "eps", minimum=0.0, strict=True)
+        if window % 2 == 0:
+            raise ValueError(f"window must be odd, got {window}")
+        if backend not in ("auto", "numba", "torch"):
+            raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
+        if backend == "numba" and not numba_available():
+            raise ImportError("backend='numba' needs numba: pip install numba")
+        self.max_disparity = max_disparity
+        self.window = window
+        self.levels = levels
+        self.radius = radius
+        self.eps = eps
+        self.backend = backend
+
+    def extra_repr(self) -> str:
+        return (
+            f"max_disparity={self.max_disparity}, window={self.window}, levels={self.levels}, "
+            f"radius={self.radius}, backend={self.backend!r}"
+        )
+
+    def _level_max(self, level: int) -> int:
+        return math.ceil(self.max_disparity / 2**level)
+
+    def _use_numba(self, left: torch.Tensor, right: torch.Tensor) -> bool:
+        if self.backend != "auto":
+            return self.backend == "numba"
+        needs_grad = torch.is_grad_enabled() and (left.requires_grad or right.requires_grad)
+        return left.device.type == "cpu" and not needs_grad and numba_available()
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> MatchResult:
+        check_stereo_pair(left, right)
+        _check_settings(self.max_disparity, self.window, left.shape[-1])
+        smallest = min(left.shape[-2:]) // 2 ** (self.levels - 1)
+        if smallest < 1:
+            raise ValueError(
+                f"levels={self.levels} halves the {tuple(left.shape[-2:])} image below one pixel; use fewer levels"
+            )
+        pyr_l = _pyramid(_center(left), self.levels)
+        pyr_r = _pyramid(_center(right), self.levels)
+        if self._use_numba(left, right):
+            return self._forward_numba(pyr_l, pyr_r)
+        return self._forward_torch(pyr_l, pyr_r)
+
+    # -- PyTorch path: full volume per level, band search by gathering -------------------
+    def _forward_torch(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor]) -> MatchResult:
+        best = None
+        volume = None
+        for level in reversed(range(self.levels)):
+            left, right = pyr_l[level], pyr_r[level]
+            d_max = self._level_max(level)
+            volume, _ = _zncc_volume(left, right, d_max, self.window, self.eps)
+            if best is None:
+                center = torch.full_like(left[:, :1], d_max // 2, dtype=torch.long)
+                radius = d_max - d_max // 2
+            else:
+                center = _upsample_center(best, *left.shape[-2:])
+                radius = self.radius
+            offsets = torch.arange(-radius, radius + 1, device=left.device).view(1, -1, 1, 1)
+            cand = center + offsets
+            inside = (cand >= 0) & (cand <= d_max)
+            scores = torch.gather(volume, 1, cand.clamp(0, d_max))
+            scores = torch.where(inside, scores, torch.full_like(scores, -math.inf))
+            pick = scores.argmax(1, keepdim=True)
+            best = torch.gather(cand, 1, pick)
+            best = torch.where(inside.any(1, keepdim=True), best, torch.zeros_like(best))
+        truncated, support = cost_volume_truncate(volume, best.to(volume.dtype), self.radius)
+        return MatchResult(best.to(volume.dtype), truncated, support)
+
+    # -- numba path: only the candidates are evaluated -------------------------------------
+    def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor]) -> MatchResult:
+        import numba
+
+        from kstereo.matching import _zncc_kernel as kernel
+
+        dtype, device = pyr_l[0].dtype, pyr_l[0].device
+        half = self.window // 2
+        outputs = []
+        for b in range(pyr_l[0].shape[0]):
+            best = None
+            for level in reversed(range(self.levels)):
+                left = np.ascontiguousarray(pyr_l[level][b].detach().float().numpy())
+                right = np.ascontiguousarray(pyr_r[level][b].detach().float().numpy())
+                d_max = self._level_max(level)
+                if best is None:
+                    center = np.full(left.shape[1:], d_max // 2, np.int64)
+                    radius = d_max - d_max // 2
+                else:
+                    center = _upsample_center(torch.from_numpy(best), *left.shape[1:]).numpy()
+                    radius = self.radius
+                best, volume, support = kernel.band_search(
+                    left,
+                    right,
+                    np.ascontiguousarray(center),
+                    radius,
+                    d_max,
+                    half,
+                    self.eps,
+                    *kernel.window_stats(left, half),
+                    *kernel.window_stats(right, half),
+                    level == 0 and radius == self.radius,
+                    2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
+                )
+            if self.levels == 1:  # the full search had its own radius: truncate separately
+                cand = best[None] + np.arange(-self.radius, self.radius + 1)[:, None, None]
+                left = np.ascontiguousarray(pyr_l[0][b].detach().float().numpy())
+                right = np.ascontiguousarray(pyr_r[0][b].detach().float().numpy())
+                volume, _ = kernel.zncc_at_candidates(
+                    left, right, np.ascontiguousarray(cand), half, self.eps,
+                    *kernel.window_stats(left, half), *kernel.window_stats(right, half),
+                )
+                support = (cand >= 0) & (cand <= self.max_disparity)
+                volume = np.where(support, volume, 0.0).astype(np.float32)
+            outputs.append((best, volume, support))
+        disparity = torch.stack([torch.from_numpy(o[0]) for o in outputs])[:, None]
+        volume = torch.stack([torch.from_numpy(o[1]) for o in outputs])
+        support = torch.stack([torch.from_numpy(o[2]) for o in outputs])
+        return MatchResult(
+            disparity.to(device=device, dtype=dtype),
+            volume.to(device=device, dtype=dtype),
+            support.to(device=device, dtype=dtype),
+        )
