@@ -1,0 +1,12 @@
+# Main training config: `python -m kstereo.train +experiment=apstereo`.
+# No `experiment` entry here: `+experiment=...` appends one.
+defaults:
+  - model: refiner
+  - data: rendered
+  - trainer: default
+  - _self_
+
+seed: 0
+# Resume from a checkpoint (`ckpt_path=.../last.ckpt`); the schedule state comes with it.
+ckpt_path: null
+run_dir: ${hydra:runtime.output_dir}

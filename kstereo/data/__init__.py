@@ -1,0 +1,20 @@
+"""Data: PFM/image I/O, the built-in renderer, dataset loaders and the training data module.
+
+The data module (Lightning) is imported on first use, keeping ``import kstereo.data`` light.
+"""
+
+from kstereo.data.apstereo import ApStereoDataset
+from kstereo.data.io import DataError, read_image, read_pfm, write_image, write_pfm
+from kstereo.data.render import RenderConfig, render_scene, write_split
+
+__all__ = [
+    "ApStereoDataset",
+    "DataError",
+    "RenderConfig",
+    "read_image",
+    "read_pfm",
+    "render_scene",
+    "write_image",
+    "write_pfm",
+    "write_split",
+]

@@ -1,0 +1,102 @@
+"""Active-Passive SimStereo layout reader (also reads what :mod:`kstereo.data.render` writes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from kstereo.data.io import DataError, read_image, read_pfm
+
+__all__ = ["ApStereoDataset"]
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+#: Public loaders of the real set treat 0 < d < 5000 as valid ground truth.
+VALID_RANGE = (0.0, 5000.0)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image[None]
+    import kornia
+
+    return kornia.color.rgb_to_grayscale(torch.from_numpy(image).permute(2, 0, 1)).numpy()
+
+
+class ApStereoDataset(Dataset):
+    """Pairs of ``root/split``: ``nirColormanaged`` (active), ``rgbColormanaged`` (passive), ``pfmDisp``.
+
+    Each item is a dict: ``left``, ``right`` (1, H, W) float in [0, 1] (the active NIR frames,
+    converted to grey if stored in colour; ``modality="rgb"`` gives the passive (3, H, W)
+    frames instead), ``disparity`` (1, H, W) float with ``inf`` outside ``0 < d < 5000``,
+    ``name``, and, where the renderer wrote them, ``occlusion`` and ``shadow`` bool masks.
+
+    Args:
+        root: dataset root holding the split folders.
+        split: ``"training"``, ``"test"`` (real set) or ``"validation"`` (rendered).
+        modality: ``"nir"`` (active) or ``"rgb"`` (passive).
+
+    Raises:
+        DataError: missing folders, a pair with a missing half or no disparity, files that
+            cannot be read or sizes that do not agree; the message names the file.
+    """
+
+    def __init__(self, root: str | Path, split: str = "training", modality: str = "nir") -> None:
+        if modality not in ("nir", "rgb"):
+            raise ValueError(f"modality must be 'nir' or 'rgb', got {modality!r}")
+        self.root = Path(root)
+        self.split = split
+        self.modality = modality
+        base = self.root / split
+        if not base.is_dir():
+            raise DataError(f"{base}: split folder not found (expected {self.root}/{split}/nirColormanaged, ...)")
+        self.image_dir = base / ("nirColormanaged" if modality == "nir" else "rgbColormanaged")
+        self.disp_dir = base / "pfmDisp"
+        self.mask_dir = base / "masks"
+        for folder in (self.image_dir, self.disp_dir):
+            if not folder.is_dir():
+                raise DataError(f"{folder}: folder not found")
+        lefts = sorted(p for p in self.image_dir.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES and p.stem.endswith("_left"))
+        if not lefts:
+            raise DataError(f"{self.image_dir}: no '<scene>_<n>_left.png/.jpg' frames found")
+        self.items = []
+        for left in lefts:
+            name = left.stem[: -len("_left")]
+            right = left.with_name(f"{name}_right{left.suffix}")
+            disp = self.disp_dir / f"{name}_left.pfm"
+            if not right.is_file():
+                raise DataError(f"{right}: right frame missing for {left.name}")
+            if not disp.is_file():
+                raise DataError(f"{disp}: disparity missing for {left.name}")
+            self.items.append((name, left, right, disp))
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict:
+        name, left_path, right_path, disp_path = self.items[index]
+        left, right = read_image(left_path), read_image(right_path)
+        if left.shape != right.shape:
+            raise DataError(f"{right_path}: size {right.shape} differs from the left frame's {left.shape}")
+        if self.modality == "nir":
+            left, right = _grey(left), _grey(right)
+        else:
+            left = left.transpose(2, 0, 1) if left.ndim == 3 else np.repeat(left[None], 3, 0)
+            right = right.transpose(2, 0, 1) if right.ndim == 3 else np.repeat(right[None], 3, 0)
+        disparity = read_pfm(disp_path)
+        if disparity.ndim != 2 or disparity.shape != left.shape[-2:]:
+            raise DataError(f"{disp_path}: disparity of size {disparity.shape} does not match the frames' {left.shape[-2:]}")
+        disparity = np.where((disparity > VALID_RANGE[0]) & (disparity < VALID_RANGE[1]), disparity, np.inf)
+        item = {
+            "name": name,
+            "left": torch.from_numpy(np.ascontiguousarray(left, np.float32)),
+            "right": torch.from_numpy(np.ascontiguousarray(right, np.float32)),
+            "disparity": torch.from_numpy(disparity.astype(np.float32))[None],
+        }
+        for mask in ("occlusion", "shadow"):
+            path = self.mask_dir / f"{name}_{mask}.png"
+            if path.is_file():
+                item[mask] = torch.from_numpy(read_image(path) > 0.5)[None]
+        return item

@@ -1,0 +1,114 @@
+"""Matcher outputs cached per image: what the refiner trains on."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from kstereo.matching import HierarchicalZNCCMatcher
+
+__all__ = ["MatchedCache", "RandomCrops", "as_float", "match_item"]
+
+log = logging.getLogger(__name__)
+
+
+def match_item(item: dict, matcher: HierarchicalZNCCMatcher) -> dict:
+    """Run the matcher on one dataset item; keep what training and evaluation need."""
+    result = matcher(item["left"][None], item["right"][None])
+    gt = item["disparity"]
+    valid = torch.isfinite(gt)
+    out = {
+        "name": item["name"],
+        "d_raw": result.disparity[0].to(torch.int16),
+        "cost_volume": result.cost_volume[0].to(torch.float16),
+        "support": result.support[0].bool(),
+        "disparity": gt,
+        "valid": valid,
+    }
+    for mask in ("occlusion", "shadow"):
+        if mask in item:
+            out[mask] = item[mask]
+    return out
+
+
+class MatchedCache(Dataset):
+    """Runs the matcher once per image of ``dataset`` and stores the result under ``cache_dir``.
+
+    The cache key holds the matcher settings, so changing them never reuses stale files.
+    Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support`` (2r+1,H,W),
+    ``disparity`` (1,H,W, inf where unknown) and ``valid`` (1,H,W).
+    """
+
+    def __init__(self, dataset: Dataset, matcher: HierarchicalZNCCMatcher, cache_dir: str | Path, progress: bool = True) -> None:
+        self.dataset = dataset
+        key = f"d{matcher.max_disparity}_w{matcher.window}_l{matcher.levels}_r{matcher.radius}"
+        self.cache_dir = Path(cache_dir) / key
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        names = [entry[0] for entry in getattr(dataset, "items", [])] or [str(i) for i in range(len(dataset))]
+        self.paths = [self.cache_dir / f"{name}.pt" for name in names]
+        missing = [i for i, p in enumerate(self.paths) if not p.is_file()]
+        if missing:
+            log.info("matching %d images into %s", len(missing), self.cache_dir)
+            iterator = missing
+            if progress:
+                from tqdm import tqdm
+
+                iterator = tqdm(missing, desc="matching", unit="image")
+            for i in iterator:
+                with torch.no_grad():
+                    record = match_item(self.dataset[i], matcher)
+                tmp = self.paths[i].with_suffix(".tmp")
+                torch.save(record, tmp)
+                tmp.replace(self.paths[i])  # atomic: a killed run never leaves half a file
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def record(self, index: int) -> dict:
+        """The stored record, compact dtypes (int16, float16, bool)."""
+        return torch.load(self.paths[index], weights_only=True)
+
+    def __getitem__(self, index: int) -> dict:
+        return as_float(self.record(index))
+
+
+def as_float(record: dict) -> dict:
+    """Model-ready tensors from a compact record (non-tensor entries dropped)."""
+    out = {k: v for k, v in record.items() if torch.is_tensor(v)}
+    for key in ("d_raw", "cost_volume", "support"):
+        out[key] = out[key].float()
+    return out
+
+
+class RandomCrops(Dataset):
+    """``samples`` random ``crop x crop`` windows drawn from a :class:`MatchedCache`, in RAM.
+
+    Geometry is untouched (no flips, no rescaling): the truncated volume is tied to the
+    rectified pair. ZNCC is invariant to gain and bias, so photometric changes of that kind
+    would leave the inputs unchanged; the renderer's noise model varies per scene instead.
+    """
+
+    def __init__(self, cache: MatchedCache, crop: int, samples: int, seed: int = 0) -> None:
+        self.records = [cache.record(i) for i in range(len(cache))]  # compact dtypes in RAM
+        self.crop, self.samples, self.seed = crop, samples, seed
+        self.epoch = 0
+        h, w = self.records[0]["d_raw"].shape[-2:]
+        if crop > h or crop > w:
+            raise ValueError(f"crop {crop} is larger than the cached images ({h}x{w})")
+
+    def __len__(self) -> int:
+        return self.samples
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __getitem__(self, index: int) -> dict:
+        g = torch.Generator().manual_seed(self.seed + 1_000_003 * self.epoch + index)
+        record = self.records[int(torch.randint(len(self.records), (1,), generator=g))]
+        h, w = record["d_raw"].shape[-2:]
+        y = int(torch.randint(h - self.crop + 1, (1,), generator=g))
+        x = int(torch.randint(w - self.crop + 1, (1,), generator=g))
+        return as_float({k: v[..., y : y + self.crop, x : x + self.crop] for k, v in record.items() if torch.is_tensor(v)})

@@ -1,0 +1,120 @@
+"""LightningDataModule: built-in rendered data (or a real dataset root) -> matcher cache -> crops."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from kstereo.data.apstereo import ApStereoDataset
+from kstereo.data.cache import MatchedCache, RandomCrops
+from kstereo.data.io import DataError
+from kstereo.data.render import RenderConfig, write_split
+from kstereo.matching import HierarchicalZNCCMatcher
+
+__all__ = ["StereoDataModule", "default_cache_dir"]
+
+log = logging.getLogger(__name__)
+
+
+def default_cache_dir() -> Path:
+    """``$KSTEREO_CACHE`` or ``~/.cache/kstereo``."""
+    return Path(os.environ.get("KSTEREO_CACHE", Path.home() / ".cache" / "kstereo"))
+
+
+class StereoDataModule(L.LightningDataModule):
+    """Training data for the refiner.
+
+    With ``root=None`` the built-in scenes are rendered once into
+    ``cache_dir/rendered_<H>x<W>`` (Active-Passive SimStereo layout, splits ``training`` and
+    ``validation``); with ``root`` set, the real dataset's ``training`` split trains and its
+    ``val_split`` validates. The matcher runs once per image and its outputs are cached.
+
+    Args:
+        root: dataset root, or ``None`` for the built-in rendered data.
+        cache_dir: where renders and matcher outputs go (default :func:`default_cache_dir`).
+        train_scenes, val_scenes: how many scenes to render (built-in data only).
+        height, width: render size.
+        max_disparity, window, levels, radius: matcher settings.
+        crop: side of the random training crops.
+        batch_size: crops per batch.
+        samples_per_epoch: crops per training epoch.
+        val_split: split of ``root`` used for validation.
+        num_workers: data-loader workers.
+        seed: seed of the crop sampler.
+    """
+
+    def __init__(
+        self,
+        root: str | None = None,
+        cache_dir: str | None = None,
+        train_scenes: int = 200,
+        val_scenes: int = 8,
+        height: int = 480,
+        width: int = 640,
+        max_disparity: int = 160,
+        window: int = 7,
+        levels: int = 4,
+        radius: int = 3,
+        crop: int = 96,
+        batch_size: int = 8,
+        samples_per_epoch: int = 512,
+        val_split: str = "validation",
+        num_workers: int = 0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        if crop < 16:
+            raise ValueError(f"data.crop must be at least 16 px, got {crop}")
+        for name, value in (("batch_size", batch_size), ("samples_per_epoch", samples_per_epoch), ("train_scenes", train_scenes), ("val_scenes", val_scenes)):
+            if value < 1:
+                raise ValueError(f"data.{name} must be at least 1, got {value}")
+        self.root = Path(root).expanduser() if root else None
+        if self.root is not None and not self.root.is_dir():
+            raise DataError(f"data.root={root}: folder not found (give the Active-Passive SimStereo root, or leave it unset for the built-in data)")
+        self.cache_dir = Path(cache_dir).expanduser() if cache_dir else default_cache_dir()
+        self.train_scenes, self.val_scenes = train_scenes, val_scenes
+        self.render_config = RenderConfig(height=height, width=width, max_disparity=min(150.0, max_disparity - 10.0))
+        self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
+        self.crop, self.batch_size, self.samples = crop, batch_size, samples_per_epoch
+        self.val_split, self.num_workers, self.seed = val_split, num_workers, seed
+        self.train_crops: RandomCrops | None = None
+        self.val_cache: MatchedCache | None = None
+
+    @property
+    def data_root(self) -> Path:
+        if self.root is not None:
+            return self.root
+        return self.cache_dir / f"rendered_{self.render_config.height}x{self.render_config.width}"
+
+    def prepare_data(self) -> None:
+        if self.root is not None:
+            return
+        root = self.data_root
+        for split, count in (("training", self.train_scenes), ("validation", self.val_scenes)):
+            log.info("rendering %d built-in %s scenes into %s (once; reused afterwards)", count, split, root)
+            write_split(root, count, split, config=self.render_config)
+
+    def _cache(self, split: str, count: int | None) -> MatchedCache:
+        dataset = ApStereoDataset(self.data_root, split)
+        if count is not None and self.root is None:
+            dataset.items = dataset.items[:count]
+        return MatchedCache(dataset, self.matcher, self.cache_dir / "matched" / self.data_root.name / split)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_crops is None and stage in (None, "fit"):
+            self.train_crops = RandomCrops(self._cache("training", self.train_scenes), self.crop, self.samples, self.seed)
+        if self.val_cache is None and stage in (None, "fit", "validate"):
+            split = "validation" if self.root is None else self.val_split
+            self.val_cache = self._cache(split, self.val_scenes)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.trainer is not None:
+            self.train_crops.set_epoch(self.trainer.current_epoch)
+        return DataLoader(self.train_crops, self.batch_size, shuffle=False, num_workers=self.num_workers, drop_last=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader(self.val_cache, batch_size=1, num_workers=self.num_workers)

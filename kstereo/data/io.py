@@ -1,0 +1,100 @@
+"""Reading and writing disparities (PFM) and images (8/16-bit PNG, JPEG), with clear errors."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DataError", "read_image", "read_pfm", "write_image", "write_pfm"]
+
+
+class DataError(ValueError):
+    """A data file is missing, truncated or malformed; the message names the file."""
+
+
+def read_pfm(path: str | Path) -> np.ndarray:
+    """Read a PFM file into a float32 ``(H, W)`` or ``(H, W, 3)`` array, top row first.
+
+    Rows are stored bottom to top; a negative scale means little-endian. ``inf`` values
+    (Middlebury's "no ground truth") are kept.
+
+    Example:
+        >>> import tempfile, numpy as np
+        >>> path = tempfile.mktemp(suffix=".pfm")
+        >>> write_pfm(path, np.array([[1.0, np.inf], [3.0, 4.0]], np.float32))
+        >>> read_pfm(path).tolist()
+        [[1.0, inf], [3.0, 4.0]]
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: PFM file not found")
+    data = path.read_bytes()
+    match = re.match(rb"(PF|Pf)\s+(\d+)\s+(\d+)\s+(\S+)\s", data)
+    if match is None:
+        raise DataError(f"{path}: not a PFM file (header must start with 'PF' or 'Pf', width, height, scale)")
+    channels = 3 if match.group(1) == b"PF" else 1
+    width, height = int(match.group(2)), int(match.group(3))
+    try:
+        scale = float(match.group(4))
+    except ValueError as err:
+        raise DataError(f"{path}: malformed PFM scale {match.group(4)!r}") from err
+    if scale == 0 or width == 0 or height == 0:
+        raise DataError(f"{path}: malformed PFM header (width {width}, height {height}, scale {scale})")
+    count = width * height * channels
+    payload = data[match.end() :]
+    if len(payload) < 4 * count:
+        raise DataError(f"{path}: truncated PFM, expected {4 * count} bytes of data for {width}x{height}, got {len(payload)}")
+    dtype = "<f4" if scale < 0 else ">f4"
+    array = np.frombuffer(payload[: 4 * count], dtype=dtype).astype(np.float32)
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return np.ascontiguousarray(np.flipud(array.reshape(shape)))
+
+
+def write_pfm(path: str | Path, array: np.ndarray, little_endian: bool = True) -> None:
+    """Write a float ``(H, W)`` or ``(H, W, 3)`` array as PFM (bottom row first)."""
+    array = np.asarray(array, dtype=np.float32)
+    if array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] != 3):
+        raise ValueError(f"PFM holds (H, W) or (H, W, 3) arrays, got shape {array.shape}")
+    header = b"PF" if array.ndim == 3 else b"Pf"
+    scale = -1.0 if little_endian else 1.0
+    body = np.flipud(array).astype("<f4" if little_endian else ">f4").tobytes()
+    Path(path).write_bytes(header + f"\n{array.shape[1]} {array.shape[0]}\n{scale}\n".encode() + body)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an 8/16-bit PNG or a JPEG as float32 in ``[0, 1]``, shape ``(H, W)`` or ``(H, W, C)``."""
+    from skimage import io as skio
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: image file not found")
+    try:
+        image = skio.imread(path)
+    except Exception as err:  # noqa: BLE001 - any decoder failure means a bad file
+        raise DataError(f"{path}: cannot decode image ({type(err).__name__}: {err})") from err
+    if image.size == 0:
+        raise DataError(f"{path}: empty image")
+    if image.dtype == np.uint8:
+        out = image.astype(np.float32) / 255.0
+    elif image.dtype == np.uint16:
+        out = image.astype(np.float32) / 65535.0
+    elif np.issubdtype(image.dtype, np.floating):
+        out = image.astype(np.float32)
+    else:
+        raise DataError(f"{path}: unsupported pixel type {image.dtype}")
+    if out.ndim == 3 and out.shape[2] == 4:  # drop alpha
+        out = out[..., :3]
+    return out
+
+
+def write_image(path: str | Path, image: np.ndarray, bits: int = 8) -> None:
+    """Write a float image in ``[0, 1]`` as an 8- or 16-bit PNG (lossless)."""
+    from skimage import io as skio
+
+    if bits not in (8, 16):
+        raise ValueError(f"bits must be 8 or 16, got {bits}")
+    scale = 255.0 if bits == 8 else 65535.0
+    data = np.clip(np.round(np.asarray(image, np.float64) * scale), 0, scale).astype(np.uint8 if bits == 8 else np.uint16)
+    skio.imsave(str(path), data, check_contrast=False)

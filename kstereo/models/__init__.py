@@ -1,0 +1,5 @@
+"""Models built from :mod:`kstereo.layers`: the reference Bayesian refiner."""
+
+from kstereo.models.refiner import BayesianRefiner, RefinerOutput, mc_mode
+
+__all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]

@@ -1,0 +1,251 @@
+"""The reference Bayesian refiner (the paper's Fig. 4, reconstructed from its text).
+
+Inputs ``(d_raw, V^t, chi)``; outputs the refined disparity ``d_raw + delta`` and ``p_out``.
+
+- The raw disparity enters as its difference to a local mean (and to the 3x3 neighbours'
+  mean), never as an absolute value: the correction a pixel needs depends on the local
+  structure of the map (a spike, a step), not on how far the surface is, and absolute
+  disparities would tie the model to the training range.
+- Stem (3x3 convolution) -> one :class:`~kstereo.layers.FastContextAggregation`, shared.
+- Regression: two 1x1 convolutions with LeakyReLU(0.3) whose output is shared with the
+  outlier branch, then 1x1 layers with :class:`~kstereo.layers.LeakyHardswish`, the last
+  ones variational, and a final variational 1x1 without activation giving ``delta``.
+- Outlier branch: 1x1 convolutions with LeakyReLU(0.1) on the context and the shared
+  regression features down to 25 channels (the last ones variational), then
+  :class:`~kstereo.layers.SeparableOutlierHead`.
+- :class:`~kstereo.layers.MCDropout` after the intermediate layers; variational layers
+  only at the end, so a single pass with dropout flattened and variational means gives the
+  mean prediction.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Sequence
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+from kstereo.layers import FastContextAggregation, LeakyHardswish, MCDropout, SeparableOutlierHead, VariationalConv1x1
+
+__all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]
+
+
+class RefinerOutput(NamedTuple):
+    """Refined disparity ``d_raw + delta``, ``p_out`` (zeros without the outlier branch) and ``delta``."""
+
+    disparity: torch.Tensor
+    p_out: torch.Tensor
+    delta: torch.Tensor
+
+
+def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, 1)
+
+
+@contextlib.contextmanager
+def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
+    """Keep dropout and weight sampling on in eval mode (Monte-Carlo passes), then restore."""
+    dropouts = [m for m in model.modules() if isinstance(m, MCDropout)]
+    variationals = [m for m in model.modules() if isinstance(m, VariationalConv1x1)]
+    saved = [m.mc for m in dropouts], [m.mode for m in variationals]
+    try:
+        for m in dropouts:
+            m.mc = True
+        for m in variationals:
+            m.mode = "sample"
+        yield model
+    finally:
+        for m, s in zip(dropouts, saved[0]):
+            m.mc = s
+        for m, s in zip(variationals, saved[1]):
+            m.mode = s
+
+
+class BayesianRefiner(nn.Module):
+    r"""Lightweight Bayesian CNN refining a raw ZNCC disparity and predicting :math:`p_{out}`.
+
+    Args:
+        radius: half-width :math:`r` of the truncated volume (inputs have ``2r + 1`` taps).
+        outlier_branch: build the outlier branch; without it ``p_out`` is all zeros.
+        stem_channels: channels after the stem.
+        context_channels: channels of each context level.
+        context_windows: pool windows of the context levels.
+        regression_channels: widths of the two shared LeakyReLU(0.3) layers.
+        hardswish_channels: widths of the LeakyHardswish layers; the last
+            ``variational_regression`` of them (and the output layer) are variational.
+        outlier_channels: widths of the outlier layers, ending in the head's 25 inputs;
+            the last ``variational_outlier`` are variational.
+        variational_regression: variational LeakyHardswish layers in the regression.
+        variational_outlier: variational layers in the outlier branch.
+        dropout: MC-dropout probability of the intermediate layers.
+        prior_std: :math:`\sigma_\theta` of the Gaussian prior.
+
+    Shape:
+        - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`
+        - Output: :class:`RefinerOutput` of three :math:`(B, 1, H, W)` tensors
+
+    Example:
+        >>> model = BayesianRefiner(radius=3).eval()
+        >>> out = model(torch.full((1, 1, 20, 30), 40.0), torch.rand(1, 7, 20, 30), torch.ones(1, 7, 20, 30))
+        >>> out.disparity.shape, bool(((out.p_out >= 0) & (out.p_out <= 1)).all())
+        (torch.Size([1, 1, 20, 30]), True)
+    """
+
+    def __init__(
+        self,
+        radius: int = 3,
+        outlier_branch: bool = True,
+        stem_channels: int = 24,
+        context_channels: int = 8,
+        context_windows: Sequence[int] = (2, 4, 8, 16),
+        regression_channels: Sequence[int] = (48, 32),
+        hardswish_channels: Sequence[int] = (32, 24),
+        outlier_channels: Sequence[int] = (40, 40, 25),
+        variational_regression: int = 1,
+        variational_outlier: int = 2,
+        dropout: float = 0.1,
+        prior_std: float = 1.0,
+    ) -> None:
+        super().__init__()
+        check_finite_number(radius, "radius", minimum=1, integer=True)
+        regression_channels, hardswish_channels = tuple(regression_channels), tuple(hardswish_channels)
+        outlier_channels = tuple(outlier_channels)
+        if len(regression_channels) != 2:
+            raise ValueError(f"regression_channels must name the 2 shared layers, got {regression_channels}")
+        if not 0 <= variational_regression <= len(hardswish_channels):
+            raise ValueError(f"variational_regression must be in [0, {len(hardswish_channels)}], got {variational_regression}")
+        if outlier_branch and (not outlier_channels or outlier_channels[-1] != 25):
+            raise ValueError(f"outlier_channels must end with the head's 25 inputs, got {outlier_channels}")
+        if outlier_branch and not 0 <= variational_outlier <= len(outlier_channels):
+            raise ValueError(f"variational_outlier must be in [0, {len(outlier_channels)}], got {variational_outlier}")
+        self.radius = radius
+        self.taps = 2 * radius + 1
+        self.has_outlier_branch = outlier_branch
+        self.prior_std = float(prior_std)
+        in_channels = 2 * self.taps + 2
+        self.stem = nn.Sequential(nn.Conv2d(in_channels, stem_channels, 3, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.3))
+        self.context = FastContextAggregation(stem_channels, context_channels, context_windows, kernel_size=1)
+        ctx = self.context.out_channels
+
+        shared: list[nn.Module] = []
+        cin = ctx
+        for width in regression_channels:
+            shared += [_conv1x1(cin, width), nn.LeakyReLU(0.3), MCDropout(dropout)]
+            cin = width
+        self.shared = nn.Sequential(*shared)
+        layers: list[nn.Module] = []
+        first_var = len(hardswish_channels) - variational_regression
+        for i, width in enumerate(hardswish_channels):
+            conv = VariationalConv1x1(cin, width, prior_std=prior_std) if i >= first_var else _conv1x1(cin, width)
+            layers += [conv, LeakyHardswish(0.1)]
+            if i < first_var:
+                layers.append(MCDropout(dropout))
+            cin = width
+        layers.append(VariationalConv1x1(cin, 1, prior_std=prior_std))
+        self.regression = nn.Sequential(*layers)
+        with torch.no_grad():  # start from delta = 0: the raw disparity
+            self.regression[-1].weight_mu.mul_(0.01)
+
+        if outlier_branch:
+            out_layers: list[nn.Module] = []
+            cin = ctx + regression_channels[-1]
+            first_var = len(outlier_channels) - variational_outlier
+            for i, width in enumerate(outlier_channels):
+                conv = VariationalConv1x1(cin, width, prior_std=prior_std) if i >= first_var else _conv1x1(cin, width)
+                out_layers += [conv, nn.LeakyReLU(0.1)]
+                if i < first_var:
+                    out_layers.append(MCDropout(dropout))
+                cin = width
+            self.outlier = nn.Sequential(*out_layers)
+            self.head = SeparableOutlierHead(25)
+        else:
+            self.outlier = None
+            self.head = None
+
+    # -- inputs -------------------------------------------------------------------------------
+    def _check_inputs(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> None:
+        check_shape(d_raw, "d_raw", ["B", "1", "H", "W"])
+        check_shape(cost_volume, "cost_volume", ["B", str(self.taps), "H", "W"])
+        check_shape(support, "support", ["B", str(self.taps), "H", "W"])
+        for name, t in (("d_raw", d_raw), ("cost_volume", cost_volume), ("support", support)):
+            check_float_tensor(t, name)
+        if cost_volume.shape != support.shape or d_raw.shape[0] != cost_volume.shape[0] or d_raw.shape[-2:] != cost_volume.shape[-2:]:
+            raise ValueError(
+                f"d_raw {tuple(d_raw.shape)}, cost_volume {tuple(cost_volume.shape)} and support "
+                f"{tuple(support.shape)} must share B, H and W"
+            )
+
+    def features(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+        """Network input: V^t, chi and the raw map's local structure (translation invariant in d)."""
+        r = self.radius
+        local5 = F.avg_pool2d(F.pad(d_raw, (2, 2, 2, 2), mode="replicate"), 5, stride=1)
+        local3 = F.avg_pool2d(F.pad(d_raw, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+        structure = torch.cat([d_raw - local5, d_raw - local3], 1).clamp(-4 * r, 4 * r) / r
+        return torch.cat([cost_volume, support, structure], 1)
+
+    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
+        self._check_inputs(d_raw, cost_volume, support)
+        context = self.context(self.stem(self.features(d_raw, cost_volume, support)))
+        shared = self.shared(context)
+        delta = self.regression(shared)
+        if self.outlier is not None:
+            p_out = self.head(self.outlier(torch.cat([context, shared], 1)))
+        else:
+            p_out = torch.zeros_like(delta)
+        return RefinerOutput(d_raw + delta, p_out, delta)
+
+    # -- Bayesian parts --------------------------------------------------------------------------
+    def variational_layers(self) -> list[VariationalConv1x1]:
+        return [m for m in self.modules() if isinstance(m, VariationalConv1x1)]
+
+    def kl(self) -> torch.Tensor:
+        """Sum of the KL terms of every variational layer."""
+        return sum((m.kl() for m in self.variational_layers()), torch.zeros(()))
+
+    def prior_l2(self) -> torch.Tensor:
+        r"""Negative log of the Gaussian prior on the point weights: :math:`\sum w^2 / (2\sigma_\theta^2)`."""
+        total = torch.zeros(())
+        for module in self.modules():
+            if isinstance(module, (nn.Conv2d,)):
+                total = total + module.weight.pow(2).sum()
+        return total / (2 * self.prior_std**2)
+
+    def parameter_counts(self) -> dict[str, int]:
+        """``point``: every parameter but the variational scales; ``variational_extra``: the scales.
+
+        This follows Table 2 of the paper, where a variational weight counts once in the base
+        network (its mean) and once more as "additional variational" (its scale).
+        """
+        extra = sum(p.numel() for n, p in self.named_parameters() if n.endswith("_rho"))
+        total = sum(p.numel() for p in self.parameters())
+        return {"point": total - extra, "variational_extra": extra}
+
+    @torch.no_grad()
+    def predict(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
+        """Single-pass prediction: dropout flattened, variational layers at their mean."""
+        was_training = self.training
+        self.eval()
+        try:
+            return self(d_raw, cost_volume, support)
+        finally:
+            self.train(was_training)
+
+    @torch.no_grad()
+    def predict_mc(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, passes: int = 16
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``passes`` Monte-Carlo passes: mean and standard deviation of d_hat, mean p_out."""
+        check_finite_number(passes, "passes", minimum=2, integer=True)
+        was_training = self.training
+        self.eval()
+        try:
+            with mc_mode(self):
+                outs = [self(d_raw, cost_volume, support) for _ in range(passes)]
+        finally:
+            self.train(was_training)
+        disp = torch.stack([o.disparity for o in outs])
+        return disp.mean(0), disp.std(0), torch.stack([o.p_out for o in outs]).mean(0)

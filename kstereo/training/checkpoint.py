@@ -1,0 +1,85 @@
+"""Safe checkpoints: atomic writes, ``weights_only`` loading, architecture checks."""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+__all__ = ["AtomicCheckpointIO", "CheckpointError", "check_checkpoint", "load_state_dict_strict"]
+
+
+class CheckpointError(ValueError):
+    """A checkpoint cannot be used: unreadable, unsafe, or from another architecture."""
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Writes to a temporary file and renames it: a kill while saving keeps the old checkpoint."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options=None) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        torch.save(checkpoint, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        tmp.replace(path)
+
+    def load_checkpoint(self, path, map_location=None, weights_only=None):
+        return safe_load(path, map_location)
+
+
+def safe_load(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
+    """``torch.load(weights_only=True)`` with errors that name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"{path}: refused to load: it carries pickled objects beyond tensors and plain data "
+            f"(weights_only=True), which could run code ({str(err).splitlines()[0]})"
+        ) from err
+    except (RuntimeError, EOFError, OSError) as err:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({err})") from err
+
+
+def load_state_dict_strict(module: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    """Load ``state`` into ``module``, naming every missing, unexpected or mis-shaped tensor."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = sorted(f"{k}: {tuple(state[k].shape)} vs {tuple(own[k].shape)}" for k in set(own) & set(state) if state[k].shape != own[k].shape)
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[:6]}{' ...' if len(missing) > 6 else ''}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:6]}{' ...' if len(unexpected) > 6 else ''}")
+        if shapes:
+            parts.append(f"shape mismatch {shapes[:6]}")
+        raise CheckpointError(f"{source}: checkpoint is from another architecture: " + "; ".join(parts))
+    module.load_state_dict(state)
+
+
+def check_checkpoint(path: str | Path, module: torch.nn.Module) -> None:
+    """Fail before training if ``path`` does not fit ``module`` (a LightningModule)."""
+    checkpoint = safe_load(path)
+    if "state_dict" not in checkpoint:
+        raise CheckpointError(f"{path}: not a Lightning checkpoint (no 'state_dict')")
+    probe = {k: v for k, v in module.state_dict().items()}
+    state = checkpoint["state_dict"]
+    load_state_dict_strict(torch.nn.Module(), {}, str(path)) if False else None
+    missing = sorted(set(probe) - set(state))
+    unexpected = sorted(set(state) - set(probe))
+    shapes = [k for k in set(probe) & set(state) if probe[k].shape != state[k].shape]
+    if missing or unexpected or shapes:
+        raise CheckpointError(
+            f"{path}: checkpoint is from another architecture: missing {missing[:6]}, unexpected {unexpected[:6]}, "
+            f"shape mismatch {sorted(shapes)[:6]}"
+        )

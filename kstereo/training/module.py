@@ -1,0 +1,143 @@
+"""The LightningModule that trains :class:`~kstereo.models.BayesianRefiner`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+
+from kstereo.core.checks import check_finite_number
+from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
+from kstereo.models import BayesianRefiner
+
+__all__ = ["RefinerModule"]
+
+
+class RefinerModule(L.LightningModule):
+    r"""Loss = mixture-sigma NLL + (KL + prior L2) / N + inlier reward, with the adaptive schedule.
+
+    ``N`` is the number of ground-truth pixels in one epoch (``pixels_per_epoch``): the
+    KL of the variational posterior and the negative log prior of the point weights are
+    spread over the data they explain, the usual ELBO scaling per sample, a sample being a
+    pixel.
+
+    Args:
+        model: keyword arguments of :class:`BayesianRefiner`.
+        sigma_in, sigma_out: final standard errors (px).
+        sigma_0: their common starting value (px).
+        e_t, e_f: the schedule's transition epochs.
+        reward_weight: :math:`\lambda` of the inlier reward.
+        reward_fading: ``1 - ramp`` (default) or the printed ``ramp``.
+        lr, weight_decay: AdamW settings; the learning rate decays by cosine to ``lr_min``.
+        pixels_per_epoch: ``N`` above.
+        threshold: p_out threshold of the validated metrics.
+        max_bad_steps: consecutive non-finite losses tolerated before training stops.
+    """
+
+    def __init__(
+        self,
+        model: dict[str, Any] | None = None,
+        sigma_in: float = 0.25,
+        sigma_out: float = 8.0,
+        sigma_0: float = 2.0,
+        e_t: float = 3,
+        e_f: float = 15,
+        reward_weight: float = 2.0,
+        reward_fading: bool = True,
+        lr: float = 3e-3,
+        lr_min: float = 1e-4,
+        weight_decay: float = 0.0,
+        pixels_per_epoch: float = 512 * 96 * 96,
+        threshold: float = 0.05,
+        max_bad_steps: int = 20,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        check_finite_number(lr, "lr", minimum=0.0, strict=True)
+        check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
+        if not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+        self.model = BayesianRefiner(**(model or {}))
+        self.nll = MixtureSigmaNLL(sigma_in, sigma_out)
+        self.schedule_in = SigmaSchedule(sigma_0, sigma_in, e_t, e_f)
+        self.schedule_out = SigmaSchedule(sigma_0, sigma_out, e_t, e_f)
+        self.reward = InlierReward(reward_weight, e_t, e_f, fading=reward_fading)
+        self.bad_steps = 0
+
+    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor):
+        return self.model(d_raw, cost_volume, support)
+
+    def sigmas(self, epoch: float) -> tuple[float, float]:
+        """(sigma_in, sigma_out) at ``epoch``; without the outlier branch both are sigma_in-scheduled."""
+        if not self.model.has_outlier_branch:
+            return self.schedule_in(epoch), self.schedule_in(epoch)
+        return self.schedule_in(epoch), self.schedule_out(epoch)
+
+    def loss_terms(self, batch: dict[str, torch.Tensor], epoch: float) -> dict[str, torch.Tensor]:
+        out = self.model(batch["d_raw"], batch["cost_volume"], batch["support"])
+        sigma_in, sigma_out = self.sigmas(epoch)
+        nll = self.nll(out.disparity, out.p_out, batch["disparity"], batch["valid"], sigma_in, sigma_out)
+        n = self.hparams.pixels_per_epoch
+        kl = self.model.kl().to(nll) / n
+        prior = self.model.prior_l2().to(nll) / n
+        reward = self.reward(out.p_out, epoch, batch["valid"].to(out.p_out)) if self.model.has_outlier_branch else nll * 0
+        return {"loss": nll + kl + prior + reward, "nll": nll, "kl": kl, "prior_l2": prior, "reward": reward,
+                "inlier_ratio": (1 - out.p_out).mean().detach()}
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
+        epoch = self.current_epoch
+        terms = self.loss_terms(batch, epoch)
+        if not torch.isfinite(terms["loss"]):
+            self.bad_steps += 1
+            self.log("train/skipped_nonfinite", float(self.bad_steps))
+            if self.bad_steps > self.hparams.max_bad_steps:
+                raise RuntimeError(
+                    f"the loss was not finite for {self.bad_steps} consecutive steps (epoch {epoch}); "
+                    "lower model.lr or check the data for NaN disparities"
+                )
+            return None  # Lightning skips the optimiser step
+        self.bad_steps = 0
+        sigma_in, sigma_out = self.sigmas(epoch)
+        self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, prog_bar=False, batch_size=batch["d_raw"].shape[0])
+        self.log("train/loss_step", terms["loss"].detach(), prog_bar=True)
+        self.log_dict({"schedule/sigma_in": sigma_in, "schedule/sigma_out": sigma_out,
+                       "schedule/reward_factor": self.reward.factor(epoch)}, on_step=False, on_epoch=True)
+        return terms["loss"]
+
+    def on_validation_epoch_start(self) -> None:
+        self._val_sums = torch.zeros(6, dtype=torch.float64)
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        # Pixel-weighted over the whole validation set: sums here, ratios at epoch end.
+        out = self.model(batch["d_raw"], batch["cost_volume"], batch["support"])
+        known = batch["valid"].bool() & torch.isfinite(batch["disparity"])
+        error = torch.where(known, (out.disparity - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
+        raw_error = torch.where(known, (batch["d_raw"] - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
+        validated = known & (out.p_out <= self.hparams.threshold)
+        sums = torch.stack([
+            known.sum(), validated.sum(), error.sum(), error[validated].sum(), raw_error[validated].sum(),
+            (1 - out.p_out).sum() / out.p_out[0].numel(),
+        ]).double().cpu()
+        self._val_sums += sums
+
+    def on_validation_epoch_end(self) -> None:
+        known, validated, err_all, err_val, raw_val, inliers = self._val_sums.tolist()
+        images = max(1, len(self.trainer.val_dataloaders)) if self.trainer is not None else 1
+        metrics = {
+            "val/mae_all": err_all / max(known, 1.0),
+            # no validated pixel: report the worst case so checkpoint selection never prefers it
+            "val/mae_validated": err_val / validated if validated else float("inf"),
+            "val/raw_mae_validated": raw_val / validated if validated else float("inf"),
+            "val/density": validated / max(known, 1.0),
+            "val/inlier_ratio": inliers / images,
+        }
+        self.log_dict(metrics, prog_bar=False)
+        self.log("val_mae", metrics["val/mae_validated"], prog_bar=True)
+        self.log("val_density", metrics["val/density"], prog_bar=True)
+
+    def configure_optimizers(self):
+        optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        epochs = max(1, int(self.trainer.max_epochs or 1)) if self.trainer is not None else 1
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs, eta_min=self.hparams.lr_min)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
