@@ -57,7 +57,7 @@ class StereoDataModule(L.LightningDataModule):
         width: int = 640,
         max_disparity: int = 160,
         window: int = 7,
-        levels: int = 4,
+        levels: int = 3,
         radius: int = 3,
         crop: int = 96,
         batch_size: int = 8,

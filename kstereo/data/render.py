@@ -40,6 +40,7 @@ class RenderConfig:
         ambient: ambient light in the active (NIR) frames.
         projector_offset: projector position (m) relative to the left camera.
         dot_density, dot_size: speckle pattern: share of lit pattern pixels and dot blur.
+        pattern_scale: projector resolution relative to the camera's (sets the dot size).
         shot_noise, read_noise: noise model (variance ``shot * I + read^2``).
         bits: quantisation of the written frames.
         objects: range of the number of foreground objects.
@@ -55,8 +56,9 @@ class RenderConfig:
     blur_sigma: float = 0.5
     ambient: float = 0.12
     projector_offset: tuple[float, float, float] = (0.025, 0.012, 0.0)
-    dot_density: float = 0.25
-    dot_size: float = 0.7
+    dot_density: float = 0.3
+    dot_size: float = 0.6
+    pattern_scale: float = 0.65
     shot_noise: float = 0.0015
     read_noise: float = 0.004
     bits: int = 8
@@ -127,7 +129,8 @@ def sample_scene(seed: int, config: RenderConfig | None = None) -> Scene:
     texture = torch.cat([uniform(-60.0, 60.0, n_all, 4, 3), uniform(0, 2 * math.pi, n_all, 4, 1)], -1)
 
     # Speckle pattern: random lit pattern pixels, slightly blurred (diffractive optics).
-    hp, wp = int(cfg.height * 1.3), int(cfg.width * 1.3)
+    # one pattern pixel spans ~1.8 camera pixels: dots of 2-3 px, as on real active cameras
+    hp, wp = int(cfg.height * cfg.pattern_scale), int(cfg.width * cfg.pattern_scale)
     dots = (torch.rand(1, 1, hp, wp, generator=g) < cfg.dot_density).float()
     dots = dots * uniform(0.6, 1.0, 1, 1, hp, wp).float()
     pattern = _gaussian_blur(dots, cfg.dot_size)
@@ -266,7 +269,7 @@ def _shade(scene: Scene, cfg: RenderConfig, origin: torch.Tensor, dirs: torch.Te
     light_dir = to_proj / dist[:, None]
     cos = (normal * light_dir).sum(-1).clamp_min(0.0)
     rel = point - projector_pos
-    fp = cfg.focal * 1.15
+    fp = cfg.focal * cfg.pattern_scale / 1.13  # projector field of view ~13% wider than the cameras
     hp, wp = scene.pattern.shape[-2:]
     u = fp * rel[:, 0] / rel[:, 2] / (wp / 2)
     v = fp * rel[:, 1] / rel[:, 2] / (hp / 2)
@@ -274,10 +277,13 @@ def _shade(scene: Scene, cfg: RenderConfig, origin: torch.Tensor, dirs: torch.Te
     lit = F.grid_sample(scene.pattern, grid, mode="bilinear", padding_mode="zeros", align_corners=False).view(-1)
     t_shadow, _, _ = _intersect(scene, projector_pos, -light_dir, need_normal=False)
     unshadowed = t_shadow >= dist * (1 - 1e-6) - 1e-6
-    ref = cfg.focal * cfg.baseline / (0.5 * (cfg.min_disparity + cfg.max_disparity))
-    power = 0.9 * (ref / dist) ** 2
+    # inverse-square fall-off, exposed for the middle of the range (geometric mean)
+    ref = cfg.focal * cfg.baseline / math.sqrt(cfg.min_disparity * cfg.max_disparity)
+    power = 0.6 * (ref / dist) ** 2
     grey = albedo.mean(-1)
-    active = grey * (cfg.ambient + power * cos * lit.to(grey.dtype) * unshadowed)
+    radiance = grey * (cfg.ambient + power * cos * lit.to(grey.dtype) * unshadowed)
+    # sensor response: linear at low light, saturating smoothly (close, bright surfaces)
+    active = (1 - torch.exp(-2.0 * radiance)) / (1 - math.exp(-2.0))
     passive = albedo * (0.35 + 0.65 * (normal[:, 2].abs()[:, None]))
     return active, passive, t, unshadowed
 

@@ -31,6 +31,7 @@ def mixture_sigma_nll(
     sigma_in: float,
     sigma_out: float,
     mask: torch.Tensor | None = None,
+    max_residual: float | None = None,
 ) -> torch.Tensor:
     r"""Mean NLL of ``target`` under :math:`\mathcal{N}(\text{prediction}, \sigma^2)`, eq. 6.
 
@@ -48,6 +49,9 @@ def mixture_sigma_nll(
         sigma_in: inlier standard error (px).
         sigma_out: outlier standard error (px).
         mask: optional bool/float mask of pixels to use.
+        max_residual: clip ``|target - prediction|`` at this value (px). Errors beyond it
+            (a wrong integer match tens of pixels off) then pull only on ``p_out``, never on
+            the regression, which could not correct them anyway. ``None`` is eq. 6 as printed.
 
     Shape:
         - prediction, p_out, target, mask: :math:`(B, 1, H, W)`
@@ -75,6 +79,9 @@ def mixture_sigma_nll(
         valid = valid & (mask > 0)
     sigma = mixture_sigma(p_out, sigma_in, sigma_out)
     residual = torch.where(valid, target - prediction, torch.zeros_like(prediction))
+    if max_residual is not None:
+        check_finite_number(max_residual, "max_residual", minimum=0.0, strict=True)
+        residual = residual.clamp(-max_residual, max_residual)
     nll = torch.log(sigma) + 0.5 * (residual / sigma) ** 2 + _HALF_LOG_2PI
     weight = valid.to(nll.dtype)
     return (nll * weight).sum() / weight.sum().clamp_min(1.0)
@@ -89,6 +96,7 @@ class MixtureSigmaNLL(nn.Module):
     Args:
         sigma_in: inlier standard error (px).
         sigma_out: outlier standard error (px).
+        max_residual: optional clip of the residual (see :func:`mixture_sigma_nll`).
 
     Shape:
         - Input: prediction, p_out, target (and optional mask) :math:`(B, 1, H, W)`
@@ -101,11 +109,14 @@ class MixtureSigmaNLL(nn.Module):
         True
     """
 
-    def __init__(self, sigma_in: float, sigma_out: float) -> None:
+    def __init__(self, sigma_in: float, sigma_out: float, max_residual: float | None = None) -> None:
         super().__init__()
         check_finite_number(sigma_in, "sigma_in", minimum=0.0, strict=True)
         check_finite_number(sigma_out, "sigma_out", minimum=0.0, strict=True)
+        if max_residual is not None:
+            check_finite_number(max_residual, "max_residual", minimum=0.0, strict=True)
         self.sigma_in, self.sigma_out = float(sigma_in), float(sigma_out)
+        self.max_residual = max_residual
 
     def forward(
         self,
@@ -123,6 +134,7 @@ class MixtureSigmaNLL(nn.Module):
             self.sigma_in if sigma_in is None else sigma_in,
             self.sigma_out if sigma_out is None else sigma_out,
             mask,
+            self.max_residual,
         )
 
     def extra_repr(self) -> str:

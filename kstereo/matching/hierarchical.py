@@ -95,7 +95,7 @@ class HierarchicalZNCCMatcher(nn.Module):
         self,
         max_disparity: int = 160,
         window: int = 7,
-        levels: int = 4,
+        levels: int = 3,
         radius: int = 3,
         eps: float = DEFAULT_EPS,
         backend: str = "auto",

@@ -26,6 +26,9 @@ class RefinerModule(L.LightningModule):
         model: keyword arguments of :class:`BayesianRefiner`.
         sigma_in, sigma_out: final standard errors (px).
         sigma_0: their common starting value (px).
+        max_residual: clip of the NLL residual (px): gross mismatches of the matcher (the
+            band at the left border without a match, wrong coarse levels) then train
+            ``p_out`` but no longer drag the regression; ``None`` for eq. 6 as printed.
         e_t, e_f: the schedule's transition epochs.
         reward_weight: :math:`\lambda` of the inlier reward.
         reward_fading: ``1 - ramp`` (default) or the printed ``ramp``.
@@ -41,6 +44,7 @@ class RefinerModule(L.LightningModule):
         sigma_in: float = 0.25,
         sigma_out: float = 8.0,
         sigma_0: float = 2.0,
+        max_residual: float | None = 12.0,
         e_t: float = 3,
         e_f: float = 15,
         reward_weight: float = 2.0,
@@ -59,7 +63,7 @@ class RefinerModule(L.LightningModule):
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {threshold}")
         self.model = BayesianRefiner(**(model or {}))
-        self.nll = MixtureSigmaNLL(sigma_in, sigma_out)
+        self.nll = MixtureSigmaNLL(sigma_in, sigma_out, max_residual)
         self.schedule_in = SigmaSchedule(sigma_0, sigma_in, e_t, e_f)
         self.schedule_out = SigmaSchedule(sigma_0, sigma_out, e_t, e_f)
         self.reward = InlierReward(reward_weight, e_t, e_f, fading=reward_fading)

@@ -8,7 +8,7 @@ height: 480
 width: 640
 max_disparity: 160
 window: 7
-levels: 4
+levels: 3
 radius: 3
 crop: 96
 batch_size: 8

@@ -1,0 +1,116 @@
+"""Matcher + refiner for users: ``StereoPipeline.from_pretrained()(left, right)``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import torch
+from torch import nn
+
+from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.zncc import check_stereo_pair
+from kstereo.models import BayesianRefiner
+
+__all__ = ["PipelineResult", "StereoPipeline", "pretrained", "WEIGHTS_DIR"]
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+class PipelineResult(NamedTuple):
+    """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask."""
+
+    disparity: torch.Tensor
+    p_out: torch.Tensor
+    raw_disparity: torch.Tensor
+    validated: torch.Tensor
+
+
+def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    from kstereo.training.checkpoint import safe_load  # noqa: PLC0415 - Lightning only when loading
+
+    payload = safe_load(path)
+    if "state_dict" in payload and "hyper_parameters" in payload:  # a Lightning checkpoint
+        hp = payload["hyper_parameters"]
+        model_kwargs = dict(hp.get("model") or {})
+        state = {k[len("model."):]: v for k, v in payload["state_dict"].items() if k.startswith("model.")}
+        return {"model": model_kwargs}, state
+    if "model" in payload and "state_dict" in payload:  # shipped weights
+        return {"model": payload["model"], **payload.get("meta", {})}, payload["state_dict"]
+    raise ValueError(f"{path}: neither a kstereo weights file nor a Lightning checkpoint")
+
+
+class StereoPipeline(nn.Module):
+    """The semi-dense pipeline: coarse-to-fine ZNCC matching, then Bayesian refinement.
+
+    Args:
+        refiner: a trained :class:`~kstereo.models.BayesianRefiner`.
+        max_disparity: matcher range (inclusive); below the image width.
+        threshold: pixels with ``p_out <= threshold`` are validated.
+        window, levels: matcher settings (the refiner's radius sets the matcher's).
+
+    Shape:
+        - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
+          matched as one window vector over the channels)
+        - Output: :class:`PipelineResult`, four :math:`(B, 1, H, W)` tensors
+
+    Example:
+        >>> pipe = StereoPipeline(BayesianRefiner(radius=2), max_disparity=16, levels=2)
+        >>> left = torch.rand(1, 1, 32, 48)
+        >>> out = pipe(left, torch.roll(left, -4, dims=-1))
+        >>> out.disparity.shape, out.validated.dtype
+        (torch.Size([1, 1, 32, 48]), torch.bool)
+    """
+
+    def __init__(self, refiner: BayesianRefiner, max_disparity: int = 160, threshold: float = 0.05,
+                 window: int = 7, levels: int = 3) -> None:
+        super().__init__()
+        if not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+        self.refiner = refiner.eval()
+        self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
+        self.threshold = float(threshold)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, max_disparity: int = 160, threshold: float = 0.05,
+                        device: str | torch.device | None = None, **matcher: Any) -> StereoPipeline:
+        """Build from shipped weights or a Lightning checkpoint (loaded with ``weights_only=True``)."""
+        from kstereo.training.checkpoint import load_state_dict_strict
+
+        config, state = _load_weights(Path(path))
+        refiner = BayesianRefiner(**config["model"])
+        load_state_dict_strict(refiner, state, str(path))
+        for key in ("window", "levels"):
+            if key in config and key not in matcher:
+                matcher[key] = config[key]
+        pipe = cls(refiner, max_disparity, threshold, **matcher)
+        return pipe.to(device) if device is not None else pipe
+
+    @classmethod
+    def from_pretrained(cls, max_disparity: int = 160, threshold: float = 0.05, device: str | torch.device | None = None,
+                        outlier_branch: bool = True) -> StereoPipeline:
+        """The weights shipped in the package (trained on the built-in rendered data)."""
+        name = "refiner.pt" if outlier_branch else "refiner_no_outlier.pt"
+        path = WEIGHTS_DIR / name
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: shipped weights missing from this installation")
+        return cls.from_checkpoint(path, max_disparity, threshold, device)
+
+    @torch.no_grad()
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
+        check_stereo_pair(left, right)
+        match = self.matcher(left, right)
+        out = self.refiner(match.disparity, match.cost_volume, match.support)
+        return PipelineResult(out.disparity, out.p_out, match.disparity, out.p_out <= self.threshold)
+
+
+def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
+    """The shipped refiner alone (eval mode)."""
+    return StereoPipeline.from_pretrained(outlier_branch=outlier_branch).refiner
+
+
+def model_card() -> dict[str, Any]:
+    """Metadata stored beside the shipped weights (data, command, seed, metrics)."""
+    path = WEIGHTS_DIR / "model_card.json"
+    return json.loads(path.read_text()) if path.is_file() else {}

@@ -1,0 +1,118 @@
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from kstereo.training.run import CONFIG_DIR, build, train
+
+EXPERIMENTS = ["apstereo", "ablation_no_outlier", "quick"]
+
+
+def compose_cfg(*overrides: str):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose("train", overrides=list(overrides), return_hydra_config=False)
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_compose_every_experiment(experiment, tmp_path):
+    cfg = compose_cfg(f"+experiment={experiment}", f"run_dir={tmp_path}")
+    assert cfg.model.sigma_in > 0 and cfg.model.e_f > cfg.model.e_t
+    if experiment == "ablation_no_outlier":
+        assert cfg.model.model.outlier_branch is False and cfg.model.sigma_in == cfg.model.sigma_out == 1.0
+
+
+QUICK_DATA = ["data.train_scenes=4", "data.val_scenes=1", "data.height=120", "data.width=160", "data.max_disparity=48",
+              "data.levels=3", "data.crop=48", "data.batch_size=4", "data.samples_per_epoch=16"]
+
+
+def quick_cfg(tmp_path: Path, *extra: str, experiment: str = "quick"):
+    sizes = QUICK_DATA if experiment != "quick" else []
+    cfg = compose_cfg(f"+experiment={experiment}", f"data.cache_dir={tmp_path / 'cache'}", "trainer.enable_progress_bar=false",
+                      *sizes, *extra)
+    cfg.run_dir = str(tmp_path / "run")
+    return cfg
+
+
+def test_quick_fast_dev_run(tmp_path):
+    cfg = quick_cfg(tmp_path, "+trainer.fast_dev_run=true")
+    metrics = train(cfg)
+    assert "train/loss" in metrics and all(torch.isfinite(torch.tensor(v)) for k, v in metrics.items() if k.startswith("train/"))
+
+
+def test_ablation_fast_dev_run(tmp_path):
+    cfg = quick_cfg(tmp_path, "+trainer.fast_dev_run=true", experiment="ablation_no_outlier")
+    datamodule, module, trainer = build(cfg)
+    assert not module.model.has_outlier_branch
+    trainer.fit(module, datamodule=datamodule)
+
+
+@pytest.mark.slow
+def test_resume_continues_at_saved_epoch_with_schedule(tmp_path):
+    cfg = quick_cfg(tmp_path, "trainer.max_epochs=2", "model.e_t=0", "model.e_f=4")
+    train(cfg)
+    ckpt = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
+    assert ckpt.is_file()
+    saved = torch.load(ckpt, weights_only=True)
+    assert saved["epoch"] == 1
+    cfg2 = quick_cfg(tmp_path, "trainer.max_epochs=4", "model.e_t=0", "model.e_f=4", f"ckpt_path={ckpt}")
+    cfg2.run_dir = str(tmp_path / "run2")
+    datamodule, module, trainer = build(cfg2)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt))
+    assert trainer.current_epoch == 4
+    rows = list(csv.DictReader(open(Path(cfg2.run_dir) / "logs" / "metrics.csv")))
+    logged = {int(r["epoch"]): float(r["schedule/sigma_in"]) for r in rows if r.get("schedule/sigma_in")}
+    assert set(logged) == {2, 3}  # resumed at epoch 2
+    for epoch, value in logged.items():  # the paper's formula, e_t = 0, e_f = 4
+        assert abs(value - (2.0 + epoch / 4 * (0.25 - 2.0))) < 1e-6
+
+
+def test_schedule_values_logged_equal_formula(tmp_path):
+    cfg = quick_cfg(tmp_path, "trainer.max_epochs=3", "model.e_t=1", "model.e_f=3", "data.samples_per_epoch=4")
+    train(cfg)
+    rows = list(csv.DictReader(open(Path(cfg.run_dir) / "logs" / "metrics.csv")))
+    logged = {int(r["epoch"]): (float(r["schedule/sigma_in"]), float(r["schedule/sigma_out"]), float(r["schedule/reward_factor"]))
+              for r in rows if r.get("schedule/sigma_in")}
+    for epoch, (s_in, s_out, factor) in logged.items():
+        ramp = 0.0 if epoch <= 1 else (min(3, epoch) - 1) / 2
+        assert abs(s_in - (2.0 + ramp * (0.25 - 2.0))) < 1e-6
+        assert abs(s_out - (2.0 + ramp * (8.0 - 2.0))) < 1e-6
+        assert abs(factor - (1 - ramp)) < 1e-6
+
+
+def test_loss_finite_on_constant_images_and_all_outliers(tmp_path):
+    from kstereo.training import RefinerModule
+
+    module = RefinerModule(model={"radius": 3})
+    b = {"d_raw": torch.full((2, 1, 24, 24), 10.0), "cost_volume": torch.zeros(2, 7, 24, 24),
+         "support": torch.ones(2, 7, 24, 24), "disparity": torch.full((2, 1, 24, 24), 60.0),
+         "valid": torch.ones(2, 1, 24, 24, dtype=torch.bool)}
+    for epoch in (0, 5, 50):
+        terms = module.loss_terms(b, epoch)
+        assert all(torch.isfinite(v) for v in terms.values())
+    b["valid"][:] = False
+    assert torch.isfinite(module.loss_terms(b, 0)["loss"])
+
+
+def run_cli(*args: str, cwd: Path):
+    return subprocess.run([sys.executable, "-m", "kstereo.train", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    bad_root = run_cli("+experiment=quick", f"data.root={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    assert bad_root.returncode == 2 and "folder not found" in bad_root.stderr and "Traceback" not in bad_root.stderr
+    bad_group = run_cli("model=nope", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    assert bad_group.returncode == 2 and "configuration error" in bad_group.stderr and "Traceback" not in bad_group.stderr
+
+
+def test_cli_checkpoint_from_other_architecture(tmp_path):
+    cfg = quick_cfg(tmp_path, "+trainer.fast_dev_run=true")
+    datamodule, module, trainer = build(cfg)
+    other = {"state_dict": {"model.stem.0.weight": torch.zeros(3, 3, 1, 1)}, "epoch": 0}
+    path = tmp_path / "other.ckpt"
+    torch.save(other, path)
+    out = run_cli("+experiment=quick", f"data.cache_dir={tmp_path / 'cache'}", f"ckpt_path={path}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    assert out.returncode == 2 and "another architecture" in out.stderr and "Traceback" not in out.stderr
