@@ -1,4 +1,4 @@
-"""``python -m kstereo.export``: package trained weights, or export the refiner to ONNX.
+"""``python -m kstereo.export``: package trained weights (small, ``weights_only``-loadable).
 
     python -m kstereo.export --format weights --checkpoint runs/apstereo/checkpoints/last.ckpt --output kstereo/weights/refiner.pt
 """
@@ -27,9 +27,9 @@ def export_weights(checkpoint: str | Path, output: str | Path, meta: dict | None
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Package or export the refiner.")
+    parser = argparse.ArgumentParser(description="Package the refiner's weights.")
     parser.add_argument("--format", choices=("weights",), default="weights")
-    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--checkpoint", required=True, help="a Lightning checkpoint or weights file")
     parser.add_argument("--output", required=True)
     args = parser.parse_args(argv)
     try:

@@ -13,7 +13,7 @@ from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.zncc import check_stereo_pair
 from kstereo.models import BayesianRefiner
 
-__all__ = ["PipelineResult", "StereoPipeline", "pretrained", "WEIGHTS_DIR"]
+__all__ = ["PipelineResult", "StereoPipeline", "pretrained", "refine_tiled", "WEIGHTS_DIR"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -41,6 +41,49 @@ def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     raise ValueError(f"{path}: neither a kstereo weights file nor a Lightning checkpoint")
 
 
+def _tile_grid(refiner: BayesianRefiner) -> tuple[int, int]:
+    """(alignment, halo): tiles start on multiples of the largest pool window, and the halo
+    covers the receptive field (stem 1 + bilinear reach of one pooled block on each side +
+    the local means 2 + the 5x5 outlier head 2)."""
+    align = max(refiner.context.windows)
+    return align, align * ((2 * align + 8 + align - 1) // align)
+
+
+@torch.no_grad()
+def refine_tiled(refiner: BayesianRefiner, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor,
+                 tile: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Single-pass refinement in overlapping tiles; equal to the full-frame result.
+
+    Each tile of ``tile x tile`` output pixels is computed from a window grown by a halo
+    that covers the receptive field, with window origins on the context's pooling grid, so
+    every pooled block a kept pixel sees is the one the full frame has. Peak memory grows
+    with the tile, not the frame.
+
+    Returns:
+        ``(disparity, p_out)``, each :math:`(B, 1, H, W)`.
+    """
+    align, halo = _tile_grid(refiner)
+    if tile < align or tile % align:
+        raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
+    height, width = d_raw.shape[-2:]
+    disparity = torch.empty_like(d_raw)
+    p_out = torch.empty_like(d_raw)
+    was_training = refiner.training
+    refiner.eval()
+    try:
+        for y0 in range(0, height, tile):
+            for x0 in range(0, width, tile):
+                ys, xs = max(0, y0 - halo), max(0, x0 - halo)
+                ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
+                out = refiner(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
+                yk, xk = min(tile, height - y0), min(tile, width - x0)
+                disparity[..., y0 : y0 + yk, x0 : x0 + xk] = out.disparity[..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk]
+                p_out[..., y0 : y0 + yk, x0 : x0 + xk] = out.p_out[..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk]
+    finally:
+        refiner.train(was_training)
+    return disparity, p_out
+
+
 class StereoPipeline(nn.Module):
     """The semi-dense pipeline: coarse-to-fine ZNCC matching, then Bayesian refinement.
 
@@ -49,6 +92,7 @@ class StereoPipeline(nn.Module):
         max_disparity: matcher range (inclusive); below the image width.
         threshold: pixels with ``p_out <= threshold`` are validated.
         window, levels: matcher settings (the refiner's radius sets the matcher's).
+        tile: refine in tiles of this size (bounded memory, same result); ``None``: whole frame.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -64,13 +108,18 @@ class StereoPipeline(nn.Module):
     """
 
     def __init__(self, refiner: BayesianRefiner, max_disparity: int = 160, threshold: float = 0.05,
-                 window: int = 7, levels: int = 3) -> None:
+                 window: int = 7, levels: int = 3, tile: int | None = None) -> None:
         super().__init__()
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {threshold}")
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
         self.threshold = float(threshold)
+        if tile is not None:
+            align, _ = _tile_grid(refiner)
+            if tile < align or tile % align:
+                raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
+        self.tile = tile
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, max_disparity: int = 160, threshold: float = 0.05,
@@ -101,8 +150,12 @@ class StereoPipeline(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
         check_stereo_pair(left, right)
         match = self.matcher(left, right)
-        out = self.refiner(match.disparity, match.cost_volume, match.support)
-        return PipelineResult(out.disparity, out.p_out, match.disparity, out.p_out <= self.threshold)
+        if self.tile is None:
+            out = self.refiner(match.disparity, match.cost_volume, match.support)
+            disparity, p_out = out.disparity, out.p_out
+        else:
+            disparity, p_out = refine_tiled(self.refiner, match.disparity, match.cost_volume, match.support, self.tile)
+        return PipelineResult(disparity, p_out, match.disparity, p_out <= self.threshold)
 
 
 def pretrained(outlier_branch: bool = True) -> BayesianRefiner:

@@ -106,3 +106,19 @@ def test_refine_cli_size_mismatch(weights, pair, tmp_path):
     out = refine(folder / "left.png", tmp_path / "small.png", "--max-disparity", 24, "--output", tmp_path / "o",
                  "--checkpoint", weights, cwd=tmp_path)
     assert out.returncode == 2 and "differ" in out.stderr and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("tile", [16, 48])
+def test_tiled_equals_full_frame(tile):
+    from kstereo.pipeline import refine_tiled
+
+    model = BayesianRefiner(radius=3).eval()
+    d = (torch.rand(1, 1, 70, 101) * 40).round()
+    v, s = torch.rand(1, 7, 70, 101), torch.ones(1, 7, 70, 101)
+    full = model(d, v, s)
+    disp, p_out = refine_tiled(model, d, v, s, tile)
+    torch.testing.assert_close(disp, full.disparity, atol=1e-5, rtol=0)
+    torch.testing.assert_close(p_out, full.p_out, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="multiple of 16"):
+        refine_tiled(model, d, v, s, 20)
+

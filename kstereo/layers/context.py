@@ -90,11 +90,15 @@ class FastContextAggregation(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         check_shape(x, "x", ["B", str(self.in_channels), "H", "W"])
         check_float_tensor(x, "x")
-        size = x.shape[-2:]
+        height, width = x.shape[-2:]
         levels = [x]
         for window, conv in zip(self.windows, self.level_convs):
             pooled = conv(min_max_avg_pool(x, window))
-            levels.append(F.interpolate(pooled, size=size, mode="bilinear", align_corners=False))
+            # exact factor, then crop: a pixel's sampling position depends only on its own
+            # coordinate, never on the image size (so tiles reproduce the full frame)
+            up = F.interpolate(pooled, scale_factor=float(window), mode="bilinear", align_corners=False,
+                               recompute_scale_factor=False)
+            levels.append(up[..., :height, :width])
         return torch.cat(levels, 1)
 
     def extra_repr(self) -> str:
