@@ -1,6 +1,6 @@
 """The pipeline API on the Middlebury Motorcycle scene that ships with scikit-image.
 
-    python examples/refine_pair.py --output motorcycle_out
+python examples/refine_pair.py --output motorcycle_out
 """
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ from kstereo.visualize import colorize, save_png
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output", default="motorcycle_out")
-    parser.add_argument("--crop", type=int, default=0, help="use only the top-left crop of this height (for a quick run)")
+    parser.add_argument(
+        "--crop", type=int, default=0, help="use only the top-left crop of this height (for a quick run)"
+    )
     args = parser.parse_args(argv)
     left, right, gt = data.stereo_motorcycle()
     to_tensor = lambda im: torch.from_numpy(im.astype(np.float32) / 255).permute(2, 0, 1)[None].mean(1, keepdim=True)  # noqa: E731

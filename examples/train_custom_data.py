@@ -28,9 +28,19 @@ def main(argv: list[str] | None = None) -> int:
     cfg = RenderConfig(height=96, width=128, focal=116.0, min_disparity=4, max_disparity=30, supersample=1)
     write_split(args.root, args.scenes, "training", config=cfg, progress=False)
     write_split(args.root, 1, "validation", config=cfg, progress=False)
-    command = [sys.executable, "-m", "kstereo.train", "+experiment=quick", f"data.root={args.root}",
-               f"data.cache_dir={args.root}/.cache", "data.height=96", "data.width=128", "data.max_disparity=40",
-               "trainer.max_epochs=1", f"hydra.run.dir={args.root}/run"]
+    command = [
+        sys.executable,
+        "-m",
+        "kstereo.train",
+        "+experiment=quick",
+        f"data.root={args.root}",
+        f"data.cache_dir={args.root}/.cache",
+        "data.height=96",
+        "data.width=128",
+        "data.max_disparity=40",
+        "trainer.max_epochs=1",
+        f"hydra.run.dir={args.root}/run",
+    ]
     print(" ".join(command))
     return subprocess.call(command)
 

@@ -23,7 +23,9 @@ def _median_ms(fn, repeats: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def bench_matching(repeats: int = 7, threads: int = 2, height: int = 480, width: int = 640, max_disparity: int = 160) -> dict:
+def bench_matching(
+    repeats: int = 7, threads: int = 2, height: int = 480, width: int = 640, max_disparity: int = 160
+) -> dict:
     import numpy as np
     import torch
 
@@ -75,7 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, value in ms.items():
         ratio = f"{value / peer:.2f}" if peer else "n/a"
         print(f"| {name} | {value:.1f} | {ratio} |")
-    print(f"\ncoarse-to-fine equals full search (x >= max disparity, valid GT): {100 * out['agreement_with_full_search']:.1f}% of pixels")
+    print(
+        "\ncoarse-to-fine equals full search (x >= max disparity, valid GT): "
+        f"{100 * out['agreement_with_full_search']:.1f}% of pixels"
+    )
     return 0
 
 

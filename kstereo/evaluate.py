@@ -13,15 +13,22 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--dataset", choices=("rendered", "motorcycle"), default="rendered")
     parser.add_argument("--count", type=int, default=10, help="rendered test scenes")
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--max-disparity", type=int, default=160)
     parser.add_argument("--threshold", type=float, default=0.05)
-    parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
-                        help="refiner to evaluate (repeatable); default: the shipped weights")
+    parser.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="refiner to evaluate (repeatable); default: the shipped weights",
+    )
     parser.add_argument("--output", default="eval")
     args = parser.parse_args(argv)
     if not 0.0 <= args.threshold <= 1.0:

@@ -25,8 +25,14 @@ def rendered_pairs(count: int, height: int = 480, width: int = 640, seed_offset:
     cfg = RenderConfig(height=height, width=width)
     for i in range(count):
         out = render_scene(seed_offset + i, cfg)
-        yield {"name": f"rendered_{seed_offset + i}", "left": out["left"], "right": out["right"],
-               "disparity": out["disparity"], "mask": None, "scale": 1.0}
+        yield {
+            "name": f"rendered_{seed_offset + i}",
+            "left": out["left"],
+            "right": out["right"],
+            "disparity": out["disparity"],
+            "mask": None,
+            "scale": 1.0,
+        }
 
 
 def motorcycle_pairs() -> Iterator[dict]:
@@ -38,8 +44,14 @@ def motorcycle_pairs() -> Iterator[dict]:
     def grey(image: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(image.astype(np.float32) / 255.0).permute(2, 0, 1).mean(0, keepdim=True)
 
-    yield {"name": "motorcycle_Q", "left": grey(left), "right": grey(right),
-           "disparity": torch.from_numpy(disp.astype(np.float32))[None], "mask": None, "scale": 4.0}
+    yield {
+        "name": "motorcycle_Q",
+        "left": grey(left),
+        "right": grey(right),
+        "disparity": torch.from_numpy(disp.astype(np.float32))[None],
+        "mask": None,
+        "scale": 4.0,
+    }
 
 
 def _right_disparity(matcher: HierarchicalZNCCMatcher, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -78,7 +90,9 @@ def evaluate_pairs(
         match = matcher(left, right)
         preds = {"integer ZNCC": match.disparity}
         for method in ("parabola", "equiangular", "gaussian"):
-            preds[f"cost interp. ({method})"] = cost_interpolation(match.disparity, match.cost_volume, match.support, method)
+            preds[f"cost interp. ({method})"] = cost_interpolation(
+                match.disparity, match.cost_volume, match.support, method
+            )
         preds["image interp."] = image_interpolation(left, right, match.disparity, window, max_disparity)
         try:
             import cv2
@@ -105,10 +119,19 @@ def evaluate_pairs(
         back = torch.gather(right_d, 3, xs.clamp(0, left.shape[-1] - 1))
         extras["gt"].append(gt.flatten())
         extras["zncc_peak"].append(-match.cost_volume[:, radius].flatten())
-        extras["lr_check"].append(torch.where(xs >= 0, (back - match.disparity).abs(), torch.full_like(back, 1e3)).flatten())
+        extras["lr_check"].append(
+            torch.where(xs >= 0, (back - match.disparity).abs(), torch.full_like(back, 1e3)).flatten()
+        )
         if len(maps) < 2:
-            maps.append({"name": pair["name"], "left": left[0, 0], "gt": gt[0, 0], "preds": {k: v[0, 0] for k, v in preds.items()},
-                         "p_out": {k: v[0, 0] for k, v in p_outs.items()}})
+            maps.append(
+                {
+                    "name": pair["name"],
+                    "left": left[0, 0],
+                    "gt": gt[0, 0],
+                    "preds": {k: v[0, 0] for k, v in preds.items()},
+                    "p_out": {k: v[0, 0] for k, v in p_outs.items()},
+                }
+            )
     errors = {k: torch.cat(v) for k, v in pooled.items()}
     p_out = {k: torch.cat(v) for k, v in masks.items()}
     gt = torch.cat(extras["gt"])
@@ -145,14 +168,27 @@ def write_report(results: dict, output: str | Path, title: str) -> Path:
     output.mkdir(parents=True, exist_ok=True)
     maps = results.pop("_maps", [])
     (output / "results.json").write_text(json.dumps(results, indent=2))
-    lines = [f"# {title}", "", f"Validated pixels: p_out <= {results['threshold']}.", "",
-             "| method | MAE validated [px] | density | MAE all [px] | bad-0.5 | bad-1 | bad-2 (all) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# {title}",
+        "",
+        f"Validated pixels: p_out <= {results['threshold']}.",
+        "",
+        "| method | MAE validated [px] | density | MAE all [px] | bad-0.5 | bad-1 | bad-2 (all) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, m in results["methods"].items():
-        lines.append(f"| {name} | {m['mae_validated']:.3f} | {m['density']:.3f} | {m['mae_all']:.3f} | "
-                     f"{m['bad0.5_all']:.3f} | {m['bad1_all']:.3f} | {m['bad2_all']:.3f} |")
+        lines.append(
+            f"| {name} | {m['mae_validated']:.3f} | {m['density']:.3f} | {m['mae_all']:.3f} | "
+            f"{m['bad0.5_all']:.3f} | {m['bad1_all']:.3f} | {m['bad2_all']:.3f} |"
+        )
     for ref, row in results["on_refiner_validated"].items():
-        lines += ["", f"MAE of every method on the pixels validated by **{ref}**:", "", "| method | MAE [px] |", "|---|---|"]
+        lines += [
+            "",
+            f"MAE of every method on the pixels validated by **{ref}**:",
+            "",
+            "| method | MAE [px] |",
+            "|---|---|",
+        ]
         lines += [f"| {k} | {v:.3f} |" for k, v in row.items()]
     for ref, curves in results["sparsification"].items():
         lines += ["", f"AUSE of {ref} error (lower is better):", "", "| confidence | AUSE [px] |", "|---|---|"]
@@ -174,7 +210,9 @@ def _figures(results: dict, maps: list[dict], output: Path) -> None:
     for ref, curves in results["sparsification"].items():
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for name, c in curves.items():
-            ax.plot(np.linspace(0, 95, len(c["curve"])), c["curve"], label=name, linestyle="--" if name == "oracle" else "-")
+            ax.plot(
+                np.linspace(0, 95, len(c["curve"])), c["curve"], label=name, linestyle="--" if name == "oracle" else "-"
+            )
         ax.set_xlabel("pixels removed [%]")
         ax.set_ylabel("MAE of the rest [px]")
         ax.set_title(f"sparsification: {ref}")

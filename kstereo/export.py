@@ -1,6 +1,7 @@
 """``python -m kstereo.export``: package trained weights (small, ``weights_only``-loadable).
 
-    python -m kstereo.export --format weights --checkpoint runs/apstereo/checkpoints/last.ckpt --output kstereo/weights/refiner.pt
+    python -m kstereo.export --checkpoint runs/apstereo/checkpoints/last.ckpt \
+        --output kstereo/weights/refiner.pt
 """
 
 from __future__ import annotations
@@ -17,7 +18,11 @@ def export_weights(checkpoint: str | Path, output: str | Path, meta: dict | None
     from kstereo.pipeline import _load_weights
 
     config, state = _load_weights(Path(checkpoint))
-    payload = {"model": config["model"], "state_dict": {k: v.float().cpu() for k, v in state.items()}, "meta": meta or {}}
+    payload = {
+        "model": config["model"],
+        "state_dict": {k: v.float().cpu() for k, v in state.items()},
+        "meta": meta or {},
+    }
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     tmp = output.with_suffix(".tmp")

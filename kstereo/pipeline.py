@@ -34,7 +34,7 @@ def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     if "state_dict" in payload and "hyper_parameters" in payload:  # a Lightning checkpoint
         hp = payload["hyper_parameters"]
         model_kwargs = dict(hp.get("model") or {})
-        state = {k[len("model."):]: v for k, v in payload["state_dict"].items() if k.startswith("model.")}
+        state = {k[len("model.") :]: v for k, v in payload["state_dict"].items() if k.startswith("model.")}
         return {"model": model_kwargs}, state
     if "model" in payload and "state_dict" in payload:  # shipped weights
         return {"model": payload["model"], **payload.get("meta", {})}, payload["state_dict"]
@@ -50,8 +50,9 @@ def _tile_grid(refiner: BayesianRefiner) -> tuple[int, int]:
 
 
 @torch.no_grad()
-def refine_tiled(refiner: BayesianRefiner, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor,
-                 tile: int) -> tuple[torch.Tensor, torch.Tensor]:
+def refine_tiled(
+    refiner: BayesianRefiner, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, tile: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Single-pass refinement in overlapping tiles; equal to the full-frame result.
 
     Each tile of ``tile x tile`` output pixels is computed from a window grown by a halo
@@ -77,7 +78,9 @@ def refine_tiled(refiner: BayesianRefiner, d_raw: torch.Tensor, cost_volume: tor
                 ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
                 out = refiner(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
                 yk, xk = min(tile, height - y0), min(tile, width - x0)
-                disparity[..., y0 : y0 + yk, x0 : x0 + xk] = out.disparity[..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk]
+                disparity[..., y0 : y0 + yk, x0 : x0 + xk] = out.disparity[
+                    ..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk
+                ]
                 p_out[..., y0 : y0 + yk, x0 : x0 + xk] = out.p_out[..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk]
     finally:
         refiner.train(was_training)
@@ -107,8 +110,15 @@ class StereoPipeline(nn.Module):
         (torch.Size([1, 1, 32, 48]), torch.bool)
     """
 
-    def __init__(self, refiner: BayesianRefiner, max_disparity: int = 160, threshold: float = 0.05,
-                 window: int = 7, levels: int = 3, tile: int | None = None) -> None:
+    def __init__(
+        self,
+        refiner: BayesianRefiner,
+        max_disparity: int = 160,
+        threshold: float = 0.05,
+        window: int = 7,
+        levels: int = 3,
+        tile: int | None = None,
+    ) -> None:
         super().__init__()
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {threshold}")
@@ -122,8 +132,14 @@ class StereoPipeline(nn.Module):
         self.tile = tile
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, max_disparity: int = 160, threshold: float = 0.05,
-                        device: str | torch.device | None = None, **matcher: Any) -> StereoPipeline:
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        max_disparity: int = 160,
+        threshold: float = 0.05,
+        device: str | torch.device | None = None,
+        **matcher: Any,
+    ) -> StereoPipeline:
         """Build from shipped weights or a Lightning checkpoint (loaded with ``weights_only=True``)."""
         from kstereo.training.checkpoint import load_state_dict_strict
 
@@ -137,8 +153,13 @@ class StereoPipeline(nn.Module):
         return pipe.to(device) if device is not None else pipe
 
     @classmethod
-    def from_pretrained(cls, max_disparity: int = 160, threshold: float = 0.05, device: str | torch.device | None = None,
-                        outlier_branch: bool = True) -> StereoPipeline:
+    def from_pretrained(
+        cls,
+        max_disparity: int = 160,
+        threshold: float = 0.05,
+        device: str | torch.device | None = None,
+        outlier_branch: bool = True,
+    ) -> StereoPipeline:
         """The weights shipped in the package (trained on the built-in rendered data)."""
         name = "refiner.pt" if outlier_branch else "refiner_no_outlier.pt"
         path = WEIGHTS_DIR / name

@@ -10,8 +10,13 @@ import torch
 __all__ = ["colorize", "save_png"]
 
 
-def colorize(values: torch.Tensor | np.ndarray, vmin: float | None = None, vmax: float | None = None,
-             cmap: str = "turbo", invalid: tuple[int, int, int] = (0, 0, 0)) -> np.ndarray:
+def colorize(
+    values: torch.Tensor | np.ndarray,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    cmap: str = "turbo",
+    invalid: tuple[int, int, int] = (0, 0, 0),
+) -> np.ndarray:
     """Map a 2-D array to ``(H, W, 3)`` uint8 colours; non-finite values get ``invalid``.
 
     Example:

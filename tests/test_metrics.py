@@ -11,7 +11,11 @@ def test_metrics_values_and_scale():
     pred = gt + torch.tensor([0.25, 0.75, 3.0, 0.0])
     p = torch.tensor([0.0, 0.05, 0.5, 0.0])
     m = disparity_metrics(pred, gt, p, 0.05)
-    assert m["mae_validated"] == 0.5 and math.isclose(m["density"], 2 / 3) and math.isclose(m["mae_all"], 4 / 3, rel_tol=1e-6)
+    assert (
+        m["mae_validated"] == 0.5
+        and math.isclose(m["density"], 2 / 3)
+        and math.isclose(m["mae_all"], 4 / 3, rel_tol=1e-6)
+    )
     assert math.isclose(m["bad0.5_validated"], 0.5) and math.isclose(m["bad2_all"], 1 / 3, rel_tol=1e-6)
     scaled = disparity_metrics(pred, gt, p, 0.05, scale=4.0)
     assert scaled["mae_validated"] == 2.0

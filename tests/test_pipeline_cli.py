@@ -67,16 +67,33 @@ def test_pickled_objects_are_refused(tmp_path):
 
 
 def refine(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "kstereo.refine", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "kstereo.refine", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
 
 
 def test_refine_cli_writes_outputs(weights, pair, tmp_path):
     folder, scene = pair
-    out = refine(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output", tmp_path / "res",
-                 "--checkpoint", weights, cwd=tmp_path)
+    out = refine(
+        folder / "left.png",
+        folder / "right.png",
+        "--max-disparity",
+        24,
+        "--output",
+        tmp_path / "res",
+        "--checkpoint",
+        weights,
+        cwd=tmp_path,
+    )
     assert out.returncode == 0, out.stderr
-    for name in ("disparity.pfm", "p_out.pfm", "disparity_semidense.pfm", "raw_disparity.pfm", "disparity.png", "p_out.png"):
+    for name in (
+        "disparity.pfm",
+        "p_out.pfm",
+        "disparity_semidense.pfm",
+        "raw_disparity.pfm",
+        "disparity.png",
+        "p_out.png",
+    ):
         assert (tmp_path / "res" / name).is_file(), name
     disp = read_pfm(tmp_path / "res" / "disparity.pfm")
     semi = read_pfm(tmp_path / "res" / "disparity_semidense.pfm")
@@ -103,8 +120,17 @@ def test_refine_cli_errors(weights, pair, tmp_path, make, match):
 def test_refine_cli_size_mismatch(weights, pair, tmp_path):
     folder, scene = pair
     write_image(tmp_path / "small.png", scene["right"][0, :, :50].numpy())
-    out = refine(folder / "left.png", tmp_path / "small.png", "--max-disparity", 24, "--output", tmp_path / "o",
-                 "--checkpoint", weights, cwd=tmp_path)
+    out = refine(
+        folder / "left.png",
+        tmp_path / "small.png",
+        "--max-disparity",
+        24,
+        "--output",
+        tmp_path / "o",
+        "--checkpoint",
+        weights,
+        cwd=tmp_path,
+    )
     assert out.returncode == 2 and "differ" in out.stderr and not (tmp_path / "o").exists()
 
 
@@ -121,4 +147,3 @@ def test_tiled_equals_full_frame(tile):
     torch.testing.assert_close(p_out, full.p_out, atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="multiple of 16"):
         refine_tiled(model, d, v, s, 20)
-

@@ -35,7 +35,7 @@ def check_shape(x: object, name: str, pattern: Sequence[str]) -> None:
     wanted = "(" + ", ".join(pattern) + ")"
     if x.dim() != len(pattern):
         raise ValueError(f"{name} must have shape {wanted}, got {tuple(x.shape)}")
-    for size, want in zip(x.shape, pattern):
+    for size, want in zip(x.shape, pattern, strict=True):
         if want.isdigit() and size != int(want):
             raise ValueError(f"{name} must have shape {wanted}, got {tuple(x.shape)}")
 
@@ -65,9 +65,7 @@ def check_same_shape(a: torch.Tensor, b: torch.Tensor, name_a: str, name_b: str)
         ValueError: left and right must have the same shape, got (1, 2) and (1, 3)
     """
     if a.shape != b.shape:
-        raise ValueError(
-            f"{name_a} and {name_b} must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}"
-        )
+        raise ValueError(f"{name_a} and {name_b} must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
 
 
 def check_finite_number(

@@ -58,7 +58,9 @@ class ApStereoDataset(Dataset):
         for folder in (self.image_dir, self.disp_dir):
             if not folder.is_dir():
                 raise DataError(f"{folder}: folder not found")
-        lefts = sorted(p for p in self.image_dir.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES and p.stem.endswith("_left"))
+        lefts = sorted(
+            p for p in self.image_dir.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES and p.stem.endswith("_left")
+        )
         if not lefts:
             raise DataError(f"{self.image_dir}: no '<scene>_<n>_left.png/.jpg' frames found")
         self.items = []
@@ -87,7 +89,9 @@ class ApStereoDataset(Dataset):
             right = right.transpose(2, 0, 1) if right.ndim == 3 else np.repeat(right[None], 3, 0)
         disparity = read_pfm(disp_path)
         if disparity.ndim != 2 or disparity.shape != left.shape[-2:]:
-            raise DataError(f"{disp_path}: disparity of size {disparity.shape} does not match the frames' {left.shape[-2:]}")
+            raise DataError(
+                f"{disp_path}: disparity of size {disparity.shape} does not match the frames' {left.shape[-2:]}"
+            )
         disparity = np.where((disparity > VALID_RANGE[0]) & (disparity < VALID_RANGE[1]), disparity, np.inf)
         item = {
             "name": name,

@@ -42,7 +42,9 @@ class MatchedCache(Dataset):
     ``disparity`` (1,H,W, inf where unknown) and ``valid`` (1,H,W).
     """
 
-    def __init__(self, dataset: Dataset, matcher: HierarchicalZNCCMatcher, cache_dir: str | Path, progress: bool = True) -> None:
+    def __init__(
+        self, dataset: Dataset, matcher: HierarchicalZNCCMatcher, cache_dir: str | Path, progress: bool = True
+    ) -> None:
         self.dataset = dataset
         key = f"d{matcher.max_disparity}_w{matcher.window}_l{matcher.levels}_r{matcher.radius}"
         self.cache_dir = Path(cache_dir) / key
@@ -111,4 +113,6 @@ class RandomCrops(Dataset):
         h, w = record["d_raw"].shape[-2:]
         y = int(torch.randint(h - self.crop + 1, (1,), generator=g))
         x = int(torch.randint(w - self.crop + 1, (1,), generator=g))
-        return as_float({k: v[..., y : y + self.crop, x : x + self.crop] for k, v in record.items() if torch.is_tensor(v)})
+        return as_float(
+            {k: v[..., y : y + self.crop, x : x + self.crop] for k, v in record.items() if torch.is_tensor(v)}
+        )

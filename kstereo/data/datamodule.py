@@ -51,7 +51,7 @@ class StereoDataModule(L.LightningDataModule):
         self,
         root: str | None = None,
         cache_dir: str | None = None,
-        train_scenes: int = 200,
+        train_scenes: int = 120,
         val_scenes: int = 8,
         height: int = 480,
         width: int = 640,
@@ -69,12 +69,20 @@ class StereoDataModule(L.LightningDataModule):
         super().__init__()
         if crop < 16:
             raise ValueError(f"data.crop must be at least 16 px, got {crop}")
-        for name, value in (("batch_size", batch_size), ("samples_per_epoch", samples_per_epoch), ("train_scenes", train_scenes), ("val_scenes", val_scenes)):
+        for name, value in (
+            ("batch_size", batch_size),
+            ("samples_per_epoch", samples_per_epoch),
+            ("train_scenes", train_scenes),
+            ("val_scenes", val_scenes),
+        ):
             if value < 1:
                 raise ValueError(f"data.{name} must be at least 1, got {value}")
         self.root = Path(root).expanduser() if root else None
         if self.root is not None and not self.root.is_dir():
-            raise DataError(f"data.root={root}: folder not found (give the Active-Passive SimStereo root, or leave it unset for the built-in data)")
+            raise DataError(
+                f"data.root={root}: folder not found "
+                "(give the Active-Passive SimStereo root, or leave it unset for the built-in data)"
+            )
         self.cache_dir = Path(cache_dir).expanduser() if cache_dir else default_cache_dir()
         self.train_scenes, self.val_scenes = train_scenes, val_scenes
         self.render_config = RenderConfig(height=height, width=width, max_disparity=min(150.0, max_disparity - 10.0))
@@ -106,7 +114,9 @@ class StereoDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_crops is None and stage in (None, "fit"):
-            self.train_crops = RandomCrops(self._cache("training", self.train_scenes), self.crop, self.samples, self.seed)
+            self.train_crops = RandomCrops(
+                self._cache("training", self.train_scenes), self.crop, self.samples, self.seed
+            )
         if self.val_cache is None and stage in (None, "fit", "validate"):
             split = "validation" if self.root is None else self.val_split
             self.val_cache = self._cache(split, self.val_scenes)
@@ -114,7 +124,9 @@ class StereoDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.trainer is not None:
             self.train_crops.set_epoch(self.trainer.current_epoch)
-        return DataLoader(self.train_crops, self.batch_size, shuffle=False, num_workers=self.num_workers, drop_last=True)
+        return DataLoader(
+            self.train_crops, self.batch_size, shuffle=False, num_workers=self.num_workers, drop_last=True
+        )
 
     def val_dataloader(self) -> DataLoader:
         return DataLoader(self.val_cache, batch_size=1, num_workers=self.num_workers)

@@ -45,7 +45,9 @@ def read_pfm(path: str | Path) -> np.ndarray:
     count = width * height * channels
     payload = data[match.end() :]
     if len(payload) < 4 * count:
-        raise DataError(f"{path}: truncated PFM, expected {4 * count} bytes of data for {width}x{height}, got {len(payload)}")
+        raise DataError(
+            f"{path}: truncated PFM, expected {4 * count} bytes of data for {width}x{height}, got {len(payload)}"
+        )
     dtype = "<f4" if scale < 0 else ">f4"
     array = np.frombuffer(payload[: 4 * count], dtype=dtype).astype(np.float32)
     shape = (height, width, 3) if channels == 3 else (height, width)
@@ -96,5 +98,7 @@ def write_image(path: str | Path, image: np.ndarray, bits: int = 8) -> None:
     if bits not in (8, 16):
         raise ValueError(f"bits must be 8 or 16, got {bits}")
     scale = 255.0 if bits == 8 else 65535.0
-    data = np.clip(np.round(np.asarray(image, np.float64) * scale), 0, scale).astype(np.uint8 if bits == 8 else np.uint16)
+    data = np.clip(np.round(np.asarray(image, np.float64) * scale), 0, scale).astype(
+        np.uint8 if bits == 8 else np.uint16
+    )
     skio.imsave(str(path), data, check_contrast=False)

@@ -139,7 +139,10 @@ def sample_scene(seed: int, config: RenderConfig | None = None) -> Scene:
 
 
 def _as_dtype(scene: Scene, dtype: torch.dtype) -> Scene:
-    cast = {k: getattr(scene, k).to(dtype) for k in ("plane", "spheres", "boxes_center", "boxes_rot", "boxes_half", "albedo", "texture")}
+    cast = {
+        k: getattr(scene, k).to(dtype)
+        for k in ("plane", "spheres", "boxes_center", "boxes_rot", "boxes_half", "albedo", "texture")
+    }
     return Scene(**cast, pattern=scene.pattern)
 
 
@@ -198,7 +201,7 @@ def _intersect(
     best_id = torch.zeros(n, dtype=torch.long)
     n_sph = scene.spheres.shape[0]
     bounds = [(sph[:3], sph[3]) for sph in scene.spheres] + [
-        (c, h.norm()) for c, h in zip(scene.boxes_center, scene.boxes_half)
+        (c, h.norm()) for c, h in zip(scene.boxes_center, scene.boxes_half, strict=True)
     ]
     single_origin = origin.dim() == 1
     dir_sq = (dirs * dirs).sum(-1)
@@ -326,7 +329,10 @@ def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, tor
     out: dict[str, torch.Tensor] = {}
     fb = cfg.focal * cfg.baseline
     scene32 = _as_dtype(scene, torch.float32)  # shading rays in float32; ground truth in float64
-    for name, cam in (("left", torch.zeros(3, dtype=torch.float64)), ("right", torch.tensor([cfg.baseline, 0.0, 0.0], dtype=torch.float64))):
+    for name, cam in (
+        ("left", torch.zeros(3, dtype=torch.float64)),
+        ("right", torch.tensor([cfg.baseline, 0.0, 0.0], dtype=torch.float64)),
+    ):
         active, passive, _, _ = _shade(scene32, cfg, cam.float(), dirs.float(), projector.float())
         active = active.view(s * s, cfg.height, cfg.width).mean(0, keepdim=True)
         passive = passive.view(s * s, cfg.height, cfg.width, 3).mean(0).permute(2, 0, 1)
@@ -350,8 +356,14 @@ def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, tor
     return out
 
 
-def write_split(output: str | Path, count: int, split: str = "training", seed_offset: int | None = None,
-                config: RenderConfig | None = None, progress: bool = True) -> list[str]:
+def write_split(
+    output: str | Path,
+    count: int,
+    split: str = "training",
+    seed_offset: int | None = None,
+    config: RenderConfig | None = None,
+    progress: bool = True,
+) -> list[str]:
     """Render ``count`` scenes into the Active-Passive SimStereo layout under ``output/split``.
 
     Writes ``nirColormanaged/<name>_{left,right}.png`` (active), ``rgbColormanaged/...``
@@ -364,7 +376,11 @@ def write_split(output: str | Path, count: int, split: str = "training", seed_of
     from kstereo.data.io import write_image, write_pfm
 
     cfg = config or RenderConfig()
-    offset = seed_offset if seed_offset is not None else {"training": 0, "validation": 1_000_000, "test": 2_000_000}.get(split, 3_000_000)
+    offset = (
+        seed_offset
+        if seed_offset is not None
+        else {"training": 0, "validation": 1_000_000, "test": 2_000_000}.get(split, 3_000_000)
+    )
     root = Path(output) / split
     folders = {k: root / k for k in ("nirColormanaged", "rgbColormanaged", "pfmDisp", "masks")}
     for folder in folders.values():
@@ -382,16 +398,18 @@ def write_split(output: str | Path, count: int, split: str = "training", seed_of
         if (folders["pfmDisp"] / f"{name}_right.pfm").is_file():
             continue  # already complete (the right disparity is written last)
         views = render_scene(seed, cfg)
-        tmp = []
+        tmp: list[tuple[Path, Path]] = []
 
-        def target(folder: str, file: str) -> Path:
+        def target(folder: str, file: str, tmp: list[tuple[Path, Path]] = tmp) -> Path:
             path = folders[folder] / file
             tmp.append((path.with_name("tmp_" + path.name), path))
             return tmp[-1][0]
 
         for side in ("left", "right"):
             write_image(target("nirColormanaged", f"{name}_{side}.png"), views[side][0].numpy(), cfg.bits)
-            write_image(target("rgbColormanaged", f"{name}_{side}.png"), views[f"{side}_rgb"].permute(1, 2, 0).numpy(), cfg.bits)
+            write_image(
+                target("rgbColormanaged", f"{name}_{side}.png"), views[f"{side}_rgb"].permute(1, 2, 0).numpy(), cfg.bits
+            )
         write_image(target("masks", f"{name}_occlusion.png"), views["occlusion"][0].numpy().astype(np.float32))
         write_image(target("masks", f"{name}_shadow.png"), views["shadow"][0].numpy().astype(np.float32))
         write_pfm(target("pfmDisp", f"{name}_left.pfm"), views["disparity"][0].numpy())

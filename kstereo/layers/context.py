@@ -92,12 +92,13 @@ class FastContextAggregation(nn.Module):
         check_float_tensor(x, "x")
         height, width = x.shape[-2:]
         levels = [x]
-        for window, conv in zip(self.windows, self.level_convs):
+        for window, conv in zip(self.windows, self.level_convs, strict=True):
             pooled = conv(min_max_avg_pool(x, window))
             # exact factor, then crop: a pixel's sampling position depends only on its own
             # coordinate, never on the image size (so tiles reproduce the full frame)
-            up = F.interpolate(pooled, scale_factor=float(window), mode="bilinear", align_corners=False,
-                               recompute_scale_factor=False)
+            up = F.interpolate(
+                pooled, scale_factor=float(window), mode="bilinear", align_corners=False, recompute_scale_factor=False
+            )
             levels.append(up[..., :height, :width])
         return torch.cat(levels, 1)
 

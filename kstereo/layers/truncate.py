@@ -45,9 +45,7 @@ def cost_volume_truncate(
     check_float_tensor(volume, "volume")
     check_finite_number(radius, "radius", minimum=0, integer=True)
     if volume.shape[0] != disparity.shape[0] or volume.shape[-2:] != disparity.shape[-2:]:
-        raise ValueError(
-            f"volume {tuple(volume.shape)} and disparity {tuple(disparity.shape)} must share B, H and W"
-        )
+        raise ValueError(f"volume {tuple(volume.shape)} and disparity {tuple(disparity.shape)} must share B, H and W")
     if torch.is_floating_point(disparity) and not torch.isfinite(disparity).all():
         raise ValueError("disparity must be finite; mark missing values with a separate mask")
     num = volume.shape[1]

@@ -212,8 +212,13 @@ class HierarchicalZNCCMatcher(nn.Module):
                 left = np.ascontiguousarray(pyr_l[0][b].detach().float().numpy())
                 right = np.ascontiguousarray(pyr_r[0][b].detach().float().numpy())
                 volume, _ = kernel.zncc_at_candidates(
-                    left, right, np.ascontiguousarray(cand), half, self.eps,
-                    *kernel.window_stats(left, half), *kernel.window_stats(right, half),
+                    left,
+                    right,
+                    np.ascontiguousarray(cand),
+                    half,
+                    self.eps,
+                    *kernel.window_stats(left, half),
+                    *kernel.window_stats(right, half),
                 )
                 support = (cand >= 0) & (cand <= self.max_disparity)
                 volume = np.where(support, volume, 0.0).astype(np.float32)

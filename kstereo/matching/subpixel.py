@@ -141,7 +141,11 @@ def image_interpolation(
         q, p = (a * u).sum(1, keepdim=True), (a * v).sum(1, keepdim=True)
         big_a, big_b, big_c = (u * u).sum(1, keepdim=True), (u * v).sum(1, keepdim=True), (v * v).sum(1, keepdim=True)
         denom = q * big_c - p * big_b
-        alpha = torch.where(denom.abs() > 1e-12, (p * big_a - q * big_b) / torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom)), torch.zeros_like(denom))
+        alpha = torch.where(
+            denom.abs() > 1e-12,
+            (p * big_a - q * big_b) / torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom)),
+            torch.zeros_like(denom),
+        )
         alpha = alpha.clamp(0.0, 1.0)
         norm = (big_a + 2 * alpha * big_b + alpha * alpha * big_c).clamp_min(1e-12).sqrt()
         score = (q + alpha * p) / (norm * (a * a).sum(1, keepdim=True).clamp_min(1e-12).sqrt())

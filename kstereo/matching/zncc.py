@@ -163,10 +163,7 @@ def _zncc_volume(
         r_sum_d = _shift_stack(r_sum, ds)[:, :, 0]
         r_sq_d = _shift_stack(r_sq, ds)[:, :, 0]
         lr = (left[:, None] * shifted).sum(2)
-        sums = [
-            _box_sum(q, window)
-            for q in (mask * channels, l_sum * mask, r_sum_d, l_sq * mask, r_sq_d, lr)
-        ]
+        sums = [_box_sum(q, window) for q in (mask * channels, l_sum * mask, r_sum_d, l_sq * mask, r_sq_d, lr)]
         zncc, textured = _zncc_from_sums(*sums, eps=eps)
         volumes.append(zncc)
         valids.append(textured & (sums[0] >= full - 0.5))

@@ -59,9 +59,9 @@ def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
             m.mode = "sample"
         yield model
     finally:
-        for m, s in zip(dropouts, saved[0]):
+        for m, s in zip(dropouts, saved[0], strict=True):
             m.mc = s
-        for m, s in zip(variationals, saved[1]):
+        for m, s in zip(variationals, saved[1], strict=True):
             m.mode = s
 
 
@@ -117,7 +117,9 @@ class BayesianRefiner(nn.Module):
         if len(regression_channels) != 2:
             raise ValueError(f"regression_channels must name the 2 shared layers, got {regression_channels}")
         if not 0 <= variational_regression <= len(hardswish_channels):
-            raise ValueError(f"variational_regression must be in [0, {len(hardswish_channels)}], got {variational_regression}")
+            raise ValueError(
+                f"variational_regression must be in [0, {len(hardswish_channels)}], got {variational_regression}"
+            )
         if outlier_branch and (not outlier_channels or outlier_channels[-1] != 25):
             raise ValueError(f"outlier_channels must end with the head's 25 inputs, got {outlier_channels}")
         if outlier_branch and not 0 <= variational_outlier <= len(outlier_channels):
@@ -127,7 +129,9 @@ class BayesianRefiner(nn.Module):
         self.has_outlier_branch = outlier_branch
         self.prior_std = float(prior_std)
         in_channels = 2 * self.taps + 2
-        self.stem = nn.Sequential(nn.Conv2d(in_channels, stem_channels, 3, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.3))
+        self.stem = nn.Sequential(
+            nn.Conv2d(in_channels, stem_channels, 3, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.3)
+        )
         self.context = FastContextAggregation(stem_channels, context_channels, context_windows, kernel_size=1)
         ctx = self.context.out_channels
 
@@ -173,7 +177,11 @@ class BayesianRefiner(nn.Module):
         check_shape(support, "support", ["B", str(self.taps), "H", "W"])
         for name, t in (("d_raw", d_raw), ("cost_volume", cost_volume), ("support", support)):
             check_float_tensor(t, name)
-        if cost_volume.shape != support.shape or d_raw.shape[0] != cost_volume.shape[0] or d_raw.shape[-2:] != cost_volume.shape[-2:]:
+        if (
+            cost_volume.shape != support.shape
+            or d_raw.shape[0] != cost_volume.shape[0]
+            or d_raw.shape[-2:] != cost_volume.shape[-2:]
+        ):
             raise ValueError(
                 f"d_raw {tuple(d_raw.shape)}, cost_volume {tuple(cost_volume.shape)} and support "
                 f"{tuple(support.shape)} must share B, H and W"

@@ -85,9 +85,17 @@ class RefinerModule(L.LightningModule):
         n = self.hparams.pixels_per_epoch
         kl = self.model.kl().to(nll) / n
         prior = self.model.prior_l2().to(nll) / n
-        reward = self.reward(out.p_out, epoch, batch["valid"].to(out.p_out)) if self.model.has_outlier_branch else nll * 0
-        return {"loss": nll + kl + prior + reward, "nll": nll, "kl": kl, "prior_l2": prior, "reward": reward,
-                "inlier_ratio": (1 - out.p_out).mean().detach()}
+        reward = (
+            self.reward(out.p_out, epoch, batch["valid"].to(out.p_out)) if self.model.has_outlier_branch else nll * 0
+        )
+        return {
+            "loss": nll + kl + prior + reward,
+            "nll": nll,
+            "kl": kl,
+            "prior_l2": prior,
+            "reward": reward,
+            "inlier_ratio": (1 - out.p_out).mean().detach(),
+        }
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
         epoch = self.current_epoch
@@ -103,10 +111,19 @@ class RefinerModule(L.LightningModule):
             return None  # Lightning skips the optimiser step
         self.bad_steps = 0
         sigma_in, sigma_out = self.sigmas(epoch)
-        self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, prog_bar=False, batch_size=batch["d_raw"].shape[0])
+        self.log_dict(
+            {f"train/{k}": v.detach() for k, v in terms.items()}, prog_bar=False, batch_size=batch["d_raw"].shape[0]
+        )
         self.log("train/loss_step", terms["loss"].detach(), prog_bar=True)
-        self.log_dict({"schedule/sigma_in": sigma_in, "schedule/sigma_out": sigma_out,
-                       "schedule/reward_factor": self.reward.factor(epoch)}, on_step=False, on_epoch=True)
+        self.log_dict(
+            {
+                "schedule/sigma_in": sigma_in,
+                "schedule/sigma_out": sigma_out,
+                "schedule/reward_factor": self.reward.factor(epoch),
+            },
+            on_step=False,
+            on_epoch=True,
+        )
         return terms["loss"]
 
     def on_validation_epoch_start(self) -> None:
@@ -119,10 +136,20 @@ class RefinerModule(L.LightningModule):
         error = torch.where(known, (out.disparity - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
         raw_error = torch.where(known, (batch["d_raw"] - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
         validated = known & (out.p_out <= self.hparams.threshold)
-        sums = torch.stack([
-            known.sum(), validated.sum(), error.sum(), error[validated].sum(), raw_error[validated].sum(),
-            (1 - out.p_out).sum() / out.p_out[0].numel(),
-        ]).double().cpu()
+        sums = (
+            torch.stack(
+                [
+                    known.sum(),
+                    validated.sum(),
+                    error.sum(),
+                    error[validated].sum(),
+                    raw_error[validated].sum(),
+                    (1 - out.p_out).sum() / out.p_out[0].numel(),
+                ]
+            )
+            .double()
+            .cpu()
+        )
         self._val_sums += sums
 
     def on_validation_epoch_end(self) -> None:

@@ -28,15 +28,22 @@ def build(cfg: DictConfig):
     module = hydra.utils.instantiate(cfg.model, _convert_="all")
     run_dir = Path(cfg.run_dir)
     callbacks = [
-        ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="best-{epoch:03d}", monitor="val/mae_validated",
-                        mode="min", save_last=True, save_top_k=1),
+        ModelCheckpoint(
+            dirpath=run_dir / "checkpoints",
+            filename="best-{epoch:03d}",
+            monitor="val/mae_validated",
+            mode="min",
+            save_last=True,
+            save_top_k=1,
+        ),
         LearningRateMonitor(logging_interval="epoch"),
     ]
     if cfg.trainer.get("enable_progress_bar", True) and sys.stderr.isatty():
         callbacks.append(RichProgressBar())
     logger = L.pytorch.loggers.CSVLogger(run_dir, name="logs", version="")
-    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=logger, plugins=[AtomicCheckpointIO()],
-                                      default_root_dir=str(run_dir))
+    trainer = hydra.utils.instantiate(
+        cfg.trainer, callbacks=callbacks, logger=logger, plugins=[AtomicCheckpointIO()], default_root_dir=str(run_dir)
+    )
     return datamodule, module, trainer
 
 
@@ -45,7 +52,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     datamodule, module, trainer = build(cfg)
     counts = module.model.parameter_counts()
-    log.info("refiner parameters: %d point + %d variational extra = %d", counts["point"], counts["variational_extra"], sum(counts.values()))
+    log.info(
+        "refiner parameters: %d point + %d variational extra = %d",
+        counts["point"],
+        counts["variational_extra"],
+        sum(counts.values()),
+    )
     ckpt = cfg.get("ckpt_path")
     if ckpt:
         check_checkpoint(ckpt, module)

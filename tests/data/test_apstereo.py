@@ -26,7 +26,9 @@ def test_layout_and_items(dataset_root):
 
 
 def test_rewrite_is_idempotent(dataset_root):
-    assert write_split(dataset_root, 2, "training", config=CFG, progress=False) == [p[0] for p in ApStereoDataset(dataset_root).items]
+    assert write_split(dataset_root, 2, "training", config=CFG, progress=False) == [
+        p[0] for p in ApStereoDataset(dataset_root).items
+    ]
 
 
 def test_errors(dataset_root, tmp_path):

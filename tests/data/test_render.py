@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 import torch
 
@@ -51,7 +50,7 @@ def test_ground_truth_consistent_with_images():
         match = HierarchicalZNCCMatcher(48, window=7, levels=2, radius=2)(out["left"][None], out["right"][None])
         refined = image_interpolation(out["left"][None], out["right"][None], match.disparity, window=7)
         err = (refined - out["disparity"][None])[0, 0]
-        good = (~out["occlusion"][0] & ~out["shadow"][0] & (err.abs() < 0.5) & (match.cost_volume[0, 2] > 0.9))
+        good = ~out["occlusion"][0] & ~out["shadow"][0] & (err.abs() < 0.5) & (match.cost_volume[0, 2] > 0.9)
         good[:8], good[-8:], good[:, :56], good[:, -8:] = False, False, False, False
         errors.append(err[good])
     err = torch.cat(errors)

@@ -171,7 +171,10 @@ def test_outlier_head():
 
 def test_compile_smoke():
     net = torch.nn.Sequential(
-        FastContextAggregation(2, 2, windows=(2, 4)), VariationalConv1x1(6, 25).eval(), LeakyHardswish(), SeparableOutlierHead(25)
+        FastContextAggregation(2, 2, windows=(2, 4)),
+        VariationalConv1x1(6, 25).eval(),
+        LeakyHardswish(),
+        SeparableOutlierHead(25),
     ).eval()
     compiled = torch.compile(net, backend="eager")
     x = torch.rand(1, 2, 9, 11)

@@ -48,8 +48,11 @@ def test_nll_value_and_mixture():
     assert math.isclose(float(mixture_sigma_nll(pred, p_out, target, 0.5, 4.5)), expected, rel_tol=1e-6)
     loss = MixtureSigmaNLL(0.5, 4.5)
     assert math.isclose(float(loss(pred, p_out, target)), expected, rel_tol=1e-6)
-    assert math.isclose(float(loss(pred, p_out, target, sigma_in=1.0, sigma_out=1.0)),
-                        0.5 * 4 + 0.5 * math.log(2 * math.pi), rel_tol=1e-6)
+    assert math.isclose(
+        float(loss(pred, p_out, target, sigma_in=1.0, sigma_out=1.0)),
+        0.5 * 4 + 0.5 * math.log(2 * math.pi),
+        rel_tol=1e-6,
+    )
 
 
 def test_nll_masks_invalid_ground_truth():

@@ -59,9 +59,7 @@ def test_constant_images_are_finite_and_flagged():
 
 
 @settings(max_examples=20, deadline=None)
-@given(
-    gain_l=st.floats(0.2, 5.0), bias_l=st.floats(-2.0, 2.0), gain_r=st.floats(0.2, 5.0), bias_r=st.floats(-2.0, 2.0)
-)
+@given(gain_l=st.floats(0.2, 5.0), bias_l=st.floats(-2.0, 2.0), gain_r=st.floats(0.2, 5.0), bias_r=st.floats(-2.0, 2.0))
 def test_gain_bias_invariance(gain_l, bias_l, gain_r, bias_r):
     g = torch.Generator().manual_seed(1)
     left, right = torch.rand(1, 3, 10, 16, generator=g), torch.rand(1, 3, 10, 16, generator=g)

@@ -61,8 +61,20 @@ def test_kl_and_prior_terms_differentiable():
 
 
 def test_gradcheck_small():
-    model = BayesianRefiner(radius=1, stem_channels=4, context_channels=2, context_windows=(2,), regression_channels=(4, 4),
-                            hardswish_channels=(4,), outlier_channels=(25,), variational_outlier=1).double().eval()
+    model = (
+        BayesianRefiner(
+            radius=1,
+            stem_channels=4,
+            context_channels=2,
+            context_windows=(2,),
+            regression_channels=(4, 4),
+            hardswish_channels=(4,),
+            outlier_channels=(25,),
+            variational_outlier=1,
+        )
+        .double()
+        .eval()
+    )
     d = torch.rand(1, 1, 4, 5, dtype=torch.float64) * 5
     v = torch.rand(1, 3, 4, 5, dtype=torch.float64, requires_grad=True)
     s = torch.ones(1, 3, 4, 5, dtype=torch.float64)

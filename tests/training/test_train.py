@@ -25,14 +25,28 @@ def test_compose_every_experiment(experiment, tmp_path):
         assert cfg.model.model.outlier_branch is False and cfg.model.sigma_in == cfg.model.sigma_out == 1.0
 
 
-QUICK_DATA = ["data.train_scenes=4", "data.val_scenes=1", "data.height=120", "data.width=160", "data.max_disparity=48",
-              "data.levels=3", "data.crop=48", "data.batch_size=4", "data.samples_per_epoch=16"]
+QUICK_DATA = [
+    "data.train_scenes=4",
+    "data.val_scenes=1",
+    "data.height=120",
+    "data.width=160",
+    "data.max_disparity=48",
+    "data.levels=3",
+    "data.crop=48",
+    "data.batch_size=4",
+    "data.samples_per_epoch=16",
+]
 
 
 def quick_cfg(tmp_path: Path, *extra: str, experiment: str = "quick"):
     sizes = QUICK_DATA if experiment != "quick" else []
-    cfg = compose_cfg(f"+experiment={experiment}", f"data.cache_dir={tmp_path / 'cache'}", "trainer.enable_progress_bar=false",
-                      *sizes, *extra)
+    cfg = compose_cfg(
+        f"+experiment={experiment}",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        "trainer.enable_progress_bar=false",
+        *sizes,
+        *extra,
+    )
     cfg.run_dir = str(tmp_path / "run")
     return cfg
 
@@ -40,7 +54,9 @@ def quick_cfg(tmp_path: Path, *extra: str, experiment: str = "quick"):
 def test_quick_fast_dev_run(tmp_path):
     cfg = quick_cfg(tmp_path, "+trainer.fast_dev_run=true")
     metrics = train(cfg)
-    assert "train/loss" in metrics and all(torch.isfinite(torch.tensor(v)) for k, v in metrics.items() if k.startswith("train/"))
+    assert "train/loss" in metrics and all(
+        torch.isfinite(torch.tensor(v)) for k, v in metrics.items() if k.startswith("train/")
+    )
 
 
 def test_ablation_fast_dev_run(tmp_path):
@@ -74,8 +90,15 @@ def test_schedule_values_logged_equal_formula(tmp_path):
     cfg = quick_cfg(tmp_path, "trainer.max_epochs=3", "model.e_t=1", "model.e_f=3", "data.samples_per_epoch=4")
     train(cfg)
     rows = list(csv.DictReader(open(Path(cfg.run_dir) / "logs" / "metrics.csv")))
-    logged = {int(r["epoch"]): (float(r["schedule/sigma_in"]), float(r["schedule/sigma_out"]), float(r["schedule/reward_factor"]))
-              for r in rows if r.get("schedule/sigma_in")}
+    logged = {
+        int(r["epoch"]): (
+            float(r["schedule/sigma_in"]),
+            float(r["schedule/sigma_out"]),
+            float(r["schedule/reward_factor"]),
+        )
+        for r in rows
+        if r.get("schedule/sigma_in")
+    }
     for epoch, (s_in, s_out, factor) in logged.items():
         ramp = 0.0 if epoch <= 1 else (min(3, epoch) - 1) / 2
         assert abs(s_in - (2.0 + ramp * (0.25 - 2.0))) < 1e-6
@@ -87,9 +110,13 @@ def test_loss_finite_on_constant_images_and_all_outliers(tmp_path):
     from kstereo.training import RefinerModule
 
     module = RefinerModule(model={"radius": 3})
-    b = {"d_raw": torch.full((2, 1, 24, 24), 10.0), "cost_volume": torch.zeros(2, 7, 24, 24),
-         "support": torch.ones(2, 7, 24, 24), "disparity": torch.full((2, 1, 24, 24), 60.0),
-         "valid": torch.ones(2, 1, 24, 24, dtype=torch.bool)}
+    b = {
+        "d_raw": torch.full((2, 1, 24, 24), 10.0),
+        "cost_volume": torch.zeros(2, 7, 24, 24),
+        "support": torch.ones(2, 7, 24, 24),
+        "disparity": torch.full((2, 1, 24, 24), 60.0),
+        "valid": torch.ones(2, 1, 24, 24, dtype=torch.bool),
+    }
     for epoch in (0, 5, 50):
         terms = module.loss_terms(b, epoch)
         assert all(torch.isfinite(v) for v in terms.values())
@@ -98,14 +125,20 @@ def test_loss_finite_on_constant_images_and_all_outliers(tmp_path):
 
 
 def run_cli(*args: str, cwd: Path):
-    return subprocess.run([sys.executable, "-m", "kstereo.train", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "kstereo.train", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
 
 
 def test_cli_bad_input_is_one_line(tmp_path):
-    bad_root = run_cli("+experiment=quick", f"data.root={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    bad_root = run_cli(
+        "+experiment=quick", f"data.root={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path
+    )
     assert bad_root.returncode == 2 and "folder not found" in bad_root.stderr and "Traceback" not in bad_root.stderr
     bad_group = run_cli("model=nope", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
-    assert bad_group.returncode == 2 and "configuration error" in bad_group.stderr and "Traceback" not in bad_group.stderr
+    assert (
+        bad_group.returncode == 2 and "configuration error" in bad_group.stderr and "Traceback" not in bad_group.stderr
+    )
 
 
 def test_cli_checkpoint_from_other_architecture(tmp_path):
@@ -114,5 +147,11 @@ def test_cli_checkpoint_from_other_architecture(tmp_path):
     other = {"state_dict": {"model.stem.0.weight": torch.zeros(3, 3, 1, 1)}, "epoch": 0}
     path = tmp_path / "other.ckpt"
     torch.save(other, path)
-    out = run_cli("+experiment=quick", f"data.cache_dir={tmp_path / 'cache'}", f"ckpt_path={path}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    out = run_cli(
+        "+experiment=quick",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        f"ckpt_path={path}",
+        f"hydra.run.dir={tmp_path / 'r'}",
+        cwd=tmp_path,
+    )
     assert out.returncode == 2 and "another architecture" in out.stderr and "Traceback" not in out.stderr

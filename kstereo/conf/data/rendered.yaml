@@ -2,7 +2,7 @@
 _target_: kstereo.data.datamodule.StereoDataModule
 root: null
 cache_dir: null
-train_scenes: 200
+train_scenes: 120
 val_scenes: 8
 height: 480
 width: 640

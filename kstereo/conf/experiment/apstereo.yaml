@@ -8,7 +8,7 @@
 #                       the regression trains first (the burn-in of the adaptive scheme).
 #   e_t = 3, e_f = 15   burn-in 3 epochs, transition to epoch 15, then the plain Bayesian model.
 #   lambda = 2          reward of the order of the NLL; fading to 0 by e_f (DESIGN.md).
-#   lr 3e-3 -> 1e-4     AdamW with cosine decay over 40 epochs of 512 crops of 96x96.
+#   lr 3e-3 -> 1e-4     AdamW with cosine decay over 30 epochs of 512 crops of 96x96 from 120 scenes.
 model:
   sigma_in: 0.25
   sigma_out: 8.0
@@ -18,4 +18,4 @@ model:
   reward_weight: 2.0
   reward_fading: true
 trainer:
-  max_epochs: 40
+  max_epochs: 30
