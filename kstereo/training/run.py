@@ -28,13 +28,13 @@ def build(cfg: DictConfig):
     module = hydra.utils.instantiate(cfg.model, _convert_="all")
     run_dir = Path(cfg.run_dir)
     callbacks = [
+        # the best validated MAE, and separately the latest epoch: Lightning's save_last only
+        # refreshes last.ckpt when the monitored value improves, which would break resuming
         ModelCheckpoint(
-            dirpath=run_dir / "checkpoints",
-            filename="best-{epoch:03d}",
-            monitor="val/mae_validated",
-            mode="min",
-            save_last=True,
-            save_top_k=1,
+            dirpath=run_dir / "checkpoints", filename="best-{epoch:03d}", monitor="val/mae_validated", mode="min"
+        ),
+        ModelCheckpoint(
+            dirpath=run_dir / "checkpoints", filename="last", save_top_k=1, every_n_epochs=1, enable_version_counter=False
         ),
         LearningRateMonitor(logging_interval="epoch"),
     ]
