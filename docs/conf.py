@@ -19,3 +19,4 @@ html_static_path = ["_static"]
 exclude_patterns = ["_build"]
 nitpicky = False
 suppress_warnings = ["autodoc.import_object"]
+autodoc_inherit_docstrings = False

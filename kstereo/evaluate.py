@@ -16,7 +16,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--dataset", choices=("rendered", "motorcycle"), default="rendered")
+    parser.add_argument("--dataset", choices=("rendered", "motorcycle", "middlebury"), default="rendered")
+    parser.add_argument("--root", default=None, help="Middlebury 2014 (MiddEval3) folder for --dataset middlebury")
+    parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"))
     parser.add_argument("--count", type=int, default=10, help="rendered test scenes")
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--width", type=int, default=640)
@@ -36,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
 
-    from kstereo.evaluation import evaluate_pairs, motorcycle_pairs, rendered_pairs, write_report
+    from kstereo.evaluation import evaluate_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs, write_report
     from kstereo.pipeline import StereoPipeline
 
     refiners = {}
@@ -54,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.dataset == "rendered":
         pairs = rendered_pairs(args.count, args.height, args.width)
         title = f"Rendered test split ({args.count} scenes, {args.width}x{args.height})"
+    elif args.dataset == "middlebury":
+        if not args.root:
+            parser.error("--dataset middlebury needs --root")
+        pairs = list(middlebury_pairs(args.root, args.resolution))
+        title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution)"
     else:
         pairs = motorcycle_pairs()
         title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"

@@ -15,7 +15,7 @@ from kstereo.matching.subpixel import cost_interpolation, image_interpolation
 from kstereo.metrics import ause, disparity_metrics, sparsification
 from kstereo.models import BayesianRefiner
 
-__all__ = ["evaluate_pairs", "motorcycle_pairs", "rendered_pairs", "write_report"]
+__all__ = ["evaluate_pairs", "middlebury_pairs", "motorcycle_pairs", "rendered_pairs", "write_report"]
 
 
 def rendered_pairs(count: int, height: int = 480, width: int = 640, seed_offset: int = 2_000_000) -> Iterator[dict]:
@@ -37,21 +37,19 @@ def rendered_pairs(count: int, height: int = 480, width: int = 640, seed_offset:
 
 def motorcycle_pairs() -> Iterator[dict]:
     """scikit-image's Middlebury 2014 Motorcycle (quarter resolution, errors x4 to full scale)."""
-    from skimage import data
+    from kstereo.data.middlebury import motorcycle
 
-    left, right, disp = data.stereo_motorcycle()
+    yield {**motorcycle(), "mask": None}
 
-    def grey(image: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(image.astype(np.float32) / 255.0).permute(2, 0, 1).mean(0, keepdim=True)
 
-    yield {
-        "name": "motorcycle_Q",
-        "left": grey(left),
-        "right": grey(right),
-        "disparity": torch.from_numpy(disp.astype(np.float32))[None],
-        "mask": None,
-        "scale": 4.0,
-    }
+def middlebury_pairs(root: str, resolution: str = "Q") -> Iterator[dict]:
+    """Middlebury 2014 scenes; the non-occluded mask is honoured, errors scaled to full resolution."""
+    from kstereo.data.middlebury import MiddleburyDataset
+
+    dataset = MiddleburyDataset(root, resolution)
+    for i in range(len(dataset)):
+        item = dataset[i]
+        yield {**item, "mask": item.get("nonoccluded")}
 
 
 def _right_disparity(matcher: HierarchicalZNCCMatcher, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:

@@ -20,10 +20,9 @@ __all__ = ["HierarchicalZNCCMatcher", "MatchResult", "numba_available"]
 class MatchResult(NamedTuple):
     """Output of :class:`HierarchicalZNCCMatcher`.
 
-    Attributes:
-        disparity: integer-valued raw disparity :math:`d_{raw}`, float, :math:`(B, 1, H, W)`.
-        cost_volume: truncated ZNCC volume :math:`V^t` at ``d_raw + k``, :math:`(B, 2r+1, H, W)`.
-        support: :math:`\\chi`, 1 where ``d_raw + k`` lies in ``[0, max_disparity]``, :math:`(B, 2r+1, H, W)`.
+    ``disparity``: integer-valued raw disparity :math:`d_{raw}`, float, :math:`(B, 1, H, W)`;
+    ``cost_volume``: truncated ZNCC volume :math:`V^t` at ``d_raw + k``, :math:`(B, 2r+1, H, W)`;
+    ``support``: :math:`\\chi`, 1 where ``d_raw + k`` lies in ``[0, max_disparity]``.
     """
 
     disparity: torch.Tensor

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import lightning as L
@@ -12,6 +13,8 @@ from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
 from kstereo.models import BayesianRefiner
 
 __all__ = ["RefinerModule"]
+
+log = logging.getLogger(__name__)
 
 
 class RefinerModule(L.LightningModule):
@@ -102,6 +105,9 @@ class RefinerModule(L.LightningModule):
         terms = self.loss_terms(batch, epoch)
         if not torch.isfinite(terms["loss"]):
             self.bad_steps += 1
+            log.warning(
+                "non-finite loss at epoch %d, batch %d: batch skipped (%d in a row)", epoch, batch_idx, self.bad_steps
+            )
             self.log("train/skipped_nonfinite", float(self.bad_steps))
             if self.bad_steps > self.hparams.max_bad_steps:
                 raise RuntimeError(

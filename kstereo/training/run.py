@@ -34,7 +34,11 @@ def build(cfg: DictConfig):
             dirpath=run_dir / "checkpoints", filename="best-{epoch:03d}", monitor="val/mae_validated", mode="min"
         ),
         ModelCheckpoint(
-            dirpath=run_dir / "checkpoints", filename="last", save_top_k=1, every_n_epochs=1, enable_version_counter=False
+            dirpath=run_dir / "checkpoints",
+            filename="last",
+            save_top_k=1,
+            every_n_epochs=1,
+            enable_version_counter=False,
         ),
         LearningRateMonitor(logging_interval="epoch"),
     ]

@@ -155,3 +155,61 @@ def test_cli_checkpoint_from_other_architecture(tmp_path):
         cwd=tmp_path,
     )
     assert out.returncode == 2 and "another architecture" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.slow
+def test_sigkill_mid_training_resumes_to_same_step_count(tmp_path):
+    """A run killed hard resumes from last.ckpt and ends with the uninterrupted step count."""
+    import os
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    args = [
+        "+experiment=quick",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        "trainer.max_epochs=8",
+        "data.samples_per_epoch=32",
+        "trainer.enable_progress_bar=false",
+        f"hydra.run.dir={run}",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kstereo.train", *args],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    last = run / "checkpoints" / "last.ckpt"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if last.is_file() and torch.load(last, weights_only=True)["epoch"] >= 2:
+            break
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(last, weights_only=True)  # the previous checkpoint is intact
+    assert 2 <= killed_at["epoch"] < 7
+    out = run_cli(*args, f"ckpt_path={last}", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    final = torch.load(last, weights_only=True)
+    assert final["epoch"] == 7 and final["global_step"] == 8 * (32 // 4)
+
+
+def test_nonfinite_loss_is_skipped_then_stops(tmp_path):
+    from kstereo.training import RefinerModule
+
+    module = RefinerModule(model={"radius": 3}, max_bad_steps=2)
+    batch = {
+        "d_raw": torch.full((1, 1, 16, 16), 5.0),
+        "cost_volume": torch.zeros(1, 7, 16, 16),
+        "support": torch.ones(1, 7, 16, 16),
+        "disparity": torch.full((1, 1, 16, 16), 5.0),
+        "valid": torch.ones(1, 1, 16, 16, dtype=torch.bool),
+    }
+    with torch.no_grad():
+        module.model.regression[-1].weight_mu.fill_(float("nan"))
+    module.log = lambda *a, **k: None  # no trainer attached
+    module.log_dict = lambda *a, **k: None
+    assert module.training_step(batch, 0) is None and module.training_step(batch, 1) is None
+    with pytest.raises(RuntimeError, match="not finite for 3 consecutive steps"):
+        module.training_step(batch, 2)

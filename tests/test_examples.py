@@ -1,0 +1,38 @@
+"""Every example runs (at a small size)."""
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_drop_in_layers():
+    loss = load("drop_in_layers").main(["--steps", "3", "--size", "48", "64"])
+    assert math.isfinite(loss)
+
+
+@pytest.mark.slow
+def test_train_custom_data(tmp_path):
+    assert load("train_custom_data").main(["--root", str(tmp_path / "pairs"), "--scenes", "2"]) == 0
+    assert (tmp_path / "pairs" / "run" / "checkpoints" / "last.ckpt").is_file()
+
+
+def test_refine_pair(tmp_path):
+    from kstereo.pipeline import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / "refiner.pt").is_file():
+        pytest.fail("shipped weights missing: kstereo/weights/refiner.pt")
+    out = load("refine_pair").main(["--output", str(tmp_path / "moto"), "--crop", "96"])
+    assert (tmp_path / "moto" / "disparity.png").is_file() and 0 <= out["density"] <= 1
