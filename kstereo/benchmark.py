@@ -1,4 +1,4 @@
-"""``python -m kstereo.benchmark matching``: timings beside OpenCV in the same run.
+"""``python -m kstereo.benchmark matching|refiner``: timings beside OpenCV in the same run.
 
 Matcher at 640x480, 160 disparities, 2 threads, median of repeated runs, on a rendered
 active-stereo pair, with OpenCV StereoSGBM (3-way) and StereoBM as peers. Also prints the
@@ -23,10 +23,30 @@ def _median_ms(fn, repeats: int) -> float:
     return 1000 * statistics.median(times)
 
 
+def _opencv_rows(left, right, threads: int, repeats: int, max_disparity: int = 160) -> dict[str, float]:
+    """OpenCV StereoSGBM (3-way) and StereoBM times on the same pair: the peers (empty without OpenCV)."""
+    import numpy as np
+
+    rows: dict[str, float] = {}
+    try:
+        import cv2
+
+        cv2.setNumThreads(threads)
+        l8 = (left[0, 0].numpy() * 255).astype(np.uint8)
+        r8 = (right[0, 0].numpy() * 255).astype(np.uint8)
+        ndisp = int(np.ceil((max_disparity + 1) / 16) * 16)
+        sgbm = cv2.StereoSGBM_create(0, ndisp, 5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        bm = cv2.StereoBM_create(ndisp, 7)
+        rows["OpenCV StereoSGBM 3-way"] = _median_ms(lambda: sgbm.compute(l8, r8), repeats)
+        rows["OpenCV StereoBM"] = _median_ms(lambda: bm.compute(l8, r8), repeats)
+    except ImportError:
+        pass
+    return rows
+
+
 def bench_matching(
     repeats: int = 7, threads: int = 2, height: int = 480, width: int = 640, max_disparity: int = 160
 ) -> dict:
-    import numpy as np
     import torch
 
     from kstereo.data.render import RenderConfig, render_scene
@@ -43,32 +63,92 @@ def bench_matching(
     left, right = scene["left"][None], scene["right"][None]
     matcher = HierarchicalZNCCMatcher(max_disparity, window=7, levels=3, radius=3)
     rows = {"kstereo HierarchicalZNCCMatcher (numba)": _median_ms(lambda: matcher(left, right), repeats)}
-    try:
-        import cv2
-
-        cv2.setNumThreads(threads)
-        l8 = (left[0, 0].numpy() * 255).astype(np.uint8)
-        r8 = (right[0, 0].numpy() * 255).astype(np.uint8)
-        ndisp = int(np.ceil((max_disparity + 1) / 16) * 16)
-        sgbm = cv2.StereoSGBM_create(0, ndisp, 5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-        bm = cv2.StereoBM_create(ndisp, 7)
-        rows["OpenCV StereoSGBM 3-way"] = _median_ms(lambda: sgbm.compute(l8, r8), repeats)
-        rows["OpenCV StereoBM"] = _median_ms(lambda: bm.compute(l8, r8), repeats)
-    except ImportError:
-        pass
+    rows.update(_opencv_rows(left, right, threads, repeats, max_disparity))
     result = matcher(left, right)
     full = zncc_cost_volume(left, right, max_disparity, 7).argmax(1, keepdim=True).float()
     known = torch.isfinite(scene["disparity"][None]) & (torch.arange(width).view(1, 1, 1, -1) >= max_disparity)
+    gt = scene["disparity"][None]
     agree = float((result.disparity == full)[known].float().mean())
-    return {"ms": rows, "agreement_with_full_search": agree}
+    # where the full search itself is right (textured, visible, lit): the coarse-to-fine must match it
+    correct = known & ((full - gt).abs() <= 1) & ~scene["occlusion"][None] & ~scene["shadow"][None]
+    agree_correct = float((result.disparity == full)[correct].float().mean())
+    return {"ms": rows, "agreement_with_full_search": agree, "agreement_where_full_search_correct": agree_correct}
+
+
+def _peak_rss_mb(code: str) -> float:
+    """Peak resident memory (MB) a fresh interpreter adds by running ``code`` after its imports."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import resource, torch, kstereo.pipeline\n"
+        "from kstereo.models import BayesianRefiner\n"
+        "from kstereo.pipeline import refine_tiled\n"
+        "torch.set_num_threads(2)\n"
+        "m = BayesianRefiner().eval()\n"
+        "d = torch.full((1, 1, 480, 640), 50.0); v = torch.rand(1, 7, 480, 640); s = torch.ones(1, 7, 480, 640)\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        f"{code}\n"
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def bench_refiner(repeats: int = 5, threads: int = 2) -> dict:
+    """Refiner alone and matcher + refiner at 640x480 (single pass, no gradient)."""
+    import torch
+
+    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.matching import HierarchicalZNCCMatcher
+    from kstereo.models import BayesianRefiner
+    from kstereo.pipeline import refine_tiled
+
+    torch.set_num_threads(threads)
+    scene = render_scene(2_500_000, RenderConfig())
+    left, right = scene["left"][None], scene["right"][None]
+    matcher = HierarchicalZNCCMatcher(160, window=7, levels=3, radius=3)
+    model = BayesianRefiner().eval()
+    match = matcher(left, right)
+    inputs = (match.disparity, match.cost_volume, match.support)
+    rows = _opencv_rows(left, right, threads, repeats)
+    with torch.no_grad():
+        rows["refiner (eager)"] = _median_ms(lambda: model(*inputs), repeats)
+        cl_inputs = tuple(t.contiguous(memory_format=torch.channels_last) for t in inputs)
+        cl_model = BayesianRefiner().eval().to(memory_format=torch.channels_last)
+        cl_model.load_state_dict(model.state_dict())
+        rows["refiner (channels-last)"] = _median_ms(lambda: cl_model(*cl_inputs), repeats)
+        rows["refiner (tiles of 128)"] = _median_ms(lambda: refine_tiled(model, *inputs, 128), repeats)
+        try:
+            compiled = torch.compile(model)
+            rows["refiner (torch.compile)"] = _median_ms(lambda: compiled(*inputs), repeats)
+        except Exception as err:  # noqa: BLE001 - report, do not fail the benchmark
+            rows[f"refiner (torch.compile failed: {type(err).__name__})"] = float("nan")
+        rows["matcher + refiner"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
+    memory = {
+        "one 640x480 frame": _peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
+        "tiles of 128": _peak_rss_mb("with torch.no_grad(): refine_tiled(m, d, v, s, 128)"),
+    }
+    return {"ms": rows, "peak_rss_mb": memory}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("matching",))
+    parser.add_argument("what", choices=("matching", "refiner"))
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.what == "refiner":
+        out = bench_refiner(args.repeats, args.threads)
+        peer = out["ms"].get("OpenCV StereoSGBM 3-way")
+        print(f"| 640x480, {args.threads} threads | median ms | ratio to SGBM-3way |")
+        print("|---|---|---|")
+        for name, value in out["ms"].items():
+            print(f"| {name} | {value:.1f} | {f'{value / peer:.2f}' if peer else 'n/a'} |")
+        print("\n| peak resident memory added | MB |\n|---|---|")
+        for name, value in out["peak_rss_mb"].items():
+            print(f"| {name} | {value:.1f} |")
+        return 0
     out = bench_matching(args.repeats, args.threads)
     ms = out["ms"]
     peer = ms.get("OpenCV StereoSGBM 3-way")
@@ -79,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {value:.1f} | {ratio} |")
     print(
         "\ncoarse-to-fine equals full search (x >= max disparity, valid GT): "
-        f"{100 * out['agreement_with_full_search']:.1f}% of pixels"
+        f"{100 * out['agreement_with_full_search']:.1f}% of pixels; where the full search is within 1 px of the "
+        f"ground truth (visible, lit): {100 * out['agreement_where_full_search_correct']:.1f}%"
     )
     return 0
 
