@@ -19,10 +19,22 @@ __all__ = ["evaluate_pairs", "middlebury_pairs", "motorcycle_pairs", "rendered_p
 
 
 def rendered_pairs(count: int, height: int = 480, width: int = 640, seed_offset: int = 2_000_000) -> Iterator[dict]:
-    """Rendered test scenes from seeds never used in training (training: 0.., validation: 1e6..)."""
+    """Rendered test scenes from seeds never used in training (training: 0.., validation: 1e6..).
+
+    Smaller frames scale the focal length and the disparity range with the width, so the
+    scenes look the same at any size.
+    """
     from kstereo.data.render import RenderConfig, render_scene
 
-    cfg = RenderConfig(height=height, width=width)
+    base = RenderConfig()
+    scale = width / base.width
+    cfg = RenderConfig(
+        height=height,
+        width=width,
+        focal=base.focal * scale,
+        min_disparity=base.min_disparity * scale,
+        max_disparity=base.max_disparity * scale,
+    )
     for i in range(count):
         out = render_scene(seed_offset + i, cfg)
         yield {

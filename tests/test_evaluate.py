@@ -1,0 +1,64 @@
+import json
+import subprocess
+import sys
+
+import torch
+
+from kstereo.models import BayesianRefiner
+
+
+def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
+    weights = tmp_path / "w.pt"
+    torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, weights)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "kstereo.evaluate",
+            "--dataset",
+            "rendered",
+            "--count",
+            "1",
+            "--height",
+            "96",
+            "--width",
+            "128",
+            "--max-disparity",
+            "40",
+            "--checkpoint",
+            f"refiner={weights}",
+            "--output",
+            str(tmp_path / "e"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    results = json.loads((tmp_path / "e" / "results.json").read_text())
+    methods = results["methods"]
+    for name in ("integer ZNCC", "cost interp. (parabola)", "image interp.", "refiner"):
+        assert name in methods and methods[name]["pixels"] > 0
+    # sub-pixel baselines beat the integer disparity on all pixels
+    assert methods["cost interp. (parabola)"]["bad0.5_all"] <= methods["integer ZNCC"]["bad0.5_all"]
+    assert "p_out" in results["sparsification"]["refiner"]
+    assert (tmp_path / "e" / "results.md").is_file()
+    assert any(p.name.startswith("sparsification") for p in (tmp_path / "e").iterdir())
+
+
+def test_evaluate_cli_bad_checkpoint(tmp_path):
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "kstereo.evaluate",
+            "--checkpoint",
+            f"x={tmp_path / 'none.pt'}",
+            "--output",
+            str(tmp_path / "e"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 2 and "not found" in out.stderr and "Traceback" not in out.stderr
