@@ -147,3 +147,22 @@ def test_tiled_equals_full_frame(tile):
     torch.testing.assert_close(p_out, full.p_out, atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="multiple of 16"):
         refine_tiled(model, d, v, s, 20)
+
+
+def test_onnx_export_matches_pytorch(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    from kstereo.export import export_onnx
+
+    model = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():  # a non-trivial delta
+        model.regression[-1].weight_mu.mul_(100)
+    path = export_onnx(model, tmp_path / "r.onnx")
+    assert not model.training
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    for h, w in ((48, 80), (37, 53)):  # dynamic H, W
+        d = (torch.rand(2, 1, h, w) * 40).round()
+        v, s = torch.rand(2, 7, h, w) * 2 - 1, (torch.rand(2, 7, h, w) > 0.1).float()
+        ref = model(d, v, s)
+        disp, p_out = session.run(None, {"d_raw": d.numpy(), "cost_volume": v.numpy(), "support": s.numpy()})
+        np.testing.assert_allclose(disp, ref.disparity.detach().numpy(), atol=1e-4)
+        np.testing.assert_allclose(p_out, ref.p_out.detach().numpy(), atol=1e-4)

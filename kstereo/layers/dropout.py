@@ -34,7 +34,9 @@ def mc_dropout(x: torch.Tensor, p: float = 0.1, active: bool = True) -> torch.Te
     check_float_tensor(x, "x")
     if not 0.0 <= p < 1.0:
         raise ValueError(f"dropout probability p must be in [0, 1), got {p}")
-    return F.dropout(x, p, training=active)
+    if not active or p == 0.0:
+        return x  # flattened: no Dropout node at all in traced or exported graphs
+    return F.dropout(x, p, training=True)
 
 
 class MCDropout(nn.Module):
