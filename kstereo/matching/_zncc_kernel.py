@@ -88,45 +88,6 @@ def _zncc_overlap(left, right, y, x, d, half, eps):
 
 
 @njit(cache=True, inline="always")
-def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):
-    """ZNCC at one pixel and disparity; (value, window fully inside and textured)."""
-    channels, height, width = left.shape
-    if d < 0 or d > x + half:
-        return 0.0, False
-    if y >= half and y < height - half and x >= half and x < width - half and x - d - half >= 0:
-        prod = var_l[y, x] * var_r[y, x - d]
-        if prod <= eps:
-            return 0.0, False
-        s_lr = 0.0
-        for c in range(channels):
-            for i in range(-half, half + 1):
-                row_l = left[c, y + i]
-                row_r = right[c, y + i]
-                for j in range(-half, half + 1):
-                    s_lr += row_l[x + j] * row_r[x + j - d]
-        n = channels * (2 * half + 1) ** 2
-        z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
-        return min(max(z, -1.0), 1.0), True
-    return _zncc_overlap(left, right, y, x, d, half, eps)
-
-
-@njit(cache=True, parallel=True)
-def zncc_at_candidates(left, right, candidates, half, eps, mean_l, var_l, mean_r, var_r):
-    """ZNCC of ``left`` (C,H,W) against ``right`` at ``candidates`` (K,H,W) int disparities."""
-    _, height, width = left.shape
-    k_count = candidates.shape[0]
-    out = np.zeros((k_count, height, width), np.float32)
-    valid = np.zeros((k_count, height, width), np.bool_)
-    for y in prange(height):
-        for x in range(width):
-            for k in range(k_count):
-                z, ok = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, candidates[k, y, x], half, eps)
-                out[k, y, x] = z
-                valid[k, y, x] = ok
-    return out, valid
-
-
-@njit(cache=True, inline="always")
 def _column_product(left, right, y, xc, d, half):
     """Sum over the window's rows and all channels of left(., xc) * right(., xc - d)."""
     acc = 0.0
@@ -137,8 +98,10 @@ def _column_product(left, right, y, xc, d, half):
 
 
 @njit(cache=True, inline="always")
-def _zncc_pixel_cached(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp):
-    """As :func:`_zncc_pixel`, reusing column products of neighbouring pixels of the row.
+def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp):
+    """ZNCC at one pixel and disparity: (value, window fully inside and textured).
+
+    Reuses column products of neighbouring pixels of the row:
 
     ``cols[d, xc]`` holds the column product of row ``y`` when ``stamp[d, xc] == y``: pixels
     of a row that test the same disparity share all but one column of their windows.
@@ -191,7 +154,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     d = c + k
                     if d < 0 or d > d_max:
                         continue
-                    z, _ = _zncc_pixel_cached(
+                    z, _ = _zncc_pixel(
                         left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
                     )
                     cache[k + 2 * radius] = z
@@ -210,9 +173,32 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                         if 0 <= slot < 4 * radius + 1 and not np.isnan(cache[slot]):
                             z = cache[slot]
                         else:
-                            z, _ = _zncc_pixel_cached(
+                            z, _ = _zncc_pixel(
                                 left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
                             )
                         volume[k + radius, y, x] = z
                         support[k + radius, y, x] = True
     return best, volume, support
+
+
+@njit(cache=True, parallel=True)
+def zncc_at_candidates(left, right, candidates, half, eps, mean_l, var_l, mean_r, var_r, n_chunks):
+    """ZNCC of ``left`` (C,H,W) against ``right`` at ``candidates`` (K,H,W) int disparities."""
+    _, height, width = left.shape
+    k_count = candidates.shape[0]
+    d_top = max(0, candidates.max()) + 1
+    out = np.zeros((k_count, height, width), np.float32)
+    valid = np.zeros((k_count, height, width), np.bool_)
+    n_chunks = max(1, min(height, n_chunks))
+    for chunk in prange(n_chunks):
+        cols = np.empty((d_top, width), np.float64)
+        stamp = np.full((d_top, width), -1, np.int64)
+        for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+            for x in range(width):
+                for k in range(k_count):
+                    z, ok = _zncc_pixel(
+                        left, right, mean_l, var_l, mean_r, var_r, y, x, candidates[k, y, x], half, eps, cols, stamp
+                    )
+                    out[k, y, x] = z
+                    valid[k, y, x] = ok
+    return out, valid

@@ -218,6 +218,7 @@ class HierarchicalZNCCMatcher(nn.Module):
                     self.eps,
                     *kernel.window_stats(left, half),
                     *kernel.window_stats(right, half),
+                    2 * numba.get_num_threads(),
                 )
                 support = (cand >= 0) & (cand <= self.max_disparity)
                 volume = np.where(support, volume, 0.0).astype(np.float32)
