@@ -68,13 +68,15 @@ def test_ablation_fast_dev_run(tmp_path):
 
 @pytest.mark.slow
 def test_resume_continues_at_saved_epoch_with_schedule(tmp_path):
-    cfg = quick_cfg(tmp_path, "trainer.max_epochs=2", "model.e_t=0", "model.e_f=4")
+    cfg = quick_cfg(tmp_path, "trainer.max_epochs=2", "model.e_t=0", "model.e_f=4", "model.sigma_0=2.0")
     train(cfg)
     ckpt = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
     assert ckpt.is_file()
     saved = torch.load(ckpt, weights_only=True)
     assert saved["epoch"] == 1
-    cfg2 = quick_cfg(tmp_path, "trainer.max_epochs=4", "model.e_t=0", "model.e_f=4", f"ckpt_path={ckpt}")
+    cfg2 = quick_cfg(
+        tmp_path, "trainer.max_epochs=4", "model.e_t=0", "model.e_f=4", "model.sigma_0=2.0", f"ckpt_path={ckpt}"
+    )
     cfg2.run_dir = str(tmp_path / "run2")
     datamodule, module, trainer = build(cfg2)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt))
@@ -87,7 +89,9 @@ def test_resume_continues_at_saved_epoch_with_schedule(tmp_path):
 
 
 def test_schedule_values_logged_equal_formula(tmp_path):
-    cfg = quick_cfg(tmp_path, "trainer.max_epochs=3", "model.e_t=1", "model.e_f=3", "data.samples_per_epoch=4")
+    cfg = quick_cfg(
+        tmp_path, "trainer.max_epochs=3", "model.e_t=1", "model.e_f=3", "data.samples_per_epoch=4", "model.sigma_0=2.0"
+    )
     train(cfg)
     rows = list(csv.DictReader(open(Path(cfg.run_dir) / "logs" / "metrics.csv")))
     logged = {

@@ -15,8 +15,8 @@ model:
   prior_std: 1.0
 sigma_in: 0.25
 sigma_out: 8.0
-sigma_0: 2.0
-max_residual: 12.0
+sigma_0: 1.0
+max_residual: 4.0
 e_t: 3
 e_f: 15
 reward_weight: 2.0
