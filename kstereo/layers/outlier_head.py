@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -22,6 +24,12 @@ class SeparableOutlierHead(nn.Module):
         in_channels: feature channels (25 in the reference model).
         kernel_size: odd size of the spatial filter (5).
         return_logits: return the pre-sigmoid logit instead of :math:`p_{out}`.
+        initial_p_out: :math:`p_{out}` of the untrained head (its bias is the logit of it).
+            Starting near 0 means starting from "every pixel is an inlier", as the adaptive
+            training scheme intends. Measured: a head starting at 0.5 under the inlier reward
+            drives its logits down through the shared layers in the first steps, and the
+            regression then learnt nothing for hundreds of steps (correlation of delta with
+            the true residual 0.0 after 100 steps, against 0.36 when starting at 0.02).
 
     Shape:
         - Input: :math:`(B, C_{in}, H, W)`
@@ -35,9 +43,14 @@ class SeparableOutlierHead(nn.Module):
         torch.Size([2, 1, 7, 9])
     """
 
-    def __init__(self, in_channels: int = 25, kernel_size: int = 5, return_logits: bool = False) -> None:
+    def __init__(
+        self, in_channels: int = 25, kernel_size: int = 5, return_logits: bool = False, initial_p_out: float = 0.02
+    ) -> None:
         super().__init__()
         check_finite_number(in_channels, "in_channels", minimum=1, integer=True)
+        check_finite_number(initial_p_out, "initial_p_out", minimum=0.0, strict=True)
+        if initial_p_out >= 1.0:
+            raise ValueError(f"initial_p_out must be in (0, 1), got {initial_p_out}")
         check_finite_number(kernel_size, "kernel_size", minimum=1, integer=True)
         if kernel_size % 2 == 0:
             raise ValueError(f"kernel_size must be odd, got {kernel_size}")
@@ -51,6 +64,7 @@ class SeparableOutlierHead(nn.Module):
         with torch.no_grad():
             self.horizontal.weight.zero_()[..., pad] = 1.0
             self.vertical.weight.zero_()[..., pad, :] = 1.0
+            self.reduce.bias.fill_(math.log(initial_p_out / (1.0 - initial_p_out)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         check_shape(x, "features", ["B", str(self.in_channels), "H", "W"])

@@ -179,3 +179,10 @@ def test_compile_smoke():
     compiled = torch.compile(net, backend="eager")
     x = torch.rand(1, 2, 9, 11)
     torch.testing.assert_close(compiled(x), net(x))
+
+
+def test_outlier_head_starts_as_inlier():
+    head = SeparableOutlierHead(25, initial_p_out=0.02)
+    torch.testing.assert_close(head(torch.zeros(1, 25, 6, 6)), torch.full((1, 1, 6, 6), 0.02))
+    with pytest.raises(ValueError, match="initial_p_out"):
+        SeparableOutlierHead(25, initial_p_out=1.0)
