@@ -160,8 +160,8 @@ def test_outlier_head():
     # receptive field: 5x5
     x = torch.zeros(1, 25, 11, 11, requires_grad=True)
     with torch.no_grad():
-        head.horizontal.weight.fill_(1.0)
-        head.vertical.weight.fill_(1.0)
+        head.horizontal.weight.fill_(0.2)  # box filters: every tap of the 5x5 field counts
+        head.vertical.weight.fill_(0.2)
     head(x)[0, 0, 5, 5].backward()
     touched = x.grad.abs().sum(1)[0] > 0
     assert touched.sum() == 25 and touched[3:8, 3:8].all()
