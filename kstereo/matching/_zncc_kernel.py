@@ -154,9 +154,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     d = c + k
                     if d < 0 or d > d_max:
                         continue
-                    z, _ = _zncc_pixel(
-                        left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
-                    )
+                    z, _ = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp)
                     cache[k + 2 * radius] = z
                     if z > best_z:
                         best_z = z

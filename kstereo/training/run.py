@@ -69,28 +69,49 @@ def train(cfg: DictConfig) -> dict[str, float]:
     return {k: float(v) for k, v in trainer.callback_metrics.items()}
 
 
-@hydra.main(config_path=CONFIG_DIR, config_name="train", version_base="1.3")
-def _hydra_main(cfg: DictConfig) -> None:
-    train(cfg)
-
-
-def main() -> int:
-    """Run Hydra; turn configuration and data errors into one line with the fix."""
+def _one_line(err: BaseException) -> str | None:
+    """The one-line report of a user error (bad config, data or checkpoint), or None."""
     from hydra.errors import ConfigCompositionException, InstantiationException, MissingConfigException
+    from omegaconf.errors import OmegaConfBaseException
 
     from kstereo.data.io import DataError
     from kstereo.training.checkpoint import CheckpointError
 
+    if isinstance(err, (ConfigCompositionException, MissingConfigException)):
+        return f"configuration error: {err}. List the options with --help."
+    if isinstance(err, InstantiationException):
+        cause = err.__cause__ or err
+        return _one_line(cause) if cause is not err else f"{type(err).__name__}: {err}"
+    if isinstance(err, OmegaConfBaseException):
+        return f"configuration error: {str(err).splitlines()[0]}"
+    if isinstance(err, (DataError, CheckpointError, ValueError, TypeError)):
+        return str(err).splitlines()[0] if str(err) else type(err).__name__
+    return None
+
+
+@hydra.main(config_path=CONFIG_DIR, config_name="train", version_base="1.3")
+def _hydra_main(cfg: DictConfig) -> None:
+    try:
+        train(cfg)
+    except Exception as err:
+        # Hydra would print its own frames and exit 1: report user errors in one line instead
+        message = _one_line(err)
+        if message is None:
+            raise
+        print(f"kstereo.train: {message}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def main() -> int:
+    """Run Hydra; configuration, data and checkpoint errors end in one line with the cause, exit 2."""
     try:
         _hydra_main()
-    except (ConfigCompositionException, MissingConfigException) as err:
-        print(f"kstereo.train: configuration error: {err}. List the options with --help.", file=sys.stderr)
-        return 2
-    except InstantiationException as err:
-        cause = err.__cause__ or err
-        print(f"kstereo.train: {type(cause).__name__}: {cause}", file=sys.stderr)
-        return 2
-    except (DataError, CheckpointError, ValueError) as err:
-        print(f"kstereo.train: {err}", file=sys.stderr)
+    except SystemExit as stop:
+        return int(stop.code or 0)
+    except Exception as err:
+        message = _one_line(err)
+        if message is None:
+            raise
+        print(f"kstereo.train: {message}", file=sys.stderr)
         return 2
     return 0
