@@ -140,9 +140,9 @@ def test_cli_bad_input_is_one_line(tmp_path):
     )
     assert bad_root.returncode == 2 and "folder not found" in bad_root.stderr and "Traceback" not in bad_root.stderr
     bad_group = run_cli("model=nope", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
-    assert (
-        bad_group.returncode == 2 and "configuration error" in bad_group.stderr and "Traceback" not in bad_group.stderr
-    )
+    # Hydra reports composition errors itself: the cause and the options that exist, no frames
+    assert bad_group.returncode != 0 and "Traceback" not in bad_group.stderr
+    assert "Could not find 'model/nope'" in bad_group.stderr and "Available options in 'model'" in bad_group.stderr
 
 
 def test_cli_checkpoint_from_other_architecture(tmp_path):
