@@ -217,3 +217,27 @@ def test_nonfinite_loss_is_skipped_then_stops(tmp_path):
     assert module.training_step(batch, 0) is None and module.training_step(batch, 1) is None
     with pytest.raises(RuntimeError, match="not finite for 3 consecutive steps"):
         module.training_step(batch, 2)
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("model.e_f=2", r"e_f \(end of the transition\) must be greater than e_t"),
+        ("model.sigma_in=0", "sigma_0 must be > 0|sigma_f must be > 0|sigma_in must be > 0"),
+        ("model.threshold=1.5", r"threshold must be in \[0, 1\]"),
+        ("model.lr=fast", "lr must be a number"),
+    ],
+)
+def test_impossible_settings_rejected_before_any_work(tmp_path, override, match):
+    import re
+
+    out = run_cli(
+        "+experiment=quick",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        override,
+        "model.e_t=3",
+        f"hydra.run.dir={tmp_path / 'r'}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 2 and re.search(match, out.stderr), out.stderr[-1500:]
+    assert "Traceback" not in out.stderr and not (tmp_path / "cache").exists()  # nothing rendered
