@@ -151,6 +151,8 @@ def evaluate_pairs(
     for name, err in errors.items():
         pred_err = torch.where(known, err, torch.full_like(err, math.inf))
         metrics = disparity_metrics(pred_err, zero, p_out.get(name), threshold, known & torch.isfinite(err))
+        if name not in p_out:  # methods that invalidate pixels themselves (SGBM): their own density
+            metrics["density"] = float((known & torch.isfinite(err)).sum() / known.sum().clamp_min(1))
         results["methods"][name] = metrics
     for ref_name, p in p_out.items():
         validated = known & (p <= threshold)
