@@ -8,6 +8,7 @@ share of pixels where the coarse-to-fine result equals a full search.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import statistics
 import sys
 import time
@@ -95,7 +96,7 @@ def _peak_rss_mb(code: str) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def bench_refiner(repeats: int = 5, threads: int = 2) -> dict:
+def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = False) -> dict:
     """Refiner alone and matcher + refiner at 640x480 (single pass, no gradient)."""
     import torch
 
@@ -119,11 +120,27 @@ def bench_refiner(repeats: int = 5, threads: int = 2) -> dict:
         cl_model.load_state_dict(model.state_dict())
         rows["refiner (channels-last)"] = _median_ms(lambda: cl_model(*cl_inputs), repeats)
         rows["refiner (tiles of 128)"] = _median_ms(lambda: refine_tiled(model, *inputs, 128), repeats)
+        if compile_model:
+            try:
+                compiled = torch.compile(model)
+                rows["refiner (torch.compile, inductor)"] = _median_ms(lambda: compiled(*inputs), repeats)
+            except Exception as err:  # noqa: BLE001 - report, do not fail the benchmark
+                rows[f"refiner (torch.compile failed: {type(err).__name__})"] = float("nan")
         try:
-            compiled = torch.compile(model)
-            rows["refiner (torch.compile)"] = _median_ms(lambda: compiled(*inputs), repeats)
-        except Exception as err:  # noqa: BLE001 - report, do not fail the benchmark
-            rows[f"refiner (torch.compile failed: {type(err).__name__})"] = float("nan")
+            import tempfile
+
+            import onnxruntime as ort
+
+            from kstereo.export import export_onnx
+
+            path = export_onnx(model, Path(tempfile.mkdtemp()) / "refiner.onnx")
+            options = ort.SessionOptions()
+            options.intra_op_num_threads = threads
+            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+            feed = {"d_raw": inputs[0].numpy(), "cost_volume": inputs[1].numpy(), "support": inputs[2].numpy()}
+            rows["refiner (ONNX Runtime)"] = _median_ms(lambda: session.run(None, feed), repeats)
+        except ImportError:
+            pass
         rows["matcher + refiner"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
     memory = {
         "one 640x480 frame": _peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
@@ -137,9 +154,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("what", choices=("matching", "refiner"))
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile on a CPU)")
     args = parser.parse_args(argv)
     if args.what == "refiner":
-        out = bench_refiner(args.repeats, args.threads)
+        out = bench_refiner(args.repeats, args.threads, args.compile)
         peer = out["ms"].get("OpenCV StereoSGBM 3-way")
         print(f"| 640x480, {args.threads} threads | median ms | ratio to SGBM-3way |")
         print("|---|---|---|")
