@@ -8,10 +8,10 @@ share of pixels where the coarse-to-fine result equals a full search.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 import statistics
 import sys
 import time
+from pathlib import Path
 
 
 def _median_ms(fn, repeats: int) -> float:
