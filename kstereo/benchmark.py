@@ -82,15 +82,18 @@ def _peak_rss_mb(code: str) -> float:
     import sys
 
     probe = (
-        "import resource, torch, kstereo.pipeline\n"
+        "import torch, kstereo.pipeline\n"
         "from kstereo.models import BayesianRefiner\n"
         "from kstereo.pipeline import refine_tiled\n"
         "torch.set_num_threads(2)\n"
         "m = BayesianRefiner().eval()\n"
         "d = torch.full((1, 1, 480, 640), 50.0); v = torch.rand(1, 7, 480, 640); s = torch.ones(1, 7, 480, 640)\n"
-        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "def rss(key):\n"
+        "    return next(int(l.split()[1]) for l in open('/proc/self/status') if l.startswith(key))\n"
+        "open('/proc/self/clear_refs', 'w').write('5')  # reset the peak (VmHWM) to the current size\n"
+        "before = rss('VmRSS:')\n"
         f"{code}\n"
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024)\n"
+        "print((rss('VmHWM:') - before) / 1024)\n"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])

@@ -211,6 +211,11 @@ def write_report(results: dict, output: str | Path, title: str) -> Path:
     return path
 
 
+def _file_name(name: str) -> str:
+    """A method's name as a safe file-name part ("refiner w/o outlier branch" -> "refiner_wo_outlier_branch")."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("/", "")).strip("_")
+
+
 def _figures(results: dict, maps: list[dict], output: Path) -> None:
     try:
         import matplotlib
@@ -230,7 +235,7 @@ def _figures(results: dict, maps: list[dict], output: Path) -> None:
         ax.set_title(f"sparsification: {ref}")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(output / f"sparsification_{ref.replace(' ', '_')}.png", dpi=110)
+        fig.savefig(output / f"sparsification_{_file_name(ref)}.png", dpi=110)
         plt.close(fig)
     for entry in maps:
         names = [n for n in entry["preds"] if n in ("integer ZNCC", "cost interp. (parabola)") or n in entry["p_out"]]
@@ -250,5 +255,5 @@ def _figures(results: dict, maps: list[dict], output: Path) -> None:
         for ax in axes.flat:
             ax.axis("off")
         fig.tight_layout()
-        fig.savefig(output / f"maps_{entry['name']}.png", dpi=90)
+        fig.savefig(output / f"maps_{_file_name(entry['name'])}.png", dpi=90)
         plt.close(fig)
