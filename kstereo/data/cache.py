@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 import torch
@@ -62,7 +63,7 @@ class MatchedCache(Dataset):
             for i in iterator:
                 with torch.no_grad():
                     record = match_item(self.dataset[i], matcher)
-                tmp = self.paths[i].with_suffix(".tmp")
+                tmp = self.paths[i].with_suffix(f".{os.getpid()}.tmp")  # unique per process (DDP ranks)
                 torch.save(record, tmp)
                 tmp.replace(self.paths[i])  # atomic: a killed run never leaves half a file
 

@@ -241,3 +241,22 @@ def test_impossible_settings_rejected_before_any_work(tmp_path, override, match)
     )
     assert out.returncode == 2 and re.search(match, out.stderr), out.stderr[-1500:]
     assert "Traceback" not in out.stderr and not (tmp_path / "cache").exists()  # nothing rendered
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_gloo(tmp_path):
+    """trainer=ddp: Lightning's own strategy, two CPU processes with the gloo backend."""
+    out = run_cli(
+        "+experiment=quick",
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.max_epochs=1",
+        "trainer.enable_progress_bar=false",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "distributed_backend=gloo" in out.stderr + out.stdout
+    assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] > 0
