@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from kstereo.data.io import DataError, read_image, read_pfm
+from kstereo.data.io import DataError, grey_tensor, read_image, read_pfm
 
 __all__ = ["ApStereoDataset"]
 
@@ -17,12 +17,9 @@ _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 VALID_RANGE = (0.0, 5000.0)
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
-    if image.ndim == 2:
-        return image[None]
-    import kornia
-
-    return kornia.color.rgb_to_grayscale(torch.from_numpy(image).permute(2, 0, 1)).numpy()
+def _channels_first(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) -> (3, H, W); a grey (H, W) frame is repeated to three channels."""
+    return image.transpose(2, 0, 1)[:3] if image.ndim == 3 else np.repeat(image[None], 3, 0)
 
 
 class ApStereoDataset(Dataset):
@@ -83,10 +80,11 @@ class ApStereoDataset(Dataset):
         if left.shape != right.shape:
             raise DataError(f"{right_path}: size {right.shape} differs from the left frame's {left.shape}")
         if self.modality == "nir":
-            left, right = _grey(left), _grey(right)
+            left, right = grey_tensor(left), grey_tensor(right)
         else:
-            left = left.transpose(2, 0, 1) if left.ndim == 3 else np.repeat(left[None], 3, 0)
-            right = right.transpose(2, 0, 1) if right.ndim == 3 else np.repeat(right[None], 3, 0)
+            left, right = (
+                torch.from_numpy(np.ascontiguousarray(_channels_first(im), np.float32)) for im in (left, right)
+            )
         disparity = read_pfm(disp_path)
         if disparity.ndim != 2 or disparity.shape != left.shape[-2:]:
             raise DataError(
@@ -95,8 +93,8 @@ class ApStereoDataset(Dataset):
         disparity = np.where((disparity > VALID_RANGE[0]) & (disparity < VALID_RANGE[1]), disparity, np.inf)
         item = {
             "name": name,
-            "left": torch.from_numpy(np.ascontiguousarray(left, np.float32)),
-            "right": torch.from_numpy(np.ascontiguousarray(right, np.float32)),
+            "left": left,
+            "right": right,
             "disparity": torch.from_numpy(disparity.astype(np.float32))[None],
         }
         for mask in ("occlusion", "shadow"):

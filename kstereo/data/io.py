@@ -6,8 +6,9 @@ import re
 from pathlib import Path
 
 import numpy as np
+import torch
 
-__all__ = ["DataError", "read_image", "read_pfm", "write_image", "write_pfm"]
+__all__ = ["DataError", "grey_tensor", "read_image", "read_pfm", "write_image", "write_pfm"]
 
 
 class DataError(ValueError):
@@ -89,6 +90,21 @@ def read_image(path: str | Path) -> np.ndarray:
     if out.ndim == 3 and out.shape[2] == 4:  # drop alpha
         out = out[..., :3]
     return out
+
+
+def grey_tensor(image: np.ndarray) -> torch.Tensor:
+    """An ``(H, W)`` or ``(H, W, C)`` float image as a ``(1, H, W)`` grey tensor (colour through Kornia).
+
+    Example:
+        >>> grey_tensor(np.ones((2, 3, 3), np.float32)).shape
+        torch.Size([1, 2, 3])
+    """
+    tensor = torch.from_numpy(np.ascontiguousarray(image, np.float32))
+    if tensor.dim() == 2:
+        return tensor[None]
+    import kornia
+
+    return kornia.color.rgb_to_grayscale(tensor.permute(2, 0, 1)[:3])
 
 
 def write_image(path: str | Path, image: np.ndarray, bits: int = 8) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from kstereo.data.io import DataError, read_image, read_pfm
+from kstereo.data.io import DataError, grey_tensor, read_image, read_pfm
 
 __all__ = ["MiddleburyDataset", "motorcycle", "read_calib"]
 
@@ -51,15 +51,6 @@ def read_calib(path: str | Path) -> dict[str, float | list[float]]:
     return out
 
 
-def _grey(image: np.ndarray) -> torch.Tensor:
-    tensor = torch.from_numpy(np.ascontiguousarray(image, np.float32))
-    if tensor.dim() == 2:
-        return tensor[None]
-    import kornia
-
-    return kornia.color.rgb_to_grayscale(tensor.permute(2, 0, 1)[:3])
-
-
 class MiddleburyDataset(Dataset):
     """Scenes of ``root/training<R>/<scene>/`` (``im0.png``, ``im1.png``, ``disp0GT.pfm``, ``mask0nocc.png``).
 
@@ -99,7 +90,7 @@ class MiddleburyDataset(Dataset):
         left, right = read_image(scene / "im0.png"), read_image(scene / "im1.png")
         if left.shape != right.shape:
             raise DataError(f"{scene / 'im1.png'}: size {right.shape} differs from im0.png's {left.shape}")
-        to = _grey if self.grey else (lambda a: torch.from_numpy(a).permute(2, 0, 1).contiguous())
+        to = grey_tensor if self.grey else (lambda a: torch.from_numpy(a).permute(2, 0, 1).contiguous())
         item = {
             "name": scene.name,
             "left": to(left),
@@ -128,7 +119,7 @@ def motorcycle(grey: bool = True) -> dict:
     from skimage import data
 
     left, right, disp = data.stereo_motorcycle()
-    to = _grey if grey else (lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32)).permute(2, 0, 1))
+    to = grey_tensor if grey else (lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32)).permute(2, 0, 1))
     return {
         "name": "Motorcycle_Q",
         "left": to(left.astype(np.float32) / 255),

@@ -187,6 +187,7 @@ class HierarchicalZNCCMatcher(nn.Module):
                 left = np.ascontiguousarray(pyr_l[level][b].detach().float().numpy())
                 right = np.ascontiguousarray(pyr_r[level][b].detach().float().numpy())
                 d_max = self._level_max(level)
+                stats = (*kernel.window_stats(left, half), *kernel.window_stats(right, half))
                 if best is None:
                     center = np.full(left.shape[1:], d_max // 2, np.int64)
                     radius = d_max - d_max // 2
@@ -201,24 +202,15 @@ class HierarchicalZNCCMatcher(nn.Module):
                     d_max,
                     half,
                     self.eps,
-                    *kernel.window_stats(left, half),
-                    *kernel.window_stats(right, half),
+                    *stats,
                     level == 0 and radius == self.radius,
                     2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
                 )
             if self.levels == 1:  # the full search had its own radius: truncate separately
+                # left, right and stats still hold level 0, the loop's last level
                 cand = best[None] + np.arange(-self.radius, self.radius + 1)[:, None, None]
-                left = np.ascontiguousarray(pyr_l[0][b].detach().float().numpy())
-                right = np.ascontiguousarray(pyr_r[0][b].detach().float().numpy())
                 volume, _ = kernel.zncc_at_candidates(
-                    left,
-                    right,
-                    np.ascontiguousarray(cand),
-                    half,
-                    self.eps,
-                    *kernel.window_stats(left, half),
-                    *kernel.window_stats(right, half),
-                    2 * numba.get_num_threads(),
+                    left, right, np.ascontiguousarray(cand), half, self.eps, *stats, 2 * numba.get_num_threads()
                 )
                 support = (cand >= 0) & (cand <= self.max_disparity)
                 volume = np.where(support, volume, 0.0).astype(np.float32)

@@ -10,7 +10,13 @@ from typing import Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-__all__ = ["AtomicCheckpointIO", "CheckpointError", "check_checkpoint", "load_state_dict_strict"]
+__all__ = [
+    "AtomicCheckpointIO",
+    "CheckpointError",
+    "architecture_mismatch",
+    "check_checkpoint",
+    "load_state_dict_strict",
+]
 
 
 class CheckpointError(ValueError):
@@ -49,9 +55,8 @@ def safe_load(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a readable checkpoint ({err})") from err
 
 
-def load_state_dict_strict(module: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
-    """Load ``state`` into ``module``, naming every missing, unexpected or mis-shaped tensor."""
-    own = module.state_dict()
+def architecture_mismatch(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> str | None:
+    """Describe every missing, unexpected or mis-shaped tensor of ``state`` against ``own``; None if it fits."""
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     shapes = sorted(
@@ -59,15 +64,21 @@ def load_state_dict_strict(module: torch.nn.Module, state: dict[str, torch.Tenso
         for k in set(own) & set(state)
         if state[k].shape != own[k].shape
     )
-    if missing or unexpected or shapes:
-        parts = []
-        if missing:
-            parts.append(f"missing {missing[:6]}{' ...' if len(missing) > 6 else ''}")
-        if unexpected:
-            parts.append(f"unexpected {unexpected[:6]}{' ...' if len(unexpected) > 6 else ''}")
-        if shapes:
-            parts.append(f"shape mismatch {shapes[:6]}")
-        raise CheckpointError(f"{source}: checkpoint is from another architecture: " + "; ".join(parts))
+    parts = []
+    if missing:
+        parts.append(f"missing {missing[:6]}{' ...' if len(missing) > 6 else ''}")
+    if unexpected:
+        parts.append(f"unexpected {unexpected[:6]}{' ...' if len(unexpected) > 6 else ''}")
+    if shapes:
+        parts.append(f"shape mismatch {shapes[:6]}")
+    return "; ".join(parts) or None
+
+
+def load_state_dict_strict(module: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    """Load ``state`` into ``module``, naming every missing, unexpected or mis-shaped tensor."""
+    problem = architecture_mismatch(module.state_dict(), state)
+    if problem:
+        raise CheckpointError(f"{source}: checkpoint is from another architecture: {problem}")
     module.load_state_dict(state)
 
 
@@ -76,14 +87,6 @@ def check_checkpoint(path: str | Path, module: torch.nn.Module) -> None:
     checkpoint = safe_load(path)
     if "state_dict" not in checkpoint:
         raise CheckpointError(f"{path}: not a Lightning checkpoint (no 'state_dict')")
-    probe = {k: v for k, v in module.state_dict().items()}
-    state = checkpoint["state_dict"]
-    load_state_dict_strict(torch.nn.Module(), {}, str(path)) if False else None
-    missing = sorted(set(probe) - set(state))
-    unexpected = sorted(set(state) - set(probe))
-    shapes = [k for k in set(probe) & set(state) if probe[k].shape != state[k].shape]
-    if missing or unexpected or shapes:
-        raise CheckpointError(
-            f"{path}: checkpoint is from another architecture: missing {missing[:6]}, unexpected {unexpected[:6]}, "
-            f"shape mismatch {sorted(shapes)[:6]}"
-        )
+    problem = architecture_mismatch(module.state_dict(), checkpoint["state_dict"])
+    if problem:
+        raise CheckpointError(f"{path}: checkpoint is from another architecture: {problem}")
