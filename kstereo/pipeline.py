@@ -41,11 +41,13 @@ def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     raise ValueError(f"{path}: neither a kstereo weights file nor a Lightning checkpoint")
 
 
-def _tile_grid(refiner: BayesianRefiner) -> tuple[int, int]:
-    """(alignment, halo): tiles start on multiples of the largest pool window, and the halo
-    covers the receptive field (stem 1 + bilinear reach of one pooled block on each side +
-    the local means 2 + the 5x5 outlier head 2)."""
+def _tile_grid(refiner: BayesianRefiner, tile: int) -> tuple[int, int]:
+    """(alignment, halo) for ``tile``, checked: tiles start on multiples of the largest pool
+    window, and the halo covers the receptive field (stem 1 + bilinear reach of one pooled
+    block on each side + the local means 2 + the 5x5 outlier head 2)."""
     align = max(refiner.context.windows)
+    if tile < align or tile % align:
+        raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
     return align, align * ((2 * align + 8 + align - 1) // align)
 
 
@@ -63,9 +65,7 @@ def refine_tiled(
     Returns:
         ``(disparity, p_out)``, each :math:`(B, 1, H, W)`.
     """
-    align, halo = _tile_grid(refiner)
-    if tile < align or tile % align:
-        raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
+    _, halo = _tile_grid(refiner, tile)
     height, width = d_raw.shape[-2:]
     disparity = torch.empty_like(d_raw)
     p_out = torch.empty_like(d_raw)
@@ -126,9 +126,7 @@ class StereoPipeline(nn.Module):
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
         self.threshold = float(threshold)
         if tile is not None:
-            align, _ = _tile_grid(refiner)
-            if tile < align or tile % align:
-                raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
+            _tile_grid(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile = tile
 
     @classmethod
