@@ -11,7 +11,7 @@ from torch import nn
 
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.zncc import check_stereo_pair
-from kstereo.models import BayesianRefiner
+from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pretrained", "refine_tiled", "WEIGHTS_DIR"]
 
@@ -53,14 +53,20 @@ def _tile_grid(refiner: BayesianRefiner, tile: int) -> tuple[int, int]:
 
 @torch.no_grad()
 def refine_tiled(
-    refiner: BayesianRefiner, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, tile: int
+    refiner: BayesianRefiner,
+    d_raw: torch.Tensor,
+    cost_volume: torch.Tensor,
+    support: torch.Tensor,
+    tile: int,
+    fused: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Single-pass refinement in overlapping tiles; equal to the full-frame result.
 
     Each tile of ``tile x tile`` output pixels is computed from a window grown by a halo
     that covers the receptive field, with window origins on the context's pooling grid, so
     every pooled block a kept pixel sees is the one the full frame has. Peak memory grows
-    with the tile, not the frame.
+    with the tile, not the frame. Each tile runs through :class:`~kstereo.models.FusedRefiner`
+    when ``fused`` (the default), else through the layer-by-layer forward.
 
     Returns:
         ``(disparity, p_out)``, each :math:`(B, 1, H, W)`.
@@ -71,12 +77,13 @@ def refine_tiled(
     p_out = torch.empty_like(d_raw)
     was_training = refiner.training
     refiner.eval()
+    run = FusedRefiner(refiner) if fused else refiner
     try:
         for y0 in range(0, height, tile):
             for x0 in range(0, width, tile):
                 ys, xs = max(0, y0 - halo), max(0, x0 - halo)
                 ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
-                out = refiner(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
+                out = run(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
                 yk, xk = min(tile, height - y0), min(tile, width - x0)
                 disparity[..., y0 : y0 + yk, x0 : x0 + xk] = out.disparity[
                     ..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk
@@ -96,6 +103,10 @@ class StereoPipeline(nn.Module):
         threshold: pixels with ``p_out <= threshold`` are validated.
         window, levels: matcher settings (the refiner's radius sets the matcher's).
         tile: refine in tiles of this size (bounded memory, same result); ``None``: whole frame.
+        fused: run the refiner through :class:`~kstereo.models.FusedRefiner` (same result,
+            ~5x faster and ~10x less memory on a CPU); ``None``: fused on CPU tensors only,
+            the layer-by-layer forward elsewhere (a GPU has the memory and runs whole-frame
+            convolutions fast).
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -118,6 +129,7 @@ class StereoPipeline(nn.Module):
         window: int = 7,
         levels: int = 3,
         tile: int | None = None,
+        fused: bool | None = None,
     ) -> None:
         super().__init__()
         if not 0.0 <= threshold <= 1.0:
@@ -128,6 +140,7 @@ class StereoPipeline(nn.Module):
         if tile is not None:
             _tile_grid(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile = tile
+        self.fused = fused
 
     @classmethod
     def from_checkpoint(
@@ -169,11 +182,13 @@ class StereoPipeline(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
         check_stereo_pair(left, right)
         match = self.matcher(left, right)
-        if self.tile is None:
-            out = self.refiner(match.disparity, match.cost_volume, match.support)
-            disparity, p_out = out.disparity, out.p_out
+        fused = left.device.type == "cpu" if self.fused is None else self.fused
+        inputs = (match.disparity, match.cost_volume, match.support)
+        if self.tile is not None:
+            disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused)
         else:
-            disparity, p_out = refine_tiled(self.refiner, match.disparity, match.cost_volume, match.support, self.tile)
+            out = FusedRefiner(self.refiner)(*inputs) if fused else self.refiner(*inputs)
+            disparity, p_out = out.disparity, out.p_out
         return PipelineResult(disparity, p_out, match.disparity, p_out <= self.threshold)
 
 

@@ -1,5 +1,6 @@
 """Models built from :mod:`kstereo.layers`: the reference Bayesian refiner."""
 
+from kstereo.models.fused import FusedRefiner
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput, mc_mode
 
-__all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]
+__all__ = ["BayesianRefiner", "FusedRefiner", "RefinerOutput", "mc_mode"]

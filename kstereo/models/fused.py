@@ -1,0 +1,293 @@
+"""Fused single-pass inference for :class:`~kstereo.models.BayesianRefiner`.
+
+Every layer after the stem and the context pooling is a per-pixel linear map plus an
+activation, so the whole regression and outlier stack can run as small matrix products on
+pixel rows that stay in the CPU cache, instead of one full-frame tensor per layer. The frame
+is walked in bands of rows twice:
+
+1. stem convolution per band (with a one-row halo, replicate padding as in the model), its
+   output kept in a channels-last buffer, and the max/avg/min pooling of every context
+   level, hierarchical when the pool windows nest (2 -> 4 -> 8 -> 16), then each level's
+   1x1 convolution on the pooled grid;
+2. per band: the context rows (stem + each level upsampled from its pooled grid with one
+   pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
+   per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction.
+
+The head's 1x5 and 5x1 filters then run on the one-channel logit map. The result equals
+:meth:`BayesianRefiner.predict` to float rounding; peak memory is the stem output plus one
+band, not the ~400 MB of full-frame intermediates of the layer-by-layer forward.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number
+from kstereo.layers import LeakyHardswish, MCDropout, VariationalConv1x1
+from kstereo.models.refiner import BayesianRefiner, RefinerOutput
+
+__all__ = ["FusedRefiner"]
+
+_Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish"], object]
+
+
+def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(out, in) weight and bias of a 1x1 layer; variational layers give their means."""
+    if isinstance(module, VariationalConv1x1):
+        return module.weight_mu.flatten(1), module.bias_mu
+    return module.weight.flatten(1), module.bias
+
+
+def _is_pointwise_conv(module: nn.Module) -> bool:
+    return (
+        isinstance(module, nn.Conv2d)
+        and module.kernel_size == (1, 1)
+        and module.stride == (1, 1)
+        and module.dilation == (1, 1)
+        and module.groups == 1
+    )
+
+
+def _pointwise_steps(layers: nn.Module, name: str) -> list[_Step]:
+    """The per-pixel steps of a sequence of 1x1 layers, activations and (flattened) dropout."""
+    steps: list[_Step] = []
+    for module in layers if isinstance(layers, nn.Sequential) else [layers]:
+        if isinstance(module, VariationalConv1x1) or _is_pointwise_conv(module):
+            steps.append(("linear", module))
+        elif isinstance(module, nn.LeakyReLU):
+            steps.append(("leaky_relu", float(module.negative_slope)))
+        elif isinstance(module, LeakyHardswish):
+            steps.append(("leaky_hardswish", module.negative_slope))
+        elif isinstance(module, (MCDropout, nn.Dropout, nn.Identity)):
+            continue  # flattened in a single pass
+        else:
+            raise TypeError(f"FusedRefiner cannot fuse layer {type(module).__name__} in {name}")
+    return steps
+
+
+def _linear_parts(module: nn.Module, *parts: tuple[torch.Tensor, slice]) -> torch.Tensor:
+    """A 1x1 layer applied to the concatenation of ``parts`` without building it: one product
+    per part, each with the weight columns (input channels) it feeds."""
+    weight, bias = _linear_weights(module)
+    (first, columns), rest = parts[0], parts[1:]
+    out = first @ weight[:, columns].t()
+    for x, columns in rest:
+        out.addmm_(x, weight[:, columns].t())
+    # a separate in-place bias add: addmm's broadcast copy of the bias costs more than this
+    return out if bias is None else out.add_(bias)
+
+
+def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tensor:
+    """Apply ``steps`` to pixel rows; activations work in place, on ``x`` itself only if ``owned``."""
+    for kind, arg in steps:
+        if kind != "linear" and not owned:
+            x, owned = x.clone(), True
+        if kind == "linear":
+            owned = True
+            x = _linear_parts(arg, (x, slice(None)))
+        elif kind == "leaky_relu":
+            x = F.leaky_relu_(x, arg)
+        else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x, in place
+            x = x.mul_(((x + 1.0) * 0.5).clamp_(0.0, 1.0).add_(arg))
+    return x
+
+
+def _nested(windows: tuple[int, ...]) -> bool:
+    return all(b % a == 0 for a, b in zip(windows, windows[1:], strict=False))
+
+
+class FusedRefiner(nn.Module):
+    """Fast, bounded-memory single-pass inference of a :class:`~kstereo.models.BayesianRefiner`.
+
+    It reads the refiner's weights at every call (so it follows further training and
+    ``.to(device)``) and always computes the single-pass mean prediction: dropout flattened,
+    variational layers at their means, as :meth:`BayesianRefiner.predict` does. It has no
+    gradient; train the refiner itself.
+
+    Args:
+        refiner: the model to run.
+        band_rows: rows per band; a positive multiple of the largest pool window. Memory of
+            the per-band work grows with it.
+        chunk_pixels: pixels per matrix product (4096 keeps a chunk's activations in L2).
+
+    Shape:
+        - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`
+        - Output: :class:`~kstereo.models.RefinerOutput` of three :math:`(B, 1, H, W)` tensors
+
+    Example:
+        >>> refiner = BayesianRefiner(radius=3).eval()
+        >>> fused = FusedRefiner(refiner, band_rows=16)
+        >>> d, v, s = torch.full((1, 1, 40, 50), 30.0), torch.rand(1, 7, 40, 50), torch.ones(1, 7, 40, 50)
+        >>> torch.allclose(fused(d, v, s).p_out, refiner.predict(d, v, s).p_out, atol=1e-5)
+        True
+    """
+
+    def __init__(self, refiner: BayesianRefiner, band_rows: int = 64, chunk_pixels: int = 4096) -> None:
+        super().__init__()
+        if not isinstance(refiner, BayesianRefiner):
+            raise TypeError(f"refiner must be a BayesianRefiner, got {type(refiner).__name__}")
+        check_finite_number(band_rows, "band_rows", minimum=1, integer=True)
+        check_finite_number(chunk_pixels, "chunk_pixels", minimum=1, integer=True)
+        windows = refiner.context.windows
+        if band_rows % max(windows):
+            raise ValueError(
+                f"band_rows must be a multiple of {max(windows)} (the largest pool window), got {band_rows}"
+            )
+        stem_conv = refiner.stem[0]
+        k = stem_conv.kernel_size
+        if (
+            k[0] != k[1]
+            or k[0] % 2 == 0
+            or stem_conv.padding != (k[0] // 2,) * 2
+            or stem_conv.padding_mode != "replicate"
+        ):
+            raise ValueError("FusedRefiner needs an odd square stem convolution with 'same' replicate padding")
+        for conv in refiner.context.level_convs:
+            if not _is_pointwise_conv(conv):
+                raise ValueError(f"FusedRefiner needs 1x1 context convolutions, got kernel {conv.kernel_size}")
+        self.refiner = refiner
+        self.band_rows = band_rows
+        self.chunk_pixels = chunk_pixels
+        self._stem_slope = float(refiner.stem[1].negative_slope)
+        self._shared = _pointwise_steps(refiner.shared, "shared")
+        self._regression = _pointwise_steps(refiner.regression, "regression")
+        if refiner.outlier is not None:
+            outlier = _pointwise_steps(refiner.outlier, "outlier")
+            if not outlier or outlier[0][0] != "linear":
+                raise ValueError("the outlier branch must start with a 1x1 layer")
+            self._outlier_first = outlier[0][1]
+            self._outlier = outlier[1:] + [("linear", refiner.head.reduce)]
+        if not self._shared or self._shared[0][0] != "linear":
+            raise ValueError("the shared layers must start with a 1x1 layer")
+
+    # -- pass 1: stem and pooled context ----------------------------------------------------------
+    def _stem_band(self, features: torch.Tensor, y0: int, y1: int, buffer: torch.Tensor) -> torch.Tensor:
+        """Stem output of rows ``y0:y1`` (channels-last), replicate padding as in the model."""
+        conv = self.refiner.stem[0]
+        pad = conv.kernel_size[0] // 2
+        height, width = features.shape[-2:]
+        rows = torch.arange(y0 - pad, y1 + pad, device=features.device).clamp_(0, height - 1)
+        band = buffer[:, : rows.numel()]  # (B, rows, W + 2 pad, C): one transposing copy, padded in place
+        band[:, :, pad : pad + width] = features.index_select(2, rows).permute(0, 2, 3, 1)
+        band[:, :, :pad] = band[:, :, pad : pad + 1]
+        band[:, :, pad + width :] = band[:, :, pad + width - 1 : pad + width]
+        out = F.conv2d(band.permute(0, 3, 1, 2), conv.weight, conv.bias)
+        return F.leaky_relu_(out, self._stem_slope)
+
+    def _pooled_levels(self, stem: torch.Tensor) -> list[torch.Tensor]:
+        """Each context level's 1x1 convolution of the max/avg/min pooling of one band."""
+        context = self.refiner.context
+        ones = torch.ones_like(stem[:, :1])
+        high, low, total, count, previous = stem, stem, stem, ones, 1
+        nested = _nested(context.windows)
+        levels = []
+        for window, conv in zip(context.windows, context.level_convs, strict=True):
+            # when windows nest, pool the previous level: max of maxima, sums of sums
+            step = window // previous if nested else window
+            source = (high, low, total, count) if nested else (stem, stem, stem, ones)
+            high = F.max_pool2d(source[0], step, ceil_mode=True)
+            low = -F.max_pool2d(-source[1], step, ceil_mode=True)
+            total = F.avg_pool2d(source[2], step, ceil_mode=True, divisor_override=1)
+            count = F.avg_pool2d(source[3], step, ceil_mode=True, divisor_override=1)
+            previous = window
+            # the level's 1x1 convolution on pixel rows, one product per statistic (no concat)
+            rows = [t.permute(0, 2, 3, 1).reshape(-1, t.shape[1]) for t in (high, total / count, low)]
+            c = stem.shape[1]
+            out = _linear_parts(conv, *((r, slice(i * c, (i + 1) * c)) for i, r in enumerate(rows)))
+            levels.append(out.view(*high.shape[:1], *high.shape[2:], -1).permute(0, 3, 1, 2))
+        return levels
+
+    def _upsampled_band(self, coarse: list[torch.Tensor], y0: int, y1: int, width: int, out: torch.Tensor) -> None:
+        """Every level upsampled to rows ``y0:y1``, written channel-last into ``out``."""
+        offset = 0
+        for window, level in zip(self.refiner.context.windows, coarse, strict=True):
+            # one pooled row of halo on each side: every kept row gets the bilinear weights of
+            # the full-frame upsampling
+            c0, c1 = max(0, y0 // window - 1), min(level.shape[-2], -(-y1 // window) + 1)
+            up = F.interpolate(
+                level[..., c0:c1, :],
+                scale_factor=float(window),
+                mode="bilinear",
+                align_corners=False,
+                recompute_scale_factor=False,
+            )
+            top = y0 - c0 * window
+            out[..., offset : offset + level.shape[1]] = up[..., top : top + y1 - y0, :width].permute(0, 2, 3, 1)
+            offset += level.shape[1]
+
+    # -- pass 2: per-pixel layers ----------------------------------------------------------------
+    def _pixels(self, stem: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """delta and the head's pre-filter logit of pixel rows of stem and context-level features.
+
+        The context is never concatenated: layers reading it take one product per part.
+        """
+        n, split = stem.shape[0], stem.shape[1]
+        ctx_channels = split + levels.shape[1]
+        delta = stem.new_empty(n)
+        logit = stem.new_empty(n) if self.refiner.outlier is not None else None
+        first_shared, shared_steps = self._shared[0][1], self._shared[1:]
+        for s in range(0, n, self.chunk_pixels):
+            part_s, part_l = stem[s : s + self.chunk_pixels], levels[s : s + self.chunk_pixels]
+            shared = _linear_parts(first_shared, (part_s, slice(0, split)), (part_l, slice(split, ctx_channels)))
+            shared = _run(shared_steps, shared, owned=True)
+            delta[s : s + self.chunk_pixels] = _run(self._regression, shared)[:, 0]
+            if logit is not None:
+                o = _linear_parts(
+                    self._outlier_first,
+                    (part_s, slice(0, split)),
+                    (part_l, slice(split, ctx_channels)),
+                    (shared, slice(ctx_channels, None)),
+                )
+                logit[s : s + self.chunk_pixels] = _run(self._outlier, o, owned=True)[:, 0]
+        return delta, logit
+
+    @torch.no_grad()
+    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
+        refiner = self.refiner
+        refiner._check_inputs(d_raw, cost_volume, support)
+        batch, _, height, width = d_raw.shape
+        band_rows = min(self.band_rows, height)
+        features = refiner.features(d_raw, cost_volume, support)
+        pad = refiner.stem[0].kernel_size[0] // 2
+        stem_channels = refiner.context.in_channels
+        band_input = features.new_empty(batch, band_rows + 2 * pad, width + 2 * pad, features.shape[1])
+        stems = []  # per band, channels-last: pass 2 walks the same bands
+        coarse: list[list[torch.Tensor]] = [[] for _ in refiner.context.windows]
+        for y0 in range(0, height, band_rows):
+            y1 = min(height, y0 + band_rows)
+            band = self._stem_band(features, y0, y1, band_input)
+            stems.append(band)
+            for store, level in zip(coarse, self._pooled_levels(band), strict=True):
+                store.append(level)
+        del features, band_input
+        coarse = [torch.cat(store, 2) for store in coarse]
+
+        delta = d_raw.new_empty(batch, 1, height, width)
+        logit = d_raw.new_empty(batch, 1, height, width) if refiner.outlier is not None else None
+        level_channels = refiner.context.out_channels - stem_channels
+        levels = d_raw.new_empty(batch, band_rows, width, level_channels)
+        for y0, stem in zip(range(0, height, band_rows), stems, strict=True):
+            y1 = min(height, y0 + band_rows)
+            rows = levels[:, : y1 - y0]
+            self._upsampled_band(coarse, y0, y1, width, rows)
+            band_delta, band_logit = self._pixels(
+                stem.permute(0, 2, 3, 1).reshape(-1, stem_channels), rows.reshape(-1, level_channels)
+            )
+            delta[:, 0, y0:y1] = band_delta.view(batch, y1 - y0, width)
+            if logit is not None:
+                logit[:, 0, y0:y1] = band_logit.view(batch, y1 - y0, width)
+
+        if logit is None:
+            p_out = torch.zeros_like(delta)
+        else:
+            head = refiner.head
+            logit = head.spatial_filter(logit)
+            p_out = logit if head.return_logits else torch.sigmoid(logit)
+        return RefinerOutput(d_raw + delta, p_out, delta)
+
+    def extra_repr(self) -> str:
+        return f"band_rows={self.band_rows}, chunk_pixels={self.chunk_pixels}"
