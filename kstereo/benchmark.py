@@ -83,10 +83,12 @@ def _peak_rss_mb(code: str) -> float:
 
     probe = (
         "import torch, kstereo.pipeline\n"
-        "from kstereo.models import BayesianRefiner\n"
+        "from kstereo.models import BayesianRefiner, FusedRefiner\n"
         "from kstereo.pipeline import refine_tiled\n"
         "torch.set_num_threads(2)\n"
         "m = BayesianRefiner().eval()\n"
+        "FusedRefiner(m)(torch.zeros(1, 1, 16, 16), torch.zeros(1, 7, 16, 16), torch.ones(1, 7, 16, 16))  # warm\n"
+        "with torch.no_grad(): m(torch.zeros(1, 1, 16, 16), torch.zeros(1, 7, 16, 16), torch.ones(1, 7, 16, 16))\n"
         "d = torch.full((1, 1, 480, 640), 50.0); v = torch.rand(1, 7, 480, 640); s = torch.ones(1, 7, 480, 640)\n"
         "def rss(key):\n"
         "    return next(int(l.split()[1]) for l in open('/proc/self/status') if l.startswith(key))\n"
@@ -105,7 +107,7 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
 
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.matching import HierarchicalZNCCMatcher
-    from kstereo.models import BayesianRefiner
+    from kstereo.models import BayesianRefiner, FusedRefiner
     from kstereo.pipeline import refine_tiled
 
     torch.set_num_threads(threads)
@@ -122,7 +124,12 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
         cl_model = BayesianRefiner().eval().to(memory_format=torch.channels_last)
         cl_model.load_state_dict(model.state_dict())
         rows["refiner (channels-last)"] = _median_ms(lambda: cl_model(*cl_inputs), repeats)
-        rows["refiner (tiles of 128)"] = _median_ms(lambda: refine_tiled(model, *inputs, 128), repeats)
+        fused = FusedRefiner(model)
+        rows["refiner (fused: FusedRefiner)"] = _median_ms(lambda: fused(*inputs), repeats)
+        rows["refiner (tiles of 128, layer by layer)"] = _median_ms(
+            lambda: refine_tiled(model, *inputs, 128, fused=False), repeats
+        )
+        rows["refiner (tiles of 128, fused)"] = _median_ms(lambda: refine_tiled(model, *inputs, 128), repeats)
         if compile_model:
             try:
                 compiled = torch.compile(model)
@@ -144,10 +151,13 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
             rows["refiner (ONNX Runtime)"] = _median_ms(lambda: session.run(None, feed), repeats)
         except ImportError:
             pass
-        rows["matcher + refiner"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
+        rows["matcher + refiner (eager)"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
+        rows["matcher + refiner (fused)"] = _median_ms(lambda: fused(*matcher(left, right)), repeats)
     memory = {
-        "one 640x480 frame": _peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
-        "tiles of 128": _peak_rss_mb("with torch.no_grad(): refine_tiled(m, d, v, s, 128)"),
+        "one 640x480 frame, layer by layer": _peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
+        "one 640x480 frame, fused": _peak_rss_mb("FusedRefiner(m)(d, v, s)"),
+        "tiles of 128, layer by layer": _peak_rss_mb("refine_tiled(m, d, v, s, 128, fused=False)"),
+        "tiles of 128, fused": _peak_rss_mb("refine_tiled(m, d, v, s, 128)"),
     }
     return {"ms": rows, "peak_rss_mb": memory}
 

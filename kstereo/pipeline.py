@@ -149,18 +149,22 @@ class StereoPipeline(nn.Module):
         max_disparity: int = 160,
         threshold: float = 0.05,
         device: str | torch.device | None = None,
-        **matcher: Any,
+        **options: Any,
     ) -> StereoPipeline:
-        """Build from shipped weights or a Lightning checkpoint (loaded with ``weights_only=True``)."""
+        """Build from shipped weights or a Lightning checkpoint (loaded with ``weights_only=True``).
+
+        ``options`` go to the constructor; the matcher's ``window`` and ``levels`` default to
+        the ones the weights were trained with.
+        """
         from kstereo.training.checkpoint import load_state_dict_strict
 
         config, state = _load_weights(Path(path))
         refiner = BayesianRefiner(**config["model"])
         load_state_dict_strict(refiner, state, str(path))
         for key in ("window", "levels"):
-            if key in config and key not in matcher:
-                matcher[key] = config[key]
-        pipe = cls(refiner, max_disparity, threshold, **matcher)
+            if key in config and key not in options:
+                options[key] = config[key]
+        pipe = cls(refiner, max_disparity, threshold, **options)
         return pipe.to(device) if device is not None else pipe
 
     @classmethod
@@ -170,13 +174,17 @@ class StereoPipeline(nn.Module):
         threshold: float = 0.05,
         device: str | torch.device | None = None,
         outlier_branch: bool = True,
+        **options: Any,
     ) -> StereoPipeline:
-        """The weights shipped in the package (trained on the built-in rendered data)."""
+        """The weights shipped in the package (trained on the built-in rendered data).
+
+        ``options`` go to the constructor (``tile``, ``fused``, matcher ``window`` / ``levels``).
+        """
         name = "refiner.pt" if outlier_branch else "refiner_no_outlier.pt"
         path = WEIGHTS_DIR / name
         if not path.is_file():
             raise FileNotFoundError(f"{path}: shipped weights missing from this installation")
-        return cls.from_checkpoint(path, max_disparity, threshold, device)
+        return cls.from_checkpoint(path, max_disparity, threshold, device, **options)
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:

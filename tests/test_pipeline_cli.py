@@ -166,3 +166,106 @@ def test_onnx_export_matches_pytorch(tmp_path):
         disp, p_out = session.run(None, {"d_raw": d.numpy(), "cost_volume": v.numpy(), "support": s.numpy()})
         np.testing.assert_allclose(disp, ref.disparity.detach().numpy(), atol=1e-4)
         np.testing.assert_allclose(p_out, ref.p_out.detach().numpy(), atol=1e-4)
+
+
+# -- refine CLI in process: point clouds, many pairs, unwritable output ---------------------------
+def refine_main(*args):
+    from kstereo.refine import main
+
+    return main([str(a) for a in args])
+
+
+def test_refine_calib_writes_validated_points(weights, pair, tmp_path, capsys):
+    from test_geometry import read_ply
+
+    folder, _ = pair
+    code = refine_main(
+        folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output", tmp_path / "o",
+        "--checkpoint", weights, "--threshold", 1.0, "--calib", "87,0.1,48,30",
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    semi = read_pfm(tmp_path / "o" / "disparity_semidense.pfm")
+    vertices = read_ply(tmp_path / "o" / "points.ply")
+    keep = np.isfinite(semi) & (semi > 0)
+    assert len(vertices) == keep.sum() > 0
+    d = semi[keep]  # points come in raster order
+    ys, xs = np.nonzero(keep)
+    far = d > 0.1  # Kornia's depth adds 1e-8 to d: compare where that is below float rounding
+    np.testing.assert_allclose(vertices["z"][far], 87 * 0.1 / d[far], rtol=1e-5)
+    np.testing.assert_allclose(vertices["x"][far], (xs[far] - 48) * vertices["z"][far] / 87, rtol=1e-5, atol=1e-6)
+    assert f"{keep.sum()} points" in capsys.readouterr().out
+
+
+def test_refine_folders_with_progress(weights, pair, tmp_path, capsys):
+    folder, scene = pair
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for name in ("a.png", "b.png"):
+            (tmp_path / side / name).write_bytes((folder / f"{side}.png").read_bytes())
+    code = refine_main(tmp_path / "left", tmp_path / "right", "--max-disparity", 24, "--output", tmp_path / "out",
+                       "--checkpoint", weights, "--tile", 32)  # fmt: skip
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "refining" in captured.err and "wrote 2 of 2 pairs" in captured.out
+    a, b = (read_pfm(tmp_path / "out" / n / "disparity.pfm") for n in ("a", "b"))
+    np.testing.assert_array_equal(a, b)
+    # tiles give the whole-frame result
+    assert refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output",
+                       tmp_path / "whole", "--checkpoint", weights) == 0  # fmt: skip
+    np.testing.assert_allclose(a, read_pfm(tmp_path / "whole" / "disparity.pfm"), atol=1e-4)
+
+
+def test_refine_folder_mismatch_names_the_file(weights, pair, tmp_path, capsys):
+    folder, _ = pair
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+    (tmp_path / "left" / "a.png").write_bytes((folder / "left.png").read_bytes())
+    code = refine_main(tmp_path / "left", tmp_path / "right", "--max-disparity", 24, "--output", tmp_path / "out",
+                       "--checkpoint", weights)  # fmt: skip
+    assert code == 2 and "no right image for a.png" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_refine_list_goes_on_after_a_bad_pair(weights, pair, tmp_path, capsys):
+    folder, _ = pair
+    listing = tmp_path / "pairs.txt"
+    listing.write_text(
+        f"# left right name\n{folder / 'left.png'} {folder / 'right.png'} good\n"
+        f"{folder / 'left.png'} missing.png broken\n"
+    )
+    code = refine_main("--pairs", listing, "--max-disparity", 24, "--output", tmp_path / "out", "--checkpoint", weights)
+    err = capsys.readouterr().err
+    assert (
+        code == 2 and "broken: " in err and "missing.png: image file not found" in err and "1 of 2 pairs failed" in err
+    )
+    assert (tmp_path / "out" / "good" / "disparity.pfm").is_file()
+    assert not (tmp_path / "out" / "broken").exists()
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["good"]  # no staging folder left
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (["--calib", "87,0.1"], "--calib must be"),
+        (["--device", "cuda:3"], "no CUDA device"),
+        (["--tile", "20"], "tile must be a positive multiple of 16"),
+        (["--pairs", "nowhere.txt"], "give either LEFT RIGHT or --pairs"),
+    ],
+)
+def test_refine_bad_options(weights, pair, tmp_path, capsys, extra, match):
+    if "cuda" in extra[1] and torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    folder, _ = pair
+    code = refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output", tmp_path / "o",
+                       "--checkpoint", weights, *extra)  # fmt: skip
+    assert code == 2 and match in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_refine_output_that_cannot_be_written(weights, pair, tmp_path, capsys):
+    folder, _ = pair
+    (tmp_path / "file").write_text("not a folder")
+    code = refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output",
+                       tmp_path / "file" / "o", "--checkpoint", weights)  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "file" in err and len(err.strip().splitlines()) == 1

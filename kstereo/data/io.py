@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DataError", "grey_tensor", "read_image", "read_pfm", "write_image", "write_pfm"]
+__all__ = ["DataError", "grey_tensor", "read_image", "read_pfm", "write_image", "write_pfm", "write_ply"]
 
 
 class DataError(ValueError):
@@ -64,6 +64,44 @@ def write_pfm(path: str | Path, array: np.ndarray, little_endian: bool = True) -
     scale = -1.0 if little_endian else 1.0
     body = np.flipud(array).astype("<f4" if little_endian else ">f4").tobytes()
     Path(path).write_bytes(header + f"\n{array.shape[1]} {array.shape[0]}\n{scale}\n".encode() + body)
+
+
+def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Write a binary little-endian PLY point cloud: float ``x y z`` and optional uchar ``red green blue``.
+
+    Args:
+        path: output file.
+        points: :math:`(N, 3)` coordinates.
+        colors: :math:`(N, 3)` in ``[0, 1]`` (or :math:`(N,)` grey), one per point.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "cloud.ply"
+        >>> write_ply(p, np.zeros((2, 3)), np.ones(2))
+        >>> p.read_bytes().split(b"end_header\\n")[0].splitlines()[2]
+        b'element vertex 2'
+    """
+    points = np.asarray(points, dtype=np.float32)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {points.shape}")
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
+    header += [f"property float {axis}" for axis in "xyz"]
+    if colors is not None:
+        colors = np.asarray(colors, dtype=np.float32)
+        colors = np.repeat(colors[:, None], 3, 1) if colors.ndim == 1 else colors
+        if colors.shape != points.shape:
+            raise ValueError(f"colors must have shape {points.shape} or ({len(points)},), got {colors.shape}")
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+        header += [f"property uchar {c}" for c in ("red", "green", "blue")]
+    vertices = np.empty(len(points), dtype=fields)
+    for i, axis in enumerate("xyz"):
+        vertices[axis] = points[:, i]
+    if colors is not None:
+        rgb = np.clip(np.round(colors * 255), 0, 255).astype(np.uint8)
+        for i, c in enumerate(("red", "green", "blue")):
+            vertices[c] = rgb[:, i]
+    Path(path).write_bytes(("\n".join([*header, "end_header"]) + "\n").encode() + vertices.tobytes())
 
 
 def read_image(path: str | Path) -> np.ndarray:

@@ -35,11 +35,29 @@ __all__ = ["FusedRefiner"]
 _Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish"], object]
 
 
-def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """(out, in) weight and bias of a 1x1 layer; variational layers give their means."""
-    if isinstance(module, VariationalConv1x1):
-        return module.weight_mu.flatten(1), module.bias_mu
-    return module.weight.flatten(1), module.bias
+def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """(out, in) weight and bias (zeros without one) of a 1x1 layer; variational layers give their means."""
+    weight, bias = (
+        (module.weight_mu, module.bias_mu)
+        if isinstance(module, VariationalConv1x1)
+        else (
+            module.weight,
+            module.bias,
+        )
+    )
+    weight = weight.flatten(1)
+    return weight, weight.new_zeros(weight.shape[0]) if bias is None else bias
+
+
+def _prepared(steps: list[_Step]) -> list[_Step]:
+    """Steps with each layer's weights as (in, out) contiguous matrix and bias, read once per call."""
+    out: list[_Step] = []
+    for kind, arg in steps:
+        if kind == "linear":
+            weight, bias = _linear_weights(arg)
+            arg = (weight.t().contiguous(), bias)
+        out.append((kind, arg))
+    return out
 
 
 def _is_pointwise_conv(module: nn.Module) -> bool:
@@ -69,27 +87,17 @@ def _pointwise_steps(layers: nn.Module, name: str) -> list[_Step]:
     return steps
 
 
-def _linear_parts(module: nn.Module, *parts: tuple[torch.Tensor, slice]) -> torch.Tensor:
-    """A 1x1 layer applied to the concatenation of ``parts`` without building it: one product
-    per part, each with the weight columns (input channels) it feeds."""
-    weight, bias = _linear_weights(module)
-    (first, columns), rest = parts[0], parts[1:]
-    out = first @ weight[:, columns].t()
-    for x, columns in rest:
-        out.addmm_(x, weight[:, columns].t())
-    # a separate in-place bias add: addmm's broadcast copy of the bias costs more than this
-    return out if bias is None else out.add_(bias)
-
-
 def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tensor:
-    """Apply ``steps`` to pixel rows; activations work in place, on ``x`` itself only if ``owned``."""
+    """Apply prepared ``steps`` to pixel rows; activations work in place, on ``x`` itself only if ``owned``."""
     for kind, arg in steps:
-        if kind != "linear" and not owned:
-            x, owned = x.clone(), True
         if kind == "linear":
-            owned = True
-            x = _linear_parts(arg, (x, slice(None)))
-        elif kind == "leaky_relu":
+            weight, bias = arg
+            # mm then an in-place bias add: addmm's broadcast copy of the bias costs more
+            x, owned = torch.mm(x, weight).add_(bias), True
+            continue
+        if not owned:
+            x, owned = x.clone(), True
+        if kind == "leaky_relu":
             x = F.leaky_relu_(x, arg)
         else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x, in place
             x = x.mul_(((x + 1.0) * 0.5).clamp_(0.0, 1.0).add_(arg))
@@ -195,9 +203,11 @@ class FusedRefiner(nn.Module):
             count = F.avg_pool2d(source[3], step, ceil_mode=True, divisor_override=1)
             previous = window
             # the level's 1x1 convolution on pixel rows, one product per statistic (no concat)
-            rows = [t.permute(0, 2, 3, 1).reshape(-1, t.shape[1]) for t in (high, total / count, low)]
+            weight, bias = _linear_weights(conv)
             c = stem.shape[1]
-            out = _linear_parts(conv, *((r, slice(i * c, (i + 1) * c)) for i, r in enumerate(rows)))
+            out = bias.expand(high.shape[0] * high.shape[2] * high.shape[3], -1).clone()
+            for i, t in enumerate((high, total / count, low)):
+                out.addmm_(t.permute(0, 2, 3, 1).reshape(-1, c), weight[:, i * c : (i + 1) * c].t())
             levels.append(out.view(*high.shape[:1], *high.shape[2:], -1).permute(0, 3, 1, 2))
         return levels
 
@@ -220,29 +230,45 @@ class FusedRefiner(nn.Module):
             offset += level.shape[1]
 
     # -- pass 2: per-pixel layers ----------------------------------------------------------------
-    def _pixels(self, stem: torch.Tensor, levels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _plan(self, split: int) -> dict:
+        """This call's weights. The two layers that read the context (the first shared one and
+        the first outlier one) become one product per context part, stacked along outputs."""
+        first, first_bias = _linear_weights(self._shared[0][1])
+        context_w, context_b = first, first_bias
+        plan = {
+            "width": first.shape[0],
+            "shared": _prepared(self._shared[1:]),
+            "regression": _prepared(self._regression),
+        }
+        if self.refiner.outlier is not None:
+            weight, bias = _linear_weights(self._outlier_first)
+            ctx = first.shape[1]
+            context_w, context_b = torch.cat([first, weight[:, :ctx]]), torch.cat([first_bias, bias])
+            plan["outlier_from_shared"] = weight[:, ctx:].t().contiguous()
+            plan["outlier"] = _prepared(self._outlier)
+        plan["from_stem"] = context_w[:, :split].t().contiguous()
+        plan["from_levels"] = context_w[:, split:].t().contiguous()
+        plan["context_bias"] = context_b
+        return plan
+
+    def _pixels(self, stem: torch.Tensor, levels: torch.Tensor, plan: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
         """delta and the head's pre-filter logit of pixel rows of stem and context-level features.
 
-        The context is never concatenated: layers reading it take one product per part.
+        The context is never concatenated: the layers reading it take one product per part.
         """
-        n, split = stem.shape[0], stem.shape[1]
-        ctx_channels = split + levels.shape[1]
+        n = stem.shape[0]
         delta = stem.new_empty(n)
         logit = stem.new_empty(n) if self.refiner.outlier is not None else None
-        first_shared, shared_steps = self._shared[0][1], self._shared[1:]
+        width = plan["width"]
         for s in range(0, n, self.chunk_pixels):
-            part_s, part_l = stem[s : s + self.chunk_pixels], levels[s : s + self.chunk_pixels]
-            shared = _linear_parts(first_shared, (part_s, slice(0, split)), (part_l, slice(split, ctx_channels)))
-            shared = _run(shared_steps, shared, owned=True)
-            delta[s : s + self.chunk_pixels] = _run(self._regression, shared)[:, 0]
+            e = s + self.chunk_pixels
+            both = torch.mm(stem[s:e], plan["from_stem"]).addmm_(levels[s:e], plan["from_levels"])
+            both.add_(plan["context_bias"])
+            shared = _run(plan["shared"], both[:, :width], owned=True)
+            delta[s:e] = _run(plan["regression"], shared)[:, 0]
             if logit is not None:
-                o = _linear_parts(
-                    self._outlier_first,
-                    (part_s, slice(0, split)),
-                    (part_l, slice(split, ctx_channels)),
-                    (shared, slice(ctx_channels, None)),
-                )
-                logit[s : s + self.chunk_pixels] = _run(self._outlier, o, owned=True)[:, 0]
+                outlier = both[:, width:].addmm_(shared, plan["outlier_from_shared"])
+                logit[s:e] = _run(plan["outlier"], outlier, owned=True)[:, 0]
         return delta, logit
 
     @torch.no_grad()
@@ -270,12 +296,13 @@ class FusedRefiner(nn.Module):
         logit = d_raw.new_empty(batch, 1, height, width) if refiner.outlier is not None else None
         level_channels = refiner.context.out_channels - stem_channels
         levels = d_raw.new_empty(batch, band_rows, width, level_channels)
+        plan = self._plan(stem_channels)
         for y0, stem in zip(range(0, height, band_rows), stems, strict=True):
             y1 = min(height, y0 + band_rows)
             rows = levels[:, : y1 - y0]
             self._upsampled_band(coarse, y0, y1, width, rows)
             band_delta, band_logit = self._pixels(
-                stem.permute(0, 2, 3, 1).reshape(-1, stem_channels), rows.reshape(-1, level_channels)
+                stem.permute(0, 2, 3, 1).reshape(-1, stem_channels), rows.reshape(-1, level_channels), plan
             )
             delta[:, 0, y0:y1] = band_delta.view(batch, y1 - y0, width)
             if logit is not None:
