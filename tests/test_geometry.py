@@ -45,7 +45,8 @@ def test_calibration_parsing(tmp_path):
     assert StereoCalibration.parse("700,0.12,320,240,2") == StereoCalibration(700, 0.12, 320, 240, 2)
     calib_txt = tmp_path / "calib.txt"
     calib_txt.write_text(
-        "cam0=[3997.684 0 1176.728; 0 3997.684 1011.728; 0 0 1]\ncam1=[3997.684 0 1307.839; 0 3997.684 1011.728; 0 0 1]\n"
+        "cam0=[3997.684 0 1176.728; 0 3997.684 1011.728; 0 0 1]\n"
+        "cam1=[3997.684 0 1307.839; 0 3997.684 1011.728; 0 0 1]\n"
         "doffs=131.111\nbaseline=193.001\nwidth=2964\nheight=1988\nndisp=280\n"
     )
     assert StereoCalibration.parse(str(calib_txt)) == StereoCalibration(3997.684, 193.001, 1176.728, 1011.728, 131.111)

@@ -269,3 +269,32 @@ def test_refine_output_that_cannot_be_written(weights, pair, tmp_path, capsys):
                        tmp_path / "file" / "o", "--checkpoint", weights)  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and "file" in err and len(err.strip().splitlines()) == 1
+
+
+def _nan_tiff(path, scene):
+    import tifffile
+
+    image = scene["left"][0].numpy().copy()
+    image[10, 10] = np.nan
+    tifffile.imwrite(path, image)
+
+
+@pytest.mark.parametrize(
+    ("make_left", "match"),
+    [
+        (lambda p, s: p.write_bytes(b""), "cannot decode image"),
+        (lambda p, s: __import__("tifffile").imwrite(p, np.zeros((0, 96), np.float32)), "empty image"),
+        (_nan_tiff, "must hold finite values"),
+    ],
+    ids=["zero-byte file", "0-row image", "NaN pixel"],
+)
+def test_refine_unusable_images(weights, pair, tmp_path, capsys, make_left, match):
+    folder, scene = pair
+    left = tmp_path / "left.tif"
+    make_left(left, scene)
+    right = tmp_path / "right.tif"
+    __import__("tifffile").imwrite(right, scene["right"][0].numpy())
+    code = refine_main(left, right, "--max-disparity", 24, "--output", tmp_path / "o", "--checkpoint", weights)
+    err = capsys.readouterr().err
+    assert code == 2 and match in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()

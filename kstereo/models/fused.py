@@ -37,15 +37,10 @@ _Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish"], object]
 
 def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
     """(out, in) weight and bias (zeros without one) of a 1x1 layer; variational layers give their means."""
-    weight, bias = (
-        (module.weight_mu, module.bias_mu)
-        if isinstance(module, VariationalConv1x1)
-        else (
-            module.weight,
-            module.bias,
-        )
-    )
-    weight = weight.flatten(1)
+    if isinstance(module, VariationalConv1x1):
+        weight, bias = module.weight_mu.flatten(1), module.bias_mu
+    else:
+        weight, bias = module.weight.flatten(1), module.bias
     return weight, weight.new_zeros(weight.shape[0]) if bias is None else bias
 
 
