@@ -108,7 +108,7 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.matching import HierarchicalZNCCMatcher
     from kstereo.models import BayesianRefiner, FusedRefiner
-    from kstereo.pipeline import refine_tiled
+    from kstereo.pipeline import StereoPipeline, refine_tiled
 
     torch.set_num_threads(threads)
     scene = render_scene(2_500_000, RenderConfig())
@@ -130,6 +130,11 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
             lambda: refine_tiled(model, *inputs, 128, fused=False), repeats
         )
         rows["refiner (tiles of 128, fused)"] = _median_ms(lambda: refine_tiled(model, *inputs, 128), repeats)
+        rows["matcher + refiner (eager)"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
+        rows["matcher + refiner (fused)"] = _median_ms(lambda: fused(*matcher(left, right)), repeats)
+        pipeline = StereoPipeline(model, 160, levels=3)
+        rows["StereoPipeline, end to end"] = _median_ms(lambda: pipeline(left, right), repeats)
+        # last: ONNX Runtime's and inductor's thread pools stay alive and would slow later rows
         if compile_model:
             try:
                 compiled = torch.compile(model)
@@ -151,8 +156,6 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
             rows["refiner (ONNX Runtime)"] = _median_ms(lambda: session.run(None, feed), repeats)
         except ImportError:
             pass
-        rows["matcher + refiner (eager)"] = _median_ms(lambda: model(*matcher(left, right)), repeats)
-        rows["matcher + refiner (fused)"] = _median_ms(lambda: fused(*matcher(left, right)), repeats)
     memory = {
         "one 640x480 frame, layer by layer": _peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
         "one 640x480 frame, fused": _peak_rss_mb("FusedRefiner(m)(d, v, s)"),
