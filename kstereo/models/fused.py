@@ -94,9 +94,36 @@ def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tens
             x, owned = x.clone(), True
         if kind == "leaky_relu":
             x = F.leaky_relu_(x, arg)
-        else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x, in place
-            x = x.mul_(((x + 1.0) * 0.5).clamp_(0.0, 1.0).add_(arg))
+        else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x = x * clamp(x / 2 + 1/2 + slope, slope, 1 + slope)
+            x = x.mul_(x.mul(0.5).add_(0.5 + arg).clamp_(arg, 1.0 + arg))
     return x
+
+
+def _block_stats(
+    high: torch.Tensor, low: torch.Tensor, total: torch.Tensor, count: torch.Tensor, step: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Max of ``high``, min of ``low``, sums of ``total`` and ``count`` over ``step x step``
+    blocks (partial blocks at the right and bottom borders, as ``ceil_mode`` pooling)."""
+    if step == 2 and high.shape[-2] % 2 == 0 and high.shape[-1] % 2 == 0:
+        # the four phases of the 2x2 blocks: elementwise, cheaper than pooling with indices
+        def phases(t: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            return t[..., 0::2, 0::2], t[..., 0::2, 1::2], t[..., 1::2, 0::2], t[..., 1::2, 1::2]
+
+        a, b, c, d = phases(high)
+        high = torch.maximum(torch.maximum(a, b), torch.maximum(c, d))
+        a, b, c, d = phases(low)
+        low = torch.minimum(torch.minimum(a, b), torch.minimum(c, d))
+        sums = []
+        for t in (total, count):
+            a, b, c, d = phases(t)
+            sums.append((a + b).add_(c).add_(d))
+        return high, low, sums[0], sums[1]
+    return (
+        F.max_pool2d(high, step, ceil_mode=True),
+        -F.max_pool2d(-low, step, ceil_mode=True),
+        F.avg_pool2d(total, step, ceil_mode=True, divisor_override=1),
+        F.avg_pool2d(count, step, ceil_mode=True, divisor_override=1),
+    )
 
 
 def _nested(windows: tuple[int, ...]) -> bool:
@@ -168,14 +195,21 @@ class FusedRefiner(nn.Module):
             raise ValueError("the shared layers must start with a 1x1 layer")
 
     # -- pass 1: stem and pooled context ----------------------------------------------------------
-    def _stem_band(self, features: torch.Tensor, y0: int, y1: int, buffer: torch.Tensor) -> torch.Tensor:
-        """Stem output of rows ``y0:y1`` (channels-last), replicate padding as in the model."""
+    def _stem_band(self, parts: tuple[torch.Tensor, ...], y0: int, y1: int, buffer: torch.Tensor) -> torch.Tensor:
+        """Stem output of rows ``y0:y1`` (channels-last) from the input ``parts`` (the model's
+        features without their concatenation), with the model's replicate padding."""
         conv = self.refiner.stem[0]
         pad = conv.kernel_size[0] // 2
-        height, width = features.shape[-2:]
-        rows = torch.arange(y0 - pad, y1 + pad, device=features.device).clamp_(0, height - 1)
-        band = buffer[:, : rows.numel()]  # (B, rows, W + 2 pad, C): one transposing copy, padded in place
-        band[:, :, pad : pad + width] = features.index_select(2, rows).permute(0, 2, 3, 1)
+        height, width = parts[0].shape[-2:]
+        band = buffer[:, : y1 - y0 + 2 * pad]  # (B, rows, W + 2 pad, C): filled by transposing copies
+        rows = None
+        if y0 - pad < 0 or y1 + pad > height:  # border band: clamped rows are the vertical padding
+            rows = torch.arange(y0 - pad, y1 + pad, device=band.device).clamp_(0, height - 1)
+        channel = 0
+        for part in parts:
+            source = part[:, :, y0 - pad : y1 + pad] if rows is None else part.index_select(2, rows)
+            band[:, :, pad : pad + width, channel : channel + part.shape[1]] = source.permute(0, 2, 3, 1)
+            channel += part.shape[1]
         band[:, :, :pad] = band[:, :, pad : pad + 1]
         band[:, :, pad + width :] = band[:, :, pad + width - 1 : pad + width]
         out = F.conv2d(band.permute(0, 3, 1, 2), conv.weight, conv.bias)
@@ -192,10 +226,7 @@ class FusedRefiner(nn.Module):
             # when windows nest, pool the previous level: max of maxima, sums of sums
             step = window // previous if nested else window
             source = (high, low, total, count) if nested else (stem, stem, stem, ones)
-            high = F.max_pool2d(source[0], step, ceil_mode=True)
-            low = -F.max_pool2d(-source[1], step, ceil_mode=True)
-            total = F.avg_pool2d(source[2], step, ceil_mode=True, divisor_override=1)
-            count = F.avg_pool2d(source[3], step, ceil_mode=True, divisor_override=1)
+            high, low, total, count = _block_stats(*source, step)
             previous = window
             # the level's 1x1 convolution on pixel rows, one product per statistic (no concat)
             weight, bias = _linear_weights(conv)
@@ -272,19 +303,20 @@ class FusedRefiner(nn.Module):
         refiner._check_inputs(d_raw, cost_volume, support)
         batch, _, height, width = d_raw.shape
         band_rows = min(self.band_rows, height)
-        features = refiner.features(d_raw, cost_volume, support)
+        parts = (cost_volume, support, refiner.structure(d_raw))
         pad = refiner.stem[0].kernel_size[0] // 2
         stem_channels = refiner.context.in_channels
-        band_input = features.new_empty(batch, band_rows + 2 * pad, width + 2 * pad, features.shape[1])
+        in_channels = sum(p.shape[1] for p in parts)
+        band_input = d_raw.new_empty(batch, band_rows + 2 * pad, width + 2 * pad, in_channels)
         stems = []  # per band, channels-last: pass 2 walks the same bands
         coarse: list[list[torch.Tensor]] = [[] for _ in refiner.context.windows]
         for y0 in range(0, height, band_rows):
             y1 = min(height, y0 + band_rows)
-            band = self._stem_band(features, y0, y1, band_input)
+            band = self._stem_band(parts, y0, y1, band_input)
             stems.append(band)
             for store, level in zip(coarse, self._pooled_levels(band), strict=True):
                 store.append(level)
-        del features, band_input
+        del parts, band_input
         coarse = [torch.cat(store, 2) for store in coarse]
 
         delta = d_raw.new_empty(batch, 1, height, width)

@@ -187,13 +187,16 @@ class BayesianRefiner(nn.Module):
                 f"{tuple(support.shape)} must share B, H and W"
             )
 
-    def features(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
-        """Network input: V^t, chi and the raw map's local structure (translation invariant in d)."""
+    def structure(self, d_raw: torch.Tensor) -> torch.Tensor:
+        """The raw map's local structure: its differences to its 5x5 and 3x3 means (translation invariant in d)."""
         r = self.radius
         local5 = F.avg_pool2d(F.pad(d_raw, (2, 2, 2, 2), mode="replicate"), 5, stride=1)
         local3 = F.avg_pool2d(F.pad(d_raw, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
-        structure = torch.cat([d_raw - local5, d_raw - local3], 1).clamp(-4 * r, 4 * r) / r
-        return torch.cat([cost_volume, support, structure], 1)
+        return torch.cat([d_raw - local5, d_raw - local3], 1).clamp(-4 * r, 4 * r) / r
+
+    def features(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+        """Network input: V^t, chi and :meth:`structure`."""
+        return torch.cat([cost_volume, support, self.structure(d_raw)], 1)
 
     def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
         self._check_inputs(d_raw, cost_volume, support)
