@@ -36,3 +36,9 @@ def test_refine_pair(tmp_path):
         pytest.fail("shipped weights missing: kstereo/weights/refiner.pt")
     out = load("refine_pair").main(["--output", str(tmp_path / "moto"), "--crop", "96"])
     assert (tmp_path / "moto" / "disparity.png").is_file() and 0 <= out["density"] <= 1
+
+
+def test_point_cloud(tmp_path):
+    out = load("point_cloud").main(["--output", str(tmp_path / "cloud"), "--size", "120", "160"])
+    assert (tmp_path / "cloud" / "points.ply").is_file() and out["points"] > 1000
+    assert out["median_relative_depth_error"] < 0.02  # measured 0.48% at this size, 0.11% at 640x480

@@ -1,0 +1,59 @@
+"""From a rectified pair to a metric point cloud of the validated pixels, checked against the truth.
+
+Renders one built-in active-stereo scene (a 580 px / 5.5 cm camera, whose ground truth is
+known), runs the shipped pipeline, back-projects the validated pixels with the camera's
+calibration and writes ``points.ply``. It then compares the points' depth with the depth of
+the ground-truth disparity at the same pixels.
+
+python examples/point_cloud.py --output cloud_out
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from kstereo import StereoPipeline
+from kstereo.data.io import write_ply
+from kstereo.data.render import RenderConfig, render_scene
+from kstereo.geometry import StereoCalibration, disparity_to_points
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--output", default="cloud_out")
+    parser.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    args = parser.parse_args(argv)
+    height, width = args.size
+    # the default camera; disparities scaled with the image width so a smaller run stays in range
+    scale = width / 640
+    config = RenderConfig(
+        height=height, width=width, focal=580.0 * scale, min_disparity=20 * scale, max_disparity=150 * scale
+    )
+    scene = render_scene(2_000_123, config)
+    pipe = StereoPipeline.from_pretrained(max_disparity=int(160 * scale))
+    out = pipe(scene["left"][None], scene["right"][None])
+
+    # the renderer's principal point is the image centre
+    calibration = StereoCalibration(config.focal, config.baseline, (width - 1) / 2, (height - 1) / 2)
+    points, index = disparity_to_points(out.disparity[0, 0], calibration, out.validated[0, 0])
+    folder = Path(args.output)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_ply(folder / "points.ply", points.numpy(), scene["left"][0].flatten()[index].numpy())
+
+    truth = scene["disparity"][0].flatten()[index]
+    known = torch.isfinite(truth) & (truth > 0)
+    true_depth = config.focal * config.baseline / truth[known]
+    relative = ((points[known, 2] - true_depth).abs() / true_depth).median()
+    result = {"points": int(points.shape[0]), "median_relative_depth_error": float(relative)}
+    print(
+        f"{result['points']} points in {folder / 'points.ply'}; median depth error "
+        f"{100 * result['median_relative_depth_error']:.2f}% of the true depth"
+    )
+    return result
+
+
+if __name__ == "__main__":
+    main()
