@@ -215,9 +215,15 @@ class HierarchicalZNCCMatcher(nn.Module):
                 support = (cand >= 0) & (cand <= self.max_disparity)
                 volume = np.where(support, volume, 0.0).astype(np.float32)
             outputs.append((best, volume, support))
-        disparity = torch.stack([torch.from_numpy(o[0]) for o in outputs])[:, None]
-        volume = torch.stack([torch.from_numpy(o[1]) for o in outputs])
-        support = torch.stack([torch.from_numpy(o[2]) for o in outputs])
+
+        def batch(i: int) -> torch.Tensor:  # one frame: a view of the kernel's array, no copy
+            return (
+                torch.from_numpy(outputs[0][i])[None]
+                if len(outputs) == 1
+                else torch.stack([torch.from_numpy(o[i]) for o in outputs])
+            )
+
+        disparity, volume, support = batch(0)[:, None], batch(1), batch(2)
         return MatchResult(
             disparity.to(device=device, dtype=dtype),
             volume.to(device=device, dtype=dtype),
