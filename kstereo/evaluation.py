@@ -79,7 +79,25 @@ def evaluate_pairs(
     levels: int = 3,
     progress: bool = True,
 ) -> dict:
-    """Run every method on every pair; metrics pooled over all pixels of the set."""
+    """Run every method on every pair; metrics pooled over all pixels of the set.
+
+    Args:
+        pairs: dicts with ``left``, ``right`` (C, H, W) and ``disparity`` (1, H, W, inf where
+            unknown); optional ``mask`` (pixels to score), ``scale`` (errors are multiplied
+            by it, e.g. 4 for quarter-resolution Middlebury; default 1) and ``name``.
+        refiners: trained refiners by the name they get in the tables.
+        max_disparity, window, levels: matcher settings.
+        threshold: p_out threshold of the validated pixels.
+        progress: show a progress bar.
+
+    Example:
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> pairs = [render_scene(seed, tiny) for seed in (1, 2)]
+        >>> results = evaluate_pairs(pairs, {"refiner": BayesianRefiner().eval()}, 12, levels=2, progress=False)
+        >>> sorted(results["methods"]["refiner"])[:4]
+        ['bad0.5_all', 'bad0.5_validated', 'bad1_all', 'bad1_validated']
+    """
     radius = next(iter(refiners.values())).radius if refiners else 3
     matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
     pooled: dict[str, list[torch.Tensor]] = {}
@@ -90,7 +108,10 @@ def evaluate_pairs(
         from tqdm import tqdm
 
         pairs = tqdm(list(pairs), desc="evaluating", unit="pair")
-    for pair in pairs:
+    for index, pair in enumerate(pairs):
+        missing = [k for k in ("left", "right", "disparity") if k not in pair]
+        if missing:
+            raise ValueError(f"pair {index} lacks {', '.join(missing)}")
         left, right = pair["left"][None], pair["right"][None]
         gt = pair["disparity"][None]
         known = torch.isfinite(gt) & (gt > 0)
@@ -121,7 +142,7 @@ def evaluate_pairs(
             preds[name] = out.disparity
             p_outs[name] = out.p_out
         for name, pred in preds.items():
-            pooled.setdefault(name, []).append(((pred - gt).abs() * pair["scale"]).flatten())
+            pooled.setdefault(name, []).append(((pred - gt).abs() * pair.get("scale", 1.0)).flatten())
         for name, p in p_outs.items():
             masks.setdefault(name, []).append(p.flatten())
         right_d = _right_disparity(matcher, left, right)
@@ -135,7 +156,7 @@ def evaluate_pairs(
         if len(maps) < 2:
             maps.append(
                 {
-                    "name": pair["name"],
+                    "name": pair.get("name", str(index)),
                     "left": left[0, 0],
                     "gt": gt[0, 0],
                     "preds": {k: v[0, 0] for k, v in preds.items()},
@@ -175,7 +196,20 @@ def evaluate_pairs(
 
 
 def write_report(results: dict, output: str | Path, title: str) -> Path:
-    """Markdown + JSON tables and PNG figures (error maps, p_out, sparsification) in ``output``."""
+    """Markdown + JSON tables and PNG figures (error maps, p_out, sparsification) in ``output``.
+
+    Returns:
+        The path of the Markdown report (``output/results.md``).
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> results = evaluate_pairs([render_scene(1, tiny)], {"refiner": BayesianRefiner().eval()}, 12, levels=2,
+        ...                          progress=False)
+        >>> write_report(results, tempfile.mkdtemp(), "tiny").name
+        'results.md'
+    """
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     maps = results.pop("_maps", [])

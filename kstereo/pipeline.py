@@ -70,6 +70,13 @@ def refine_tiled(
 
     Returns:
         ``(disparity, p_out)``, each :math:`(B, 1, H, W)`.
+
+    Example:
+        >>> refiner = BayesianRefiner().eval()
+        >>> d, v, s = torch.full((1, 1, 70, 90), 30.0), torch.rand(1, 7, 70, 90), torch.ones(1, 7, 70, 90)
+        >>> disparity, p_out = refine_tiled(refiner, d, v, s, tile=32)
+        >>> torch.allclose(p_out, refiner.predict(d, v, s).p_out, atol=1e-5)
+        True
     """
     _, halo = _tile_grid(refiner, tile)
     height, width = d_raw.shape[-2:]

@@ -38,6 +38,16 @@ class ApStereoDataset(Dataset):
     Raises:
         DataError: missing folders, a pair with a missing half or no disparity, files that
             cannot be read or sizes that do not agree; the message names the file.
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.render import RenderConfig, write_split
+        >>> root = tempfile.mkdtemp()
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> _ = write_split(root, 2, "validation", config=tiny, progress=False)
+        >>> data = ApStereoDataset(root, "validation")
+        >>> len(data), data[0]["left"].shape, data[0]["disparity"].shape
+        (2, torch.Size([1, 32, 48]), torch.Size([1, 32, 48]))
     """
 
     def __init__(self, root: str | Path, split: str = "training", modality: str = "nir") -> None:

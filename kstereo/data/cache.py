@@ -41,6 +41,21 @@ class MatchedCache(Dataset):
     The cache key holds the matcher settings, so changing them never reuses stale files.
     Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support`` (2r+1,H,W),
     ``disparity`` (1,H,W, inf where unknown) and ``valid`` (1,H,W).
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.render import RenderConfig, write_split
+        >>> from kstereo.data.apstereo import ApStereoDataset
+        >>> root = tempfile.mkdtemp()
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> _ = write_split(root, 2, "validation", config=tiny, progress=False)
+        >>> matcher = HierarchicalZNCCMatcher(12, levels=2)
+        >>> cache = MatchedCache(ApStereoDataset(root, "validation"), matcher, root + "/cache", progress=False)
+        >>> cache[0]["cost_volume"].shape
+        torch.Size([7, 32, 48])
+        >>> crops = RandomCrops(cache, crop=16, samples=5)
+        >>> len(crops), crops[3]["d_raw"].shape
+        (5, torch.Size([1, 16, 16]))
     """
 
     def __init__(

@@ -45,6 +45,15 @@ class StereoDataModule(L.LightningDataModule):
         val_split: split of ``root`` used for validation.
         num_workers: data-loader workers.
         seed: seed of the crop sampler.
+
+    Example:
+        >>> import tempfile
+        >>> dm = StereoDataModule(cache_dir=tempfile.mkdtemp(), train_scenes=2, val_scenes=1, height=48, width=64,
+        ...                       max_disparity=40, levels=2, crop=32, batch_size=2, samples_per_epoch=4)
+        >>> dm.prepare_data()  # renders the scenes once
+        >>> dm.setup("fit")    # matches them once
+        >>> next(iter(dm.train_dataloader()))["cost_volume"].shape
+        torch.Size([2, 7, 32, 32])
     """
 
     def __init__(

@@ -62,6 +62,19 @@ class MiddleburyDataset(Dataset):
         root: the MiddEval3 folder, or directly a folder of scene folders.
         resolution: ``"F"``, ``"H"`` or ``"Q"``.
         split: ``"training"`` (ground truth) or ``"test"``.
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.io import write_image, write_pfm
+        >>> scene = Path(tempfile.mkdtemp()) / "trainingQ" / "Toy"
+        >>> scene.mkdir(parents=True)
+        >>> for name in ("im0.png", "im1.png"):
+        ...     write_image(scene / name, np.random.rand(20, 30).astype(np.float32))
+        >>> write_pfm(scene / "disp0GT.pfm", np.full((20, 30), 5.0, np.float32))
+        >>> _ = (scene / "calib.txt").write_text("cam0=[100 0 15; 0 100 10; 0 0 1]\\ndoffs=0\\nbaseline=50\\n")
+        >>> item = MiddleburyDataset(scene.parent.parent, "Q")[0]
+        >>> item["name"], item["left"].shape, item["scale"], item["calib"]["baseline"]
+        ('Toy', torch.Size([1, 20, 30]), 4.0, 50.0)
     """
 
     def __init__(self, root: str | Path, resolution: str = "Q", split: str = "training", grey: bool = True) -> None:

@@ -56,7 +56,15 @@ def safe_load(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
 
 
 def architecture_mismatch(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> str | None:
-    """Describe every missing, unexpected or mis-shaped tensor of ``state`` against ``own``; None if it fits."""
+    """Describe every missing, unexpected or mis-shaped tensor of ``state`` against ``own``; None if it fits.
+
+    Example:
+        >>> own = {"w": torch.zeros(2, 3), "b": torch.zeros(2)}
+        >>> architecture_mismatch(own, {"w": torch.zeros(2, 4), "x": torch.zeros(1)})
+        "missing ['b']; unexpected ['x']; shape mismatch ['w: (2, 4) vs (2, 3)']"
+        >>> architecture_mismatch(own, own) is None
+        True
+    """
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     shapes = sorted(

@@ -39,6 +39,11 @@ class RefinerModule(L.LightningModule):
         pixels_per_epoch: ``N`` above.
         threshold: p_out threshold of the validated metrics.
         max_bad_steps: consecutive non-finite losses tolerated before training stops.
+
+    Example:
+        >>> module = RefinerModule(model={"radius": 3}, e_t=3, e_f=15)
+        >>> sum(module.model.parameter_counts().values())
+        21736
     """
 
     def __init__(
