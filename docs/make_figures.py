@@ -32,5 +32,45 @@ def rendered_pair(seed: int = 2_000_000) -> Path:
     return path
 
 
+def point_cloud(seed: int = 2_000_123) -> Path:
+    """The validated pixels of a rendered frame in 3D (shipped weights), beside the left frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from kstereo import StereoPipeline
+    from kstereo.data.render import RenderConfig
+    from kstereo.geometry import StereoCalibration, disparity_to_points
+
+    config = RenderConfig()
+    scene = render_scene(seed, config)
+    out = StereoPipeline.from_pretrained(max_disparity=160)(scene["left"][None], scene["right"][None])
+    calib = StereoCalibration(config.focal, config.baseline, (config.width - 1) / 2, (config.height - 1) / 2)
+    points, index = disparity_to_points(out.disparity[0, 0], calib, out.validated[0, 0])
+    pick = torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(0))[:40_000]
+    xyz, grey = points[pick].numpy(), scene["left"][0].flatten()[index][pick].numpy()
+    fig = plt.figure(figsize=(10, 4.2))
+    ax = fig.add_subplot(1, 2, 1)
+    ax.imshow(scene["left"][0].numpy(), cmap="gray")
+    ax.set_title("left frame")
+    ax.axis("off")
+    ax = fig.add_subplot(1, 2, 2, projection="3d")
+    ax.scatter(xyz[:, 0], xyz[:, 2], -xyz[:, 1], c=xyz[:, 2], cmap="turbo", s=0.3, linewidths=0)
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Z (m)")
+    ax.set_zlabel("-Y (m)")
+    ax.set_box_aspect(tuple(np.ptp(xyz[:, i]) for i in (0, 2, 1)))  # metric proportions
+    ax.view_init(elev=22, azim=-72)
+    ax.set_title(f"{points.shape[0]:,} validated points ({100 * out.validated.float().mean():.0f}%)")
+    fig.tight_layout()
+    path = STATIC / "point_cloud.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 if __name__ == "__main__":
     print(rendered_pair())
+    print(point_cloud())
