@@ -50,7 +50,7 @@ def point_cloud(seed: int = 2_000_123) -> Path:
     calib = StereoCalibration(config.focal, config.baseline, (config.width - 1) / 2, (config.height - 1) / 2)
     points, index = disparity_to_points(out.disparity[0, 0], calib, out.validated[0, 0])
     pick = torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(0))[:40_000]
-    xyz, grey = points[pick].numpy(), scene["left"][0].flatten()[index][pick].numpy()
+    xyz = points[pick].numpy()
     fig = plt.figure(figsize=(10, 4.2))
     ax = fig.add_subplot(1, 2, 1)
     ax.imshow(scene["left"][0].numpy(), cmap="gray")

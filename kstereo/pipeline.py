@@ -198,7 +198,8 @@ class StereoPipeline(nn.Module):
         check_stereo_pair(left, right)
         match = self.matcher(left, right)
         fused = left.device.type == "cpu" if self.fused is None else self.fused
-        inputs = (match.disparity, match.cost_volume, match.support)
+        dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
+        inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
         if self.tile is not None:
             disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused)
         else:

@@ -186,6 +186,13 @@ class BayesianRefiner(nn.Module):
                 f"d_raw {tuple(d_raw.shape)}, cost_volume {tuple(cost_volume.shape)} and support "
                 f"{tuple(support.shape)} must share B, H and W"
             )
+        weight = self.stem[0].weight
+        for name, t in (("d_raw", d_raw), ("cost_volume", cost_volume), ("support", support)):
+            if t.dtype != weight.dtype or t.device != weight.device:
+                raise TypeError(
+                    f"{name} is {t.dtype} on {t.device}, the model is {weight.dtype} on {weight.device}: "
+                    "convert the inputs or the model (.to(dtype / device)) so they agree"
+                )
 
     def structure(self, d_raw: torch.Tensor) -> torch.Tensor:
         """The raw map's local structure: its differences to its 5x5 and 3x3 means (translation invariant in d)."""

@@ -136,3 +136,27 @@ def test_max_disparity_at_and_beyond_width():
     for d in (12, 40):
         with pytest.raises(ValueError, match="smaller than the image width"):
             ZNCCCostVolume(d, 3)(*pair)
+
+
+def test_refiner_names_a_dtype_mismatch_and_runs_in_bfloat16():
+    from kstereo.models import BayesianRefiner, FusedRefiner
+
+    model = BayesianRefiner().eval()
+    d, v, s = torch.full((1, 1, 20, 30), 5.0), torch.rand(1, 7, 20, 30), torch.ones(1, 7, 20, 30)
+    for run in (model, FusedRefiner(model)):
+        with pytest.raises(TypeError, match="d_raw is torch.float16 on cpu, the model is torch.float32"):
+            run(d.half(), v.half(), s.half())
+    model = model.to(torch.bfloat16)
+    for run in (model, FusedRefiner(model)):
+        out = run(d.bfloat16(), v.bfloat16(), s.bfloat16())
+        assert out.disparity.dtype == torch.bfloat16 and torch.isfinite(out.disparity.float()).all()
+
+
+def test_pipeline_takes_half_precision_images():
+    from kstereo.models import BayesianRefiner
+    from kstereo.pipeline import StereoPipeline
+
+    pipe = StereoPipeline(BayesianRefiner(), max_disparity=16, levels=2)
+    left = torch.rand(1, 1, 32, 48)
+    out = pipe(left.half(), torch.roll(left, -4, dims=-1).half())
+    assert out.disparity.dtype == torch.float32 and torch.isfinite(out.disparity).all()
