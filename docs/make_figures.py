@@ -48,7 +48,7 @@ def point_cloud(seed: int = 2_000_123) -> Path:
     scene = render_scene(seed, config)
     out = StereoPipeline.from_pretrained(max_disparity=160)(scene["left"][None], scene["right"][None])
     calib = StereoCalibration(config.focal, config.baseline, (config.width - 1) / 2, (config.height - 1) / 2)
-    points, index = disparity_to_points(out.disparity[0, 0], calib, out.validated[0, 0])
+    points, _ = disparity_to_points(out.disparity[0, 0], calib, out.validated[0, 0])
     pick = torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(0))[:40_000]
     xyz = points[pick].numpy()
     fig = plt.figure(figsize=(10, 4.2))
