@@ -6,12 +6,15 @@ pixel rows that stay in the CPU cache, instead of one full-frame tensor per laye
 is walked in bands of rows twice:
 
 1. stem convolution per band (with a one-row halo, replicate padding as in the model), its
-   output kept in a channels-last buffer, and the max/avg/min pooling of every context
+   channels-last output kept for pass 2, and the max/avg/min pooling of every context
    level, hierarchical when the pool windows nest (2 -> 4 -> 8 -> 16), then each level's
    1x1 convolution on the pooled grid;
 2. per band: the context rows (stem + each level upsampled from its pooled grid with one
    pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
    per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction.
+
+Measured at 640x480 on 2 CPU threads (``python -m kstereo.benchmark refiner``): 144-235 ms
+against 1.0-1.3 s layer by layer, and 50-63 MB of peak memory against ~400-550 MB.
 
 The head's 1x5 and 5x1 filters then run on the one-channel logit map. The result equals
 :meth:`BayesianRefiner.predict` to float rounding; peak memory is the stem output plus one
