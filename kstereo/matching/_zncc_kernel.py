@@ -98,13 +98,16 @@ def _column_product(left, right, y, xc, d, half):
 
 
 @njit(cache=True, inline="always")
-def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp):
+def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp, run):
     """ZNCC at one pixel and disparity: (value, window fully inside and textured).
 
     Reuses column products of neighbouring pixels of the row:
 
     ``cols[d, xc]`` holds the column product of row ``y`` when ``stamp[d, xc] == y``: pixels
     of a row that test the same disparity share all but one column of their windows.
+    ``run[d]`` holds ``(y, x, window sum)`` of the last full window at disparity ``d``: when
+    it is the left neighbour, the window sum is slid by one column (two column products)
+    instead of summing all ``2 * half + 1``.
     """
     channels, height, width = left.shape
     if d < 0 or d > x + half:
@@ -113,13 +116,23 @@ def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, c
         prod = var_l[y, x] * var_r[y, x - d]
         if prod <= eps:
             return 0.0, False
-        s_lr = 0.0
-        for j in range(-half, half + 1):
-            xc = x + j
+        if run[d, 0] == y and run[d, 1] == x - 1:  # slide the neighbour's window by a column
+            xc = x + half
             if stamp[d, xc] != y:
                 cols[d, xc] = _column_product(left, right, y, xc, d, half)
                 stamp[d, xc] = y
-            s_lr += cols[d, xc]
+            s_lr = run[d, 2] + cols[d, xc] - cols[d, x - half - 1]
+        else:
+            s_lr = 0.0
+            for j in range(-half, half + 1):
+                xc = x + j
+                if stamp[d, xc] != y:
+                    cols[d, xc] = _column_product(left, right, y, xc, d, half)
+                    stamp[d, xc] = y
+                s_lr += cols[d, xc]
+        run[d, 0] = y
+        run[d, 1] = x
+        run[d, 2] = s_lr
         n = channels * (2 * half + 1) ** 2
         z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
         return min(max(z, -1.0), 1.0), True
@@ -143,6 +156,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     for chunk in prange(n_chunks):
         cols = np.empty((d_max + 1, width), np.float64)
         stamp = np.full((d_max + 1, width), -1, np.int64)
+        run = np.full((d_max + 1, 3), -1.0, np.float64)
         cache = np.empty(4 * radius + 1, np.float64)
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
             for x in range(width):
@@ -154,7 +168,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     d = c + k
                     if d < 0 or d > d_max:
                         continue
-                    z, _ = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp)
+                    z, _ = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp, run)
                     cache[k + 2 * radius] = z
                     if z > best_z:
                         best_z = z
@@ -172,7 +186,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                             z = cache[slot]
                         else:
                             z, _ = _zncc_pixel(
-                                left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp
+                                left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp, run
                             )
                         volume[k + radius, y, x] = z
                         support[k + radius, y, x] = True
@@ -191,11 +205,25 @@ def zncc_at_candidates(left, right, candidates, half, eps, mean_l, var_l, mean_r
     for chunk in prange(n_chunks):
         cols = np.empty((d_top, width), np.float64)
         stamp = np.full((d_top, width), -1, np.int64)
+        run = np.full((d_top, 3), -1.0, np.float64)
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
             for x in range(width):
                 for k in range(k_count):
                     z, ok = _zncc_pixel(
-                        left, right, mean_l, var_l, mean_r, var_r, y, x, candidates[k, y, x], half, eps, cols, stamp
+                        left,
+                        right,
+                        mean_l,
+                        var_l,
+                        mean_r,
+                        var_r,
+                        y,
+                        x,
+                        candidates[k, y, x],
+                        half,
+                        eps,
+                        cols,
+                        stamp,
+                        run,
                     )
                     out[k, y, x] = z
                     valid[k, y, x] = ok
