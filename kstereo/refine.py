@@ -134,15 +134,18 @@ def list_pairs(path: Path) -> list[tuple[Path, Path, str]]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m kstereo.refine",
+        description="Semi-dense disparity (and optionally a point cloud) of rectified pairs.",
+    )
     parser.add_argument("left", nargs="?", help="left image, or a folder of left images")
     parser.add_argument("right", nargs="?", help="right image, or a folder of right images")
     parser.add_argument("--pairs", default=None, help="text file of 'LEFT RIGHT [NAME]' lines")
-    parser.add_argument("--max-disparity", type=int, required=True)
-    parser.add_argument("--output", required=True)
-    parser.add_argument("--threshold", type=float, default=0.05)
+    parser.add_argument("--max-disparity", type=int, required=True, help="matcher range in px (below the width)")
+    parser.add_argument("--output", required=True, help="result folder (one sub-folder per pair in batch mode)")
+    parser.add_argument("--threshold", type=float, default=0.05, help="validated where p_out <= this (0.05)")
     parser.add_argument("--checkpoint", default=None, help="weights or Lightning checkpoint (default: shipped weights)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     parser.add_argument("--tile", type=int, default=None, help="refine in tiles of this size (bounded memory)")
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
