@@ -31,6 +31,9 @@ _EXPORTS = {
     "SigmaSchedule": "kstereo.losses",
     "InlierReward": "kstereo.losses",
     "BayesianRefiner": "kstereo.models",
+    "FusedRefiner": "kstereo.models",
+    "StereoCalibration": "kstereo.geometry",
+    "disparity_to_points": "kstereo.geometry",
     "StereoPipeline": "kstereo.pipeline",
     "pretrained": "kstereo.pipeline",
 }
