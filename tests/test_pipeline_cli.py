@@ -298,3 +298,15 @@ def test_refine_unusable_images(weights, pair, tmp_path, capsys, make_left, matc
     err = capsys.readouterr().err
     assert code == 2 and match in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_pipeline_fused_and_layer_by_layer_agree(weights, pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    fast = StereoPipeline.from_checkpoint(weights, max_disparity=24)  # fused=None: fused on CPU
+    slow = StereoPipeline.from_checkpoint(weights, max_disparity=24, fused=False)
+    a, b = fast(left, right), slow(left, right)
+    torch.testing.assert_close(a.disparity, b.disparity, atol=1e-4, rtol=0)
+    torch.testing.assert_close(a.p_out, b.p_out, atol=1e-5, rtol=0)
+    near = (b.p_out - 0.05).abs() < 1e-5  # only pixels on the threshold may flip
+    assert torch.equal(a.validated[~near], b.validated[~near])
