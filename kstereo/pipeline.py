@@ -10,7 +10,6 @@ import torch
 from torch import nn
 
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.zncc import check_stereo_pair
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pretrained", "refine_tiled", "WEIGHTS_DIR"]
@@ -195,8 +194,7 @@ class StereoPipeline(nn.Module):
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
-        check_stereo_pair(left, right)
-        match = self.matcher(left, right)
+        match = self.matcher(left, right)  # checks the pair (shape, dtype, finite) itself
         fused = left.device.type == "cpu" if self.fused is None else self.fused
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
