@@ -44,9 +44,8 @@ def _tile_grid(refiner: BayesianRefiner, tile: int) -> tuple[int, int]:
     """(alignment, halo) for ``tile``, checked: tiles start on multiples of the largest pool
     window, and the halo covers the receptive field (stem 1 + bilinear reach of one pooled
     block on each side + the local means 2 + the 5x5 outlier head 2)."""
-    align = max(refiner.context.windows)
-    if tile < align or tile % align:
-        raise ValueError(f"tile must be a positive multiple of {align} (the largest pool window), got {tile}")
+    refiner.context.check_aligned(tile, "tile")
+    align = refiner.context.alignment
     return align, align * ((2 * align + 8 + align - 1) // align)
 
 

@@ -1,7 +1,7 @@
 """Differentiable layers of the refiner, usable in any stereo network."""
 
 from kstereo.layers.activations import LeakyHardswish, leaky_hardswish
-from kstereo.layers.context import FastContextAggregation, min_max_avg_pool
+from kstereo.layers.context import FastContextAggregation, min_max_avg_pool, upsample_level
 from kstereo.layers.dropout import MCDropout, mc_dropout
 from kstereo.layers.outlier_head import SeparableOutlierHead
 from kstereo.layers.truncate import CostVolumeTruncate, cost_volume_truncate
@@ -19,4 +19,5 @@ __all__ = [
     "leaky_hardswish",
     "mc_dropout",
     "min_max_avg_pool",
+    "upsample_level",
 ]

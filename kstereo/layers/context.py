@@ -10,7 +10,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
-__all__ = ["FastContextAggregation", "min_max_avg_pool"]
+__all__ = ["FastContextAggregation", "min_max_avg_pool", "upsample_level"]
 
 
 def min_max_avg_pool(x: torch.Tensor, window: int) -> torch.Tensor:
@@ -35,6 +35,25 @@ def min_max_avg_pool(x: torch.Tensor, window: int) -> torch.Tensor:
     # avg_pool2d with ceil_mode averages partial blocks over their in-image pixels only.
     mean = F.avg_pool2d(x, window, ceil_mode=True, count_include_pad=False)
     return torch.cat([high, mean, low], 1)
+
+
+def upsample_level(pooled: torch.Tensor, window: int) -> torch.Tensor:
+    r"""Bilinear upsampling of a pooled level by exactly ``window`` (crop the result to the frame).
+
+    An exact factor makes a pixel's sampling position depend on its own coordinate only,
+    never on the image size, so tiles and bands reproduce the full frame.
+
+    Shape:
+        - Input: :math:`(B, C, h, w)`
+        - Output: :math:`(B, C, h \cdot window, w \cdot window)`
+
+    Example:
+        >>> upsample_level(torch.arange(2.0).view(1, 1, 1, 2), 2).flatten().tolist()
+        [0.0, 0.25, 0.75, 1.0, 0.0, 0.25, 0.75, 1.0]
+    """
+    return F.interpolate(
+        pooled, scale_factor=float(window), mode="bilinear", align_corners=False, recompute_scale_factor=False
+    )
 
 
 class FastContextAggregation(nn.Module):
@@ -93,14 +112,20 @@ class FastContextAggregation(nn.Module):
         height, width = x.shape[-2:]
         levels = [x]
         for window, conv in zip(self.windows, self.level_convs, strict=True):
-            pooled = conv(min_max_avg_pool(x, window))
-            # exact factor, then crop: a pixel's sampling position depends only on its own
-            # coordinate, never on the image size (so tiles reproduce the full frame)
-            up = F.interpolate(
-                pooled, scale_factor=float(window), mode="bilinear", align_corners=False, recompute_scale_factor=False
-            )
-            levels.append(up[..., :height, :width])
+            levels.append(upsample_level(conv(min_max_avg_pool(x, window)), window)[..., :height, :width])
         return torch.cat(levels, 1)
+
+    @property
+    def alignment(self) -> int:
+        """The largest pool window: crops that start on multiples of it see the same blocks."""
+        return max(self.windows)
+
+    def check_aligned(self, size: int, name: str) -> None:
+        """Reject a tile or band ``size`` that is not a positive multiple of :attr:`alignment`."""
+        if isinstance(size, bool) or not isinstance(size, int) or size < self.alignment or size % self.alignment:
+            raise ValueError(
+                f"{name} must be a positive multiple of {self.alignment} (the largest pool window), got {size}"
+            )
 
     def extra_repr(self) -> str:
         return f"windows={self.windows}"

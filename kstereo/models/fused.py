@@ -31,6 +31,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number
 from kstereo.layers import LeakyHardswish, MCDropout, VariationalConv1x1
+from kstereo.layers.context import upsample_level
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
 __all__ = ["FusedRefiner"]
@@ -165,11 +166,7 @@ class FusedRefiner(nn.Module):
             raise TypeError(f"refiner must be a BayesianRefiner, got {type(refiner).__name__}")
         check_finite_number(band_rows, "band_rows", minimum=1, integer=True)
         check_finite_number(chunk_pixels, "chunk_pixels", minimum=1, integer=True)
-        windows = refiner.context.windows
-        if band_rows % max(windows):
-            raise ValueError(
-                f"band_rows must be a multiple of {max(windows)} (the largest pool window), got {band_rows}"
-            )
+        refiner.context.check_aligned(band_rows, "band_rows")
         stem_conv = refiner.stem[0]
         k = stem_conv.kernel_size
         if (
@@ -247,13 +244,7 @@ class FusedRefiner(nn.Module):
             # one pooled row of halo on each side: every kept row gets the bilinear weights of
             # the full-frame upsampling
             c0, c1 = max(0, y0 // window - 1), min(level.shape[-2], -(-y1 // window) + 1)
-            up = F.interpolate(
-                level[..., c0:c1, :],
-                scale_factor=float(window),
-                mode="bilinear",
-                align_corners=False,
-                recompute_scale_factor=False,
-            )
+            up = upsample_level(level[..., c0:c1, :], window)
             top = y0 - c0 * window
             out[..., offset : offset + level.shape[1]] = up[..., top : top + y1 - y0, :width].permute(0, 2, 3, 1)
             offset += level.shape[1]

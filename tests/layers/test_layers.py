@@ -186,3 +186,12 @@ def test_outlier_head_starts_as_inlier():
     torch.testing.assert_close(head(torch.zeros(1, 25, 6, 6)), torch.full((1, 1, 6, 6), 0.02))
     with pytest.raises(ValueError, match="initial_p_out"):
         SeparableOutlierHead(25, initial_p_out=1.0)
+
+
+def test_context_alignment_check_names_the_setting():
+    layer = FastContextAggregation(4, 2, windows=(2, 8))
+    assert layer.alignment == 8
+    layer.check_aligned(16, "tile")
+    for bad in (0, 4, 12, True, 16.0):
+        with pytest.raises(ValueError, match="tile must be a positive multiple of 8"):
+            layer.check_aligned(bad, "tile")
