@@ -26,19 +26,12 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".tif", ".tiff", ".bm
 
 
 def _load_pair(left_path: str | Path, right_path: str | Path):
-    import torch
-
-    from kstereo.data.io import read_image
+    from kstereo.data.io import image_tensor, read_image
 
     left, right = read_image(left_path), read_image(right_path)
     if left.shape != right.shape:
         raise ValueError(f"{right_path}: size/channels {right.shape} differ from {left_path}'s {left.shape}")
-
-    def to_tensor(image: np.ndarray) -> torch.Tensor:
-        tensor = torch.from_numpy(image)
-        return (tensor[None] if tensor.dim() == 2 else tensor.permute(2, 0, 1))[None].contiguous()
-
-    return to_tensor(left), to_tensor(right)
+    return image_tensor(left)[None], image_tensor(right)[None]
 
 
 def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:

@@ -8,7 +8,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DataError", "grey_tensor", "read_image", "read_pfm", "write_image", "write_pfm", "write_ply"]
+__all__ = [
+    "DataError",
+    "grey_tensor",
+    "image_tensor",
+    "read_image",
+    "read_pfm",
+    "write_image",
+    "write_pfm",
+    "write_ply",
+]
 
 
 class DataError(ValueError):
@@ -130,6 +139,17 @@ def read_image(path: str | Path) -> np.ndarray:
     return out
 
 
+def image_tensor(image: np.ndarray) -> torch.Tensor:
+    """An ``(H, W)`` or ``(H, W, C)`` float image as a contiguous float32 ``(C, H, W)`` tensor.
+
+    Example:
+        >>> image_tensor(np.ones((2, 3), np.float32)).shape, image_tensor(np.ones((2, 3, 3))).shape
+        (torch.Size([1, 2, 3]), torch.Size([3, 2, 3]))
+    """
+    tensor = torch.from_numpy(np.ascontiguousarray(image, np.float32))
+    return (tensor[None] if tensor.dim() == 2 else tensor.permute(2, 0, 1)).contiguous()
+
+
 def grey_tensor(image: np.ndarray) -> torch.Tensor:
     """An ``(H, W)`` or ``(H, W, C)`` float image as a ``(1, H, W)`` grey tensor (colour through Kornia).
 
@@ -137,12 +157,12 @@ def grey_tensor(image: np.ndarray) -> torch.Tensor:
         >>> grey_tensor(np.ones((2, 3, 3), np.float32)).shape
         torch.Size([1, 2, 3])
     """
-    tensor = torch.from_numpy(np.ascontiguousarray(image, np.float32))
-    if tensor.dim() == 2:
-        return tensor[None]
+    tensor = image_tensor(image)
+    if tensor.shape[0] == 1:
+        return tensor
     import kornia
 
-    return kornia.color.rgb_to_grayscale(tensor.permute(2, 0, 1)[:3])
+    return kornia.color.rgb_to_grayscale(tensor[:3])
 
 
 def write_image(path: str | Path, image: np.ndarray, bits: int = 8) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from kstereo.data.io import DataError, grey_tensor, read_image, read_pfm
+from kstereo.data.io import DataError, grey_tensor, image_tensor, read_image, read_pfm
 
 __all__ = ["MiddleburyDataset", "motorcycle", "read_calib"]
 
@@ -103,7 +103,7 @@ class MiddleburyDataset(Dataset):
         left, right = read_image(scene / "im0.png"), read_image(scene / "im1.png")
         if left.shape != right.shape:
             raise DataError(f"{scene / 'im1.png'}: size {right.shape} differs from im0.png's {left.shape}")
-        to = grey_tensor if self.grey else (lambda a: torch.from_numpy(a).permute(2, 0, 1).contiguous())
+        to = grey_tensor if self.grey else image_tensor
         item = {
             "name": scene.name,
             "left": to(left),
@@ -132,7 +132,7 @@ def motorcycle(grey: bool = True) -> dict:
     from skimage import data
 
     left, right, disp = data.stereo_motorcycle()
-    to = grey_tensor if grey else (lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32)).permute(2, 0, 1))
+    to = grey_tensor if grey else image_tensor
     return {
         "name": "Motorcycle_Q",
         "left": to(left.astype(np.float32) / 255),
