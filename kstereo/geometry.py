@@ -10,13 +10,12 @@ points are in the unit of the baseline.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from kstereo.core.checks import check_shape
+from kstereo.core.checks import check_finite_number, check_shape
 
 __all__ = ["StereoCalibration", "disparity_to_points"]
 
@@ -43,12 +42,10 @@ class StereoCalibration:
     doffs: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("focal", "baseline", "cx", "cy", "doffs"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"calibration {name} must be a finite number, got {value!r}")
-        if self.focal <= 0 or self.baseline <= 0:
-            raise ValueError(f"calibration focal and baseline must be > 0, got {self.focal} and {self.baseline}")
+        for name in ("focal", "baseline"):
+            check_finite_number(getattr(self, name), f"calibration {name}", minimum=0.0, strict=True)
+        for name in ("cx", "cy", "doffs"):
+            check_finite_number(getattr(self, name), f"calibration {name}")
 
     @classmethod
     def from_middlebury(cls, path: str | Path) -> StereoCalibration:
