@@ -90,10 +90,9 @@ def refine_tiled(
                 ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
                 out = run(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
                 yk, xk = min(tile, height - y0), min(tile, width - x0)
-                disparity[..., y0 : y0 + yk, x0 : x0 + xk] = out.disparity[
-                    ..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk
-                ]
-                p_out[..., y0 : y0 + yk, x0 : x0 + xk] = out.p_out[..., y0 - ys : y0 - ys + yk, x0 - xs : x0 - xs + xk]
+                kept = (..., slice(y0 - ys, y0 - ys + yk), slice(x0 - xs, x0 - xs + xk))  # in the window
+                place = (..., slice(y0, y0 + yk), slice(x0, x0 + xk))  # in the frame
+                disparity[place], p_out[place] = out.disparity[kept], out.p_out[kept]
     finally:
         refiner.train(was_training)
     return disparity, p_out

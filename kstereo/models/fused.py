@@ -69,10 +69,10 @@ def _is_pointwise_conv(module: nn.Module) -> bool:
     )
 
 
-def _pointwise_steps(layers: nn.Module, name: str) -> list[_Step]:
+def _pointwise_steps(layers: nn.Sequential, name: str) -> list[_Step]:
     """The per-pixel steps of a sequence of 1x1 layers, activations and (flattened) dropout."""
     steps: list[_Step] = []
-    for module in layers if isinstance(layers, nn.Sequential) else [layers]:
+    for module in layers:
         if isinstance(module, VariationalConv1x1) or _is_pointwise_conv(module):
             steps.append(("linear", module))
         elif isinstance(module, nn.LeakyReLU):
