@@ -7,33 +7,19 @@ import torch
 from kstereo.models import BayesianRefiner
 
 
+def evaluate(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "kstereo.evaluate", *map(str, args)], capture_output=True, text=True, timeout=300
+    )
+
+
 def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
     weights = tmp_path / "w.pt"
     torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, weights)
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "kstereo.evaluate",
-            "--dataset",
-            "rendered",
-            "--count",
-            "1",
-            "--height",
-            "96",
-            "--width",
-            "128",
-            "--max-disparity",
-            "40",
-            "--checkpoint",
-            f"refiner={weights}",
-            "--output",
-            str(tmp_path / "e"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    out = evaluate(
+        "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,
+        "--checkpoint", f"refiner={weights}", "--output", tmp_path / "e",
+    )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     results = json.loads((tmp_path / "e" / "results.json").read_text())
     methods = results["methods"]
@@ -47,18 +33,5 @@ def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
 
 
 def test_evaluate_cli_bad_checkpoint(tmp_path):
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "kstereo.evaluate",
-            "--checkpoint",
-            f"x={tmp_path / 'none.pt'}",
-            "--output",
-            str(tmp_path / "e"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    out = evaluate("--checkpoint", f"x={tmp_path / 'none.pt'}", "--output", tmp_path / "e")
     assert out.returncode == 2 and "not found" in out.stderr and "Traceback" not in out.stderr

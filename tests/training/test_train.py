@@ -110,17 +110,22 @@ def test_schedule_values_logged_equal_formula(tmp_path):
         assert abs(factor - (1 - ramp)) < 1e-6
 
 
+def constant_batch(n: int, size: int, d_raw: float, disparity: float) -> dict:
+    """A training batch of constant maps: zero costs, full support, every pixel with ground truth."""
+    return {
+        "d_raw": torch.full((n, 1, size, size), d_raw),
+        "cost_volume": torch.zeros(n, 7, size, size),
+        "support": torch.ones(n, 7, size, size),
+        "disparity": torch.full((n, 1, size, size), disparity),
+        "valid": torch.ones(n, 1, size, size, dtype=torch.bool),
+    }
+
+
 def test_loss_finite_on_constant_images_and_all_outliers(tmp_path):
     from kstereo.training import RefinerModule
 
     module = RefinerModule(model={"radius": 3})
-    b = {
-        "d_raw": torch.full((2, 1, 24, 24), 10.0),
-        "cost_volume": torch.zeros(2, 7, 24, 24),
-        "support": torch.ones(2, 7, 24, 24),
-        "disparity": torch.full((2, 1, 24, 24), 60.0),
-        "valid": torch.ones(2, 1, 24, 24, dtype=torch.bool),
-    }
+    b = constant_batch(2, 24, d_raw=10.0, disparity=60.0)
     for epoch in (0, 5, 50):
         terms = module.loss_terms(b, epoch)
         assert all(torch.isfinite(v) for v in terms.values())
@@ -203,13 +208,7 @@ def test_nonfinite_loss_is_skipped_then_stops(tmp_path):
     from kstereo.training import RefinerModule
 
     module = RefinerModule(model={"radius": 3}, max_bad_steps=2)
-    batch = {
-        "d_raw": torch.full((1, 1, 16, 16), 5.0),
-        "cost_volume": torch.zeros(1, 7, 16, 16),
-        "support": torch.ones(1, 7, 16, 16),
-        "disparity": torch.full((1, 1, 16, 16), 5.0),
-        "valid": torch.ones(1, 1, 16, 16, dtype=torch.bool),
-    }
+    batch = constant_batch(1, 16, d_raw=5.0, disparity=5.0)
     with torch.no_grad():
         module.model.regression[-1].weight_mu.fill_(float("nan"))
     module.log = lambda *a, **k: None  # no trainer attached
