@@ -26,23 +26,20 @@ def _median_ms(fn, repeats: int) -> float:
 
 def _opencv_rows(left, right, threads: int, repeats: int, max_disparity: int = 160) -> dict[str, float]:
     """OpenCV StereoSGBM (3-way) and StereoBM times on the same pair: the peers (empty without OpenCV)."""
-    import numpy as np
+    from kstereo.evaluation import opencv_sgbm, to_uint8
 
-    rows: dict[str, float] = {}
-    try:
-        import cv2
+    sgbm = opencv_sgbm(max_disparity)  # the same peer whose accuracy the evaluation reports
+    if sgbm is None:
+        return {}
+    import cv2
 
-        cv2.setNumThreads(threads)
-        l8 = (left[0, 0].numpy() * 255).astype(np.uint8)
-        r8 = (right[0, 0].numpy() * 255).astype(np.uint8)
-        ndisp = int(np.ceil((max_disparity + 1) / 16) * 16)
-        sgbm = cv2.StereoSGBM_create(0, ndisp, 5, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-        bm = cv2.StereoBM_create(ndisp, 7)
-        rows["OpenCV StereoSGBM 3-way"] = _median_ms(lambda: sgbm.compute(l8, r8), repeats)
-        rows["OpenCV StereoBM"] = _median_ms(lambda: bm.compute(l8, r8), repeats)
-    except ImportError:
-        pass
-    return rows
+    cv2.setNumThreads(threads)
+    l8, r8 = to_uint8(left), to_uint8(right)
+    bm = cv2.StereoBM_create(sgbm.getNumDisparities(), 7)
+    return {
+        "OpenCV StereoSGBM 3-way": _median_ms(lambda: sgbm.compute(l8, r8), repeats),
+        "OpenCV StereoBM": _median_ms(lambda: bm.compute(l8, r8), repeats),
+    }
 
 
 def bench_matching(
@@ -60,7 +57,10 @@ def bench_matching(
         numba.set_num_threads(threads)
     except ImportError:
         pass
-    scene = render_scene(2_500_000, RenderConfig(height=height, width=width))
+    # scene content inside the searched range (the default 160 leaves the renderer's 20-150 px)
+    scene = render_scene(
+        2_500_000, RenderConfig(height=height, width=width, max_disparity=min(150.0, max_disparity - 10.0))
+    )
     left, right = scene["left"][None], scene["right"][None]
     matcher = HierarchicalZNCCMatcher(max_disparity, window=7, levels=3, radius=3)
     rows = {"kstereo HierarchicalZNCCMatcher (numba)": _median_ms(lambda: matcher(left, right), repeats)}

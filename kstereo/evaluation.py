@@ -70,6 +70,22 @@ def _right_disparity(matcher: HierarchicalZNCCMatcher, left: torch.Tensor, right
     return flipped.disparity.flip(-1)
 
 
+def opencv_sgbm(max_disparity: int):
+    """OpenCV's semi-global matcher (3-way, 5x5 blocks, P1/P2 for 5x5), the classical peer of the
+    evaluation and the benchmarks; ``None`` without OpenCV. ``compute`` gives 16x disparities."""
+    try:
+        import cv2
+    except ImportError:
+        return None
+    ndisp = int(math.ceil((max_disparity + 1) / 16) * 16)
+    return cv2.StereoSGBM_create(0, ndisp, 5, P1=8 * 25, P2=32 * 25, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+
+def to_uint8(image: torch.Tensor) -> np.ndarray:
+    """The first grey frame of a ``(B, 1, H, W)`` tensor in [0, 1] as an 8-bit array (OpenCV's input)."""
+    return (image[0, 0].cpu().numpy() * 255).astype(np.uint8)
+
+
 def evaluate_pairs(
     pairs: Iterable[dict],
     refiners: dict[str, BayesianRefiner],
@@ -100,6 +116,7 @@ def evaluate_pairs(
     """
     radius = next(iter(refiners.values())).radius if refiners else 3
     matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
+    sgbm = opencv_sgbm(max_disparity)
     pooled: dict[str, list[torch.Tensor]] = {}
     masks: dict[str, list[torch.Tensor]] = {}
     extras: dict[str, list[torch.Tensor]] = {"gt": [], "zncc_peak": [], "lr_check": []}
@@ -125,17 +142,9 @@ def evaluate_pairs(
                 match.disparity, match.cost_volume, match.support, method
             )
         preds["image interp."] = image_interpolation(left, right, match.disparity, window, max_disparity)
-        try:
-            import cv2
-
-            l8 = (left[0, 0].numpy() * 255).astype(np.uint8)
-            r8 = (right[0, 0].numpy() * 255).astype(np.uint8)
-            ndisp = int(math.ceil((max_disparity + 1) / 16) * 16)
-            sgbm = cv2.StereoSGBM_create(0, ndisp, 5, P1=8 * 25, P2=32 * 25, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-            d = torch.from_numpy(sgbm.compute(l8, r8).astype(np.float32) / 16.0)[None, None]
+        if sgbm is not None:
+            d = torch.from_numpy(sgbm.compute(to_uint8(left), to_uint8(right)).astype(np.float32) / 16.0)[None, None]
             preds["OpenCV SGBM"] = torch.where(d >= 0, d, torch.full_like(d, math.inf))
-        except ImportError:
-            pass
         p_outs = {}
         for name, refiner in refiners.items():
             out = refiner.predict(match.disparity, match.cost_volume, match.support)
