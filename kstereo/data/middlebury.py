@@ -116,11 +116,16 @@ class MiddleburyDataset(Dataset):
             gt = read_pfm(gt_path)
             if gt.shape != left.shape[:2]:
                 raise DataError(f"{gt_path}: size {gt.shape} does not match im0.png's {left.shape[:2]}")
-            item["disparity"] = torch.from_numpy(np.where(np.isfinite(gt), gt, np.inf).astype(np.float32))[None]
+            item["disparity"] = _disparity_tensor(gt)
         mask_path = scene / "mask0nocc.png"
         if mask_path.is_file():
             item["nonoccluded"] = torch.from_numpy(read_image(mask_path) >= 254.5 / 255)[None]
         return item
+
+
+def _disparity_tensor(disparity: np.ndarray) -> torch.Tensor:
+    """A ground-truth map as (1, H, W) float32 with ``inf`` wherever it is unknown (inf or NaN)."""
+    return torch.from_numpy(np.where(np.isfinite(disparity), disparity, np.inf).astype(np.float32))[None]
 
 
 def motorcycle(grey: bool = True) -> dict:
@@ -137,6 +142,6 @@ def motorcycle(grey: bool = True) -> dict:
         "name": "Motorcycle_Q",
         "left": to(left.astype(np.float32) / 255),
         "right": to(right.astype(np.float32) / 255),
-        "disparity": torch.from_numpy(np.where(np.isfinite(disp), disp, np.inf).astype(np.float32))[None],
+        "disparity": _disparity_tensor(disp),
         "scale": 4.0,
     }
