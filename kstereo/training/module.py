@@ -138,7 +138,7 @@ class RefinerModule(L.LightningModule):
         return terms["loss"]
 
     def on_validation_epoch_start(self) -> None:
-        self._val_sums = torch.zeros(6, dtype=torch.float64)
+        self._val_sums = torch.zeros(7, dtype=torch.float64)
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         # Pixel-weighted over the whole validation set: sums here, ratios at epoch end.
@@ -156,6 +156,7 @@ class RefinerModule(L.LightningModule):
                     error[validated].sum(),
                     raw_error[validated].sum(),
                     (1 - out.p_out).sum() / out.p_out[0].numel(),
+                    out.p_out.new_tensor(float(out.p_out.shape[0])),  # images, however the loader batches them
                 ]
             )
             .double()
@@ -164,15 +165,14 @@ class RefinerModule(L.LightningModule):
         self._val_sums += sums
 
     def on_validation_epoch_end(self) -> None:
-        known, validated, err_all, err_val, raw_val, inliers = self._val_sums.tolist()
-        images = max(1, len(self.trainer.val_dataloaders)) if self.trainer is not None else 1
+        known, validated, err_all, err_val, raw_val, inliers, images = self._val_sums.tolist()
         metrics = {
             "val/mae_all": err_all / max(known, 1.0),
             # no validated pixel: report the worst case so checkpoint selection never prefers it
             "val/mae_validated": err_val / validated if validated else float("inf"),
             "val/raw_mae_validated": raw_val / validated if validated else float("inf"),
             "val/density": validated / max(known, 1.0),
-            "val/inlier_ratio": inliers / images,
+            "val/inlier_ratio": inliers / max(images, 1.0),
         }
         self.log_dict(metrics, prog_bar=False)
         self.log("val_mae", metrics["val/mae_validated"], prog_bar=True)

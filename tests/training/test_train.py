@@ -259,3 +259,19 @@ def test_ddp_two_cpu_processes_gloo(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     assert "distributed_backend=gloo" in out.stderr + out.stdout
     assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] > 0
+
+
+def test_validation_inlier_ratio_counts_images_not_batches():
+    from kstereo.training import RefinerModule
+
+    module = RefinerModule(model={"radius": 3}).eval()
+    batch = constant_batch(3, 16, d_raw=5.0, disparity=5.5)
+    logged = {}
+    module.log_dict = lambda values, **_: logged.update(values)
+    module.log = lambda *_, **__: None
+    with torch.no_grad():
+        module.on_validation_epoch_start()
+        module.validation_step(batch, 0)  # one batch of three images
+        module.on_validation_epoch_end()
+        p_out = module.model(batch["d_raw"], batch["cost_volume"], batch["support"]).p_out
+    assert abs(logged["val/inlier_ratio"] - float((1 - p_out).mean())) < 1e-6
