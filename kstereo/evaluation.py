@@ -72,7 +72,13 @@ def _right_disparity(matcher: HierarchicalZNCCMatcher, left: torch.Tensor, right
 
 def opencv_sgbm(max_disparity: int):
     """OpenCV's semi-global matcher (3-way, 5x5 blocks, P1/P2 for 5x5), the classical peer of the
-    evaluation and the benchmarks; ``None`` without OpenCV. ``compute`` gives 16x disparities."""
+    evaluation and the benchmarks; ``None`` without OpenCV. ``compute`` gives 16x disparities.
+
+    Example:
+        >>> sgbm = opencv_sgbm(70)
+        >>> sgbm is None or sgbm.getNumDisparities()  # rounded up to a multiple of 16
+        80
+    """
     try:
         import cv2
     except ImportError:
@@ -82,7 +88,16 @@ def opencv_sgbm(max_disparity: int):
 
 
 def to_uint8(image: torch.Tensor) -> np.ndarray:
-    """The first grey frame of a ``(B, 1, H, W)`` tensor in [0, 1] as an 8-bit array (OpenCV's input)."""
+    """The first grey frame of a ``(B, 1, H, W)`` tensor in [0, 1] as an 8-bit array (OpenCV's input).
+
+    Shape:
+        - Input: :math:`(B, 1, H, W)`
+        - Output: :math:`(H, W)` uint8
+
+    Example:
+        >>> to_uint8(torch.tensor([[[[0.0, 0.5, 1.0]]]])).tolist()
+        [[0, 127, 255]]
+    """
     return (image[0, 0].cpu().numpy() * 255).astype(np.uint8)
 
 

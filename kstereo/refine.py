@@ -93,7 +93,17 @@ def refine_pair(pipeline, left_path, right_path, output: Path, calibration=None)
 
 
 def folder_pairs(left_dir: Path, right_dir: Path) -> list[tuple[Path, Path, str]]:
-    """Images of the same file name in two folders, as ``(left, right, name)``, sorted."""
+    """Images of the same file name in two folders, as ``(left, right, name)``, sorted.
+
+    Example:
+        >>> import tempfile
+        >>> root = Path(tempfile.mkdtemp())
+        >>> for side in ("L", "R"):
+        ...     (root / side).mkdir()
+        ...     _ = (root / side / "0001.png").write_bytes(b"")
+        >>> [(l.parent.name, r.parent.name, name) for l, r, name in folder_pairs(root / "L", root / "R")]
+        [('L', 'R', '0001')]
+    """
     lefts = {p.name: p for p in left_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
     if not lefts:
         raise ValueError(f"{left_dir}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
@@ -105,7 +115,15 @@ def folder_pairs(left_dir: Path, right_dir: Path) -> list[tuple[Path, Path, str]
 
 
 def list_pairs(path: Path) -> list[tuple[Path, Path, str]]:
-    """Pairs of a list file: ``LEFT RIGHT [NAME]`` per line, ``#`` comments, paths relative to it."""
+    """Pairs of a list file: ``LEFT RIGHT [NAME]`` per line, ``#`` comments, paths relative to it.
+
+    Example:
+        >>> import tempfile
+        >>> listing = Path(tempfile.mkdtemp()) / "pairs.txt"
+        >>> _ = listing.write_text("# left right name\\na/l.png a/r.png first\\nb/l.png b/r.png\\n")
+        >>> [(str(l.relative_to(listing.parent)), name) for l, _, name in list_pairs(listing)]
+        [('a/l.png', 'first'), ('b/l.png', 'l')]
+    """
     if not path.is_file():
         raise FileNotFoundError(f"{path}: pair list not found")
     pairs, names = [], set()

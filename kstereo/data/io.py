@@ -83,6 +83,9 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
         points: :math:`(N, 3)` coordinates.
         colors: :math:`(N, 3)` in ``[0, 1]`` (or :math:`(N,)` grey), one per point.
 
+    Shape:
+        - points: :math:`(N, 3)`; colors: :math:`(N, 3)` or :math:`(N,)`
+
     Example:
         >>> import tempfile, pathlib
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "cloud.ply"
@@ -141,6 +144,10 @@ def read_image(path: str | Path) -> np.ndarray:
 
 def image_tensor(image: np.ndarray) -> torch.Tensor:
     """An ``(H, W)`` or ``(H, W, C)`` float image as a contiguous float32 ``(C, H, W)`` tensor.
+
+    Shape:
+        - Input: :math:`(H, W)` or :math:`(H, W, C)`
+        - Output: :math:`(1, H, W)` or :math:`(C, H, W)`
 
     Example:
         >>> image_tensor(np.ones((2, 3), np.float32)).shape, image_tensor(np.ones((2, 3, 3))).shape
