@@ -13,8 +13,8 @@ is walked in bands of rows twice:
    pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
    per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction.
 
-Measured at 640x480 on 2 CPU threads (``python -m kstereo.benchmark refiner``): 137-192 ms
-against 0.97-1.26 s layer by layer, and 50-63 MB of peak memory against 405-548 MB.
+Measured at 640x480 on 2 CPU threads (``python -m kstereo.benchmark refiner``): 137-273 ms
+across runs against 0.97-1.25 s layer by layer, and 50-63 MB of peak memory against 405-548 MB.
 
 The head's 1x5 and 5x1 filters then run on the one-channel logit map. The result equals
 :meth:`BayesianRefiner.predict` to float rounding; peak memory is the stem output plus one
