@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from kstereo.core.checks import check_probability
+
 __all__ = ["disparity_metrics", "sparsification", "ause"]
 
 
@@ -29,8 +31,7 @@ def disparity_metrics(
     """
     if prediction.shape != target.shape:
         raise ValueError(f"prediction {tuple(prediction.shape)} and target {tuple(target.shape)} must match")
-    if not 0.0 <= threshold <= 1.0:
-        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+    check_probability(threshold, "threshold")
     known = torch.isfinite(target) & torch.isfinite(prediction)
     if mask is not None:
         known = known & mask.bool()

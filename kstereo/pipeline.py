@@ -9,6 +9,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
+from kstereo.core.checks import check_probability
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.models import BayesianRefiner, FusedRefiner
 
@@ -136,8 +137,7 @@ class StereoPipeline(nn.Module):
         fused: bool | None = None,
     ) -> None:
         super().__init__()
-        if not 0.0 <= threshold <= 1.0:
-            raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+        check_probability(threshold, "threshold")
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
         self.threshold = float(threshold)

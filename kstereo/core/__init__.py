@@ -1,5 +1,23 @@
-"""Small shared utilities: input validation used by every layer."""
+"""Small shared utilities: input checks, atomic writes and temporary module modes."""
 
-from kstereo.core.checks import check_finite_number, check_float_tensor, check_same_shape, check_shape
+from kstereo.core.checks import (
+    check_finite_number,
+    check_float_tensor,
+    check_odd,
+    check_probability,
+    check_same_shape,
+    check_shape,
+)
+from kstereo.core.files import atomic_write
+from kstereo.core.modes import eval_mode
 
-__all__ = ["check_finite_number", "check_float_tensor", "check_same_shape", "check_shape"]
+__all__ = [
+    "atomic_write",
+    "check_finite_number",
+    "check_float_tensor",
+    "check_odd",
+    "check_probability",
+    "check_same_shape",
+    "check_shape",
+    "eval_mode",
+]

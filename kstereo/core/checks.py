@@ -11,7 +11,14 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["check_finite_number", "check_float_tensor", "check_same_shape", "check_shape"]
+__all__ = [
+    "check_finite_number",
+    "check_float_tensor",
+    "check_odd",
+    "check_probability",
+    "check_same_shape",
+    "check_shape",
+]
 
 
 def check_shape(x: object, name: str, pattern: Sequence[str]) -> None:
@@ -96,3 +103,34 @@ def check_finite_number(
     if minimum is not None and (value <= minimum if strict else value < minimum):
         relation = ">" if strict else ">="
         raise ValueError(f"{name} must be {relation} {minimum}, got {value}")
+
+
+def check_odd(value: object, name: str) -> None:
+    """Check that a window or kernel size is a positive odd integer (it needs a centre pixel).
+
+    Example:
+        >>> check_odd(7, "window")
+        >>> check_odd(4, "window")
+        Traceback (most recent call last):
+        ...
+        ValueError: window must be odd, got 4
+    """
+    check_finite_number(value, name, minimum=1, integer=True)
+    if value % 2 == 0:
+        raise ValueError(f"{name} must be odd, got {value}")
+
+
+def check_probability(value: object, name: str) -> None:
+    """Check that a setting is a number in [0, 1] (a p_out threshold, a share of pixels).
+
+    Example:
+        >>> check_probability(0.05, "threshold")
+        >>> check_probability(5, "threshold")
+        Traceback (most recent call last):
+        ...
+        ValueError: threshold must be in [0, 1], got 5
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    if not 0.0 <= value <= 1.0:  # False for NaN too
+        raise ValueError(f"{name} must be in [0, 1], got {value}")

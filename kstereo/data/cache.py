@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import logging
-import os
 from pathlib import Path
 
 import torch
 from torch.utils.data import Dataset
 
+from kstereo.core.files import atomic_write
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["MatchedCache", "RandomCrops", "as_float", "match_item"]
@@ -78,9 +78,8 @@ class MatchedCache(Dataset):
             for i in iterator:
                 with torch.no_grad():
                     record = match_item(self.dataset[i], matcher)
-                tmp = self.paths[i].with_suffix(f".{os.getpid()}.tmp")  # unique per process (DDP ranks)
-                torch.save(record, tmp)
-                tmp.replace(self.paths[i])  # atomic: a killed run never leaves half a file
+                with atomic_write(self.paths[i]) as tmp:  # a killed run never leaves half a file
+                    torch.save(record, tmp)
 
     def __len__(self) -> int:
         return len(self.paths)

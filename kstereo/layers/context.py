@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
 
 __all__ = ["FastContextAggregation", "min_max_avg_pool", "upsample_level"]
 
@@ -90,9 +90,7 @@ class FastContextAggregation(nn.Module):
         super().__init__()
         check_finite_number(in_channels, "in_channels", minimum=1, integer=True)
         check_finite_number(level_channels, "level_channels", minimum=1, integer=True)
-        check_finite_number(kernel_size, "kernel_size", minimum=1, integer=True)
-        if kernel_size % 2 == 0:
-            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        check_odd(kernel_size, "kernel_size")
         windows = tuple(windows)
         if not windows:
             raise ValueError("windows must name at least one pool window")

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
 
 __all__ = ["SeparableOutlierHead"]
 
@@ -52,9 +52,7 @@ class SeparableOutlierHead(nn.Module):
         check_finite_number(initial_p_out, "initial_p_out", minimum=0.0, strict=True)
         if initial_p_out >= 1.0:
             raise ValueError(f"initial_p_out must be in (0, 1), got {initial_p_out}")
-        check_finite_number(kernel_size, "kernel_size", minimum=1, integer=True)
-        if kernel_size % 2 == 0:
-            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        check_odd(kernel_size, "kernel_size")
         pad = kernel_size // 2
         self.in_channels = in_channels
         self.return_logits = return_logits

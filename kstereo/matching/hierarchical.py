@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from kstereo.core.checks import check_finite_number
+from kstereo.core.checks import check_finite_number, check_odd
 from kstereo.layers.truncate import cost_volume_truncate
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, _zncc_volume, check_stereo_pair
 
@@ -101,12 +101,10 @@ class HierarchicalZNCCMatcher(nn.Module):
     ) -> None:
         super().__init__()
         check_finite_number(max_disparity, "max_disparity", minimum=1, integer=True)
-        check_finite_number(window, "window", minimum=1, integer=True)
+        check_odd(window, "window")
         check_finite_number(levels, "levels", minimum=1, integer=True)
         check_finite_number(radius, "radius", minimum=1, integer=True)
         check_finite_number(eps, "eps", minimum=0.0, strict=True)
-        if window % 2 == 0:
-            raise ValueError(f"window must be odd, got {window}")
         if backend not in ("auto", "numba", "torch"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
         if backend == "numba" and not numba_available():

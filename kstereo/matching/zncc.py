@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_float_tensor, check_same_shape, check_shape
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_same_shape, check_shape
 
 __all__ = ["ZNCCCostVolume", "zncc_cost_volume", "check_stereo_pair"]
 
@@ -39,9 +39,7 @@ def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
 
 def _check_settings(max_disparity: int, window: int, width: int) -> None:
     check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
-    check_finite_number(window, "window", minimum=1, integer=True)
-    if window % 2 == 0:
-        raise ValueError(f"window must be odd, got {window}")
+    check_odd(window, "window")
     if max_disparity >= width:
         raise ValueError(f"max_disparity must be smaller than the image width {width}, got {max_disparity}")
 
@@ -191,9 +189,7 @@ class ZNCCCostVolume(nn.Module):
     def __init__(self, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS) -> None:
         super().__init__()
         check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
-        check_finite_number(window, "window", minimum=1, integer=True)
-        if window % 2 == 0:
-            raise ValueError(f"window must be odd, got {window}")
+        check_odd(window, "window")
         self.max_disparity = max_disparity
         self.window = window
         self.eps = eps

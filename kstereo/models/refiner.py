@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+from kstereo.core.modes import eval_mode
 from kstereo.layers import FastContextAggregation, LeakyHardswish, MCDropout, SeparableOutlierHead, VariationalConv1x1
 
 __all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]
@@ -245,12 +246,8 @@ class BayesianRefiner(nn.Module):
     @torch.no_grad()
     def predict(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
         """Single-pass prediction: dropout flattened, variational layers at their mean."""
-        was_training = self.training
-        self.eval()
-        try:
+        with eval_mode(self):
             return self(d_raw, cost_volume, support)
-        finally:
-            self.train(was_training)
 
     @torch.no_grad()
     def predict_mc(
@@ -258,12 +255,7 @@ class BayesianRefiner(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``passes`` Monte-Carlo passes: mean and standard deviation of d_hat, mean p_out."""
         check_finite_number(passes, "passes", minimum=2, integer=True)
-        was_training = self.training
-        self.eval()
-        try:
-            with mc_mode(self):
-                outs = [self(d_raw, cost_volume, support) for _ in range(passes)]
-        finally:
-            self.train(was_training)
+        with eval_mode(self), mc_mode(self):
+            outs = [self(d_raw, cost_volume, support) for _ in range(passes)]
         disp = torch.stack([o.disparity for o in outs])
         return disp.mean(0), disp.std(0), torch.stack([o.p_out for o in outs]).mean(0)

@@ -8,7 +8,7 @@ from typing import Any
 import lightning as L
 import torch
 
-from kstereo.core.checks import check_finite_number
+from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
 from kstereo.models import BayesianRefiner
 
@@ -68,8 +68,7 @@ class RefinerModule(L.LightningModule):
         self.save_hyperparameters()
         check_finite_number(lr, "lr", minimum=0.0, strict=True)
         check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
-        if not 0.0 <= threshold <= 1.0:
-            raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+        check_probability(threshold, "threshold")
         self.model = BayesianRefiner(**(model or {}))
         self.nll = MixtureSigmaNLL(sigma_in, sigma_out, max_residual)
         self.schedule_in = SigmaSchedule(sigma_0, sigma_in, e_t, e_f)
