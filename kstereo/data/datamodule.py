@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader
 from kstereo.data.apstereo import ApStereoDataset
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
-from kstereo.data.render import RenderConfig, write_split
+from kstereo.data.render import RenderConfig, config_digest, write_split
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["StereoDataModule", "default_cache_dir"]
@@ -29,7 +29,7 @@ class StereoDataModule(L.LightningDataModule):
     """Training data for the refiner.
 
     With ``root=None`` the built-in scenes are rendered once into
-    ``cache_dir/rendered_<H>x<W>`` (Active-Passive SimStereo layout, splits ``training`` and
+    ``cache_dir/rendered_<H>x<W>_<digest>`` (Active-Passive SimStereo layout, splits ``training`` and
     ``validation``); with ``root`` set, the real dataset's ``training`` split trains and its
     ``val_split`` validates. The matcher runs once per image and its outputs are cached.
 
@@ -105,7 +105,8 @@ class StereoDataModule(L.LightningDataModule):
     def data_root(self) -> Path:
         if self.root is not None:
             return self.root
-        return self.cache_dir / f"rendered_{self.render_config.height}x{self.render_config.width}"
+        cfg = self.render_config  # the digest: renderer version and every setting, never a stale render
+        return self.cache_dir / f"rendered_{cfg.height}x{cfg.width}_{config_digest(cfg)}"
 
     def prepare_data(self) -> None:
         if self.root is not None:

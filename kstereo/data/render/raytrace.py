@@ -1,0 +1,137 @@
+"""Ray casting: camera rays and the nearest hit of rays with the scene's plane, spheres and boxes."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from kstereo.data.render.config import RenderConfig
+from kstereo.data.render.scene import Scene
+
+__all__ = ["camera_rays", "intersect"]
+
+
+def ray_sphere(o: torch.Tensor, dirs: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
+    """Nearest positive hit distance of each ray with a sphere (inf on a miss)."""
+    oc = o - centre
+    b = (dirs * oc).sum(-1)
+    a = (dirs * dirs).sum(-1)
+    c = (oc * oc).sum(-1) - radius**2
+    disc = b * b - a * c
+    root = disc.clamp_min(0).sqrt()
+    t0, t1 = (-b - root) / a, (-b + root) / a
+    t = torch.where(t0 > 1e-6, t0, t1)
+    return torch.where((disc >= 0) & (t > 1e-6), t, torch.full_like(t, math.inf))
+
+
+def ray_box(o: torch.Tensor, dirs: torch.Tensor, centre, rot, half) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slab test in the box frame: hit distance (inf on a miss) and entry axis."""
+    lo = (o - centre) @ rot
+    ld = dirs @ rot
+    ld = torch.where(ld.abs() < 1e-12, torch.full_like(ld, 1e-12), ld)
+    ta, tb = (-half - lo) / ld, (half - lo) / ld
+    t_in, axis = torch.minimum(ta, tb).max(-1)
+    t_out = torch.maximum(ta, tb).min(-1).values
+    t = torch.where(t_in > 1e-6, t_in, t_out)
+    return torch.where((t_out >= t_in) & (t > 1e-6), t, torch.full_like(t, math.inf)), axis
+
+
+def _bounds(scene: Scene) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Bounding sphere (centre, radius) of every object, in object-id order (plane excluded)."""
+    return [(sph[:3], sph[3]) for sph in scene.spheres] + [
+        (c, h.norm()) for c, h in zip(scene.boxes_center, scene.boxes_half, strict=True)
+    ]
+
+
+def _candidates(origin, o, dirs, dir_sq, centre, radius) -> torch.Tensor:
+    """Indices of the rays that pass an object's bounding sphere (a cheap cull)."""
+    if origin.dim() == 1:  # one origin: one matrix-vector product per object
+        oc = origin - centre
+        b = dirs @ oc
+        c = (oc * oc).sum() - (radius * 1.0001) ** 2
+        return ((b * b - dir_sq * c >= 0) & ((b < 0) | (c < 0))).nonzero().squeeze(1)
+    return torch.isfinite(ray_sphere(o, dirs, centre, radius * 1.0001)).nonzero().squeeze(1)
+
+
+def _normals(scene: Scene, o, dirs, best_t, best_id, plane_normal, denom) -> torch.Tensor:
+    """Surface normal at each ray's final hit (the plane's faces the ray)."""
+    n = dirs.shape[0]
+    n_sph = scene.spheres.shape[0]
+    normals = plane_normal.expand(n, 3) * -denom.sign()[:, None]
+    normals = normals.clone()
+    for i in range(n_sph + scene.boxes_half.shape[0]):
+        rays = (best_id == 1 + i).nonzero().squeeze(1)
+        if rays.numel() == 0:
+            continue
+        point = o[rays] + best_t[rays, None] * dirs[rays]
+        if i < n_sph:
+            normals[rays] = (point - scene.spheres[i, :3]) / scene.spheres[i, 3]
+        else:
+            k = i - n_sph
+            rot = scene.boxes_rot[k]
+            local = (point - scene.boxes_center[k]) @ rot / scene.boxes_half[k]
+            axis = local.abs().argmax(-1)  # the face the hit point lies on
+            local_n = F.one_hot(axis, 3).to(dirs.dtype) * local.gather(1, axis[:, None]).sign()
+            normals[rays] = local_n @ rot.T
+    return normals
+
+
+def intersect(
+    scene: Scene, origin: torch.Tensor, dirs: torch.Tensor, need_normal: bool = True
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Nearest hit of rays ``origin + t * dirs`` (N, 3): distance t, object id, normal.
+
+    Each object is tested only on the rays that pass its bounding sphere, and normals are
+    computed once, for the final hit. Object ids: 0 the plane, then spheres, then boxes.
+
+    Example:
+        >>> from kstereo.data.render.scene import sample_scene
+        >>> scene = sample_scene(0, RenderConfig(height=48, width=64))
+        >>> ray = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+        >>> t, obj, normal = intersect(scene, torch.zeros(3, dtype=torch.float64), ray)
+        >>> bool(t[0] > 0), normal.shape
+        (True, torch.Size([1, 3]))
+    """
+    n = dirs.shape[0]
+    o = origin.expand_as(dirs) if origin.dim() == 1 else origin
+    normal, offset = scene.plane[:3], scene.plane[3]
+    denom = dirs @ normal
+    t = (offset - o @ normal) / torch.where(denom.abs() > 1e-12, denom, torch.full_like(denom, 1e-12))
+    best_t = torch.where(t > 1e-6, t, torch.full_like(t, math.inf))
+    best_id = torch.zeros(n, dtype=torch.long)
+    n_sph = scene.spheres.shape[0]
+    dir_sq = (dirs * dirs).sum(-1)
+    for i, (centre, radius) in enumerate(_bounds(scene)):
+        cand = _candidates(origin, o, dirs, dir_sq, centre, radius)
+        if cand.numel() == 0:
+            continue
+        if i < n_sph:
+            t = ray_sphere(o[cand], dirs[cand], centre, radius)
+        else:
+            k = i - n_sph
+            t, _ = ray_box(o[cand], dirs[cand], scene.boxes_center[k], scene.boxes_rot[k], scene.boxes_half[k])
+        closer = t < best_t[cand]
+        sel = cand[closer]
+        best_t[sel] = t[closer]
+        best_id[sel] = 1 + i
+    if not need_normal:
+        return best_t, best_id, None
+    return best_t, best_id, _normals(scene, o, dirs, best_t, best_id, normal, denom)
+
+
+def camera_rays(cfg: RenderConfig, offsets: torch.Tensor) -> torch.Tensor:
+    """Ray directions (z = 1) through pixel positions shifted by sub-pixel ``offsets`` (S, 2).
+
+    Example:
+        >>> camera_rays(RenderConfig(height=4, width=6), torch.zeros(1, 2, dtype=torch.float64)).shape
+        torch.Size([24, 3])
+    """
+    ys, xs = torch.meshgrid(
+        torch.arange(cfg.height, dtype=torch.float64), torch.arange(cfg.width, dtype=torch.float64), indexing="ij"
+    )
+    cx, cy = (cfg.width - 1) / 2, (cfg.height - 1) / 2
+    u = xs[None] + offsets[:, 0, None, None]
+    v = ys[None] + offsets[:, 1, None, None]
+    return torch.stack([(u - cx) / cfg.focal, (v - cy) / cfg.focal, torch.ones_like(u)], -1).reshape(-1, 3)
