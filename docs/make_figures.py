@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kstereo.core.visualize import colorize, save_png
 from kstereo.data.render import render_scene
-from kstereo.visualize import colorize, save_png
 
 STATIC = Path(__file__).resolve().parent / "_static"
 
@@ -42,7 +42,7 @@ def point_cloud(seed: int = 2_000_123) -> Path:
 
     from kstereo import StereoPipeline
     from kstereo.data.render import RenderConfig
-    from kstereo.geometry import StereoCalibration, disparity_to_points
+    from kstereo.inference.geometry import StereoCalibration, disparity_to_points
 
     config = RenderConfig()
     scene = render_scene(seed, config)

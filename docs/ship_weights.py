@@ -10,8 +10,8 @@ import csv
 import json
 from pathlib import Path
 
-from kstereo.export import export_weights
-from kstereo.pipeline import WEIGHTS_DIR
+from kstereo.inference.weights import WEIGHTS_DIR
+from kstereo.inference.weights import save_weights as export_weights
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ import torch
 from kstereo import StereoPipeline
 from kstereo.data.io import write_ply
 from kstereo.data.render import RenderConfig, render_scene
-from kstereo.geometry import StereoCalibration, disparity_to_points
+from kstereo.inference.geometry import StereoCalibration, disparity_to_points
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -13,7 +13,7 @@ import torch
 from skimage import data
 
 from kstereo import StereoPipeline
-from kstereo.visualize import colorize, save_png
+from kstereo.core.visualize import colorize, save_png
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -32,10 +32,12 @@ _EXPORTS = {
     "InlierReward": "kstereo.losses",
     "BayesianRefiner": "kstereo.models",
     "FusedRefiner": "kstereo.models",
-    "StereoCalibration": "kstereo.geometry",
-    "disparity_to_points": "kstereo.geometry",
-    "StereoPipeline": "kstereo.pipeline",
-    "pretrained": "kstereo.pipeline",
+    "StereoCalibration": "kstereo.inference",
+    "disparity_to_points": "kstereo.inference",
+    "StereoPipeline": "kstereo.inference",
+    "pretrained": "kstereo.inference",
+    "refine_tiled": "kstereo.inference",
+    "evaluate_pairs": "kstereo.evaluation",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -39,18 +39,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--count must be at least 1, got {args.count}")
 
     from kstereo.evaluation import evaluate_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs, write_report
-    from kstereo.pipeline import StereoPipeline
+    from kstereo.inference.weights import load_refiner, shipped_weights
 
     refiners = {}
     try:
         if args.checkpoint:
             for spec in args.checkpoint:
                 name, _, path = spec.rpartition("=")
-                refiners[name or path] = StereoPipeline.from_checkpoint(path).refiner
+                refiners[name or path] = load_refiner(path)[0]
         else:
-            refiners["refiner w/o outlier branch"] = StereoPipeline.from_pretrained(outlier_branch=False).refiner
-            refiners["refiner"] = StereoPipeline.from_pretrained().refiner
-    except (FileNotFoundError, ValueError) as err:
+            refiners["refiner w/o outlier branch"] = load_refiner(shipped_weights(outlier_branch=False))[0]
+            refiners["refiner"] = load_refiner(shipped_weights())[0]
+    except (OSError, ValueError) as err:
         print(f"kstereo.evaluate: {err}", file=sys.stderr)
         return 2
     if args.dataset == "rendered":
@@ -64,8 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         pairs = motorcycle_pairs()
         title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"
-    results = evaluate_pairs(pairs, refiners, args.max_disparity, args.threshold)
-    path = write_report(results, args.output, title)
+    evaluation = evaluate_pairs(pairs, refiners, args.max_disparity, args.threshold)
+    path = write_report(evaluation, args.output, title)
     print(path.read_text())
     return 0
 

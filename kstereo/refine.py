@@ -15,133 +15,10 @@ on; the exit code is then 2.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
-
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".tif", ".tiff", ".bmp"}
-
-
-def _load_pair(left_path: str | Path, right_path: str | Path):
-    from kstereo.data.io import image_tensor, read_image
-
-    left, right = read_image(left_path), read_image(right_path)
-    if left.shape != right.shape:
-        raise ValueError(f"{right_path}: size/channels {right.shape} differ from {left_path}'s {left.shape}")
-    return image_tensor(left)[None], image_tensor(right)[None]
-
-
-def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:
-    """Write the validated pixels as a coloured PLY; returns the number of points."""
-    from kstereo.data.io import write_ply
-    from kstereo.geometry import disparity_to_points
-
-    points, index = disparity_to_points(disparity, calibration, validated)
-    colour = left[0].permute(1, 2, 0).reshape(-1, left.shape[1])[index]  # (N, C) in [0, 1]
-    write_ply(path, points.numpy(), colour[:, 0].numpy() if colour.shape[1] == 1 else colour[:, :3].numpy())
-    return int(points.shape[0])
-
-
-def refine_pair(pipeline, left_path, right_path, output: Path, calibration=None) -> dict:
-    """Run the pipeline on one pair of files and write the results into ``output``.
-
-    Args:
-        pipeline: a :class:`~kstereo.pipeline.StereoPipeline`.
-        left_path, right_path: the rectified images.
-        output: the folder to create (replaced if it exists, only once all files are written).
-        calibration: a :class:`~kstereo.geometry.StereoCalibration`; also writes ``points.ply``.
-
-    Returns:
-        ``density`` of the validated map, ``output`` and, with a calibration, ``points``.
-    """
-    from kstereo.data.io import write_pfm
-    from kstereo.visualize import colorize, save_png
-
-    left, right = _load_pair(left_path, right_path)
-    device = next(pipeline.refiner.parameters()).device
-    result = pipeline(left.to(device), right.to(device))
-    disparity = result.disparity[0, 0].cpu()
-    disp = disparity.numpy()
-    p_out = result.p_out[0, 0].cpu().numpy()
-    raw = result.raw_disparity[0, 0].cpu().numpy()
-    validated = result.validated[0, 0].cpu()
-    semi = np.where(validated.numpy(), disp, np.inf)
-    info = {"density": float(np.isfinite(semi).mean()), "output": str(output)}
-    output.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".kstereo-", dir=output.parent))
-    try:
-        write_pfm(staging / "disparity.pfm", disp)
-        write_pfm(staging / "p_out.pfm", p_out)
-        write_pfm(staging / "disparity_semidense.pfm", semi)
-        write_pfm(staging / "raw_disparity.pfm", raw)
-        hi = float(np.nanmax(disp)) if np.isfinite(disp).any() else 1.0
-        save_png(staging / "disparity.png", colorize(disp, 0, hi))
-        save_png(staging / "p_out.png", colorize(p_out, 0, 1, cmap="viridis"))
-        save_png(staging / "disparity_semidense.png", colorize(semi, 0, hi))
-        if calibration is not None:
-            info["points"] = _point_cloud(staging / "points.ply", disparity, validated, left, calibration)
-        if output.exists():
-            shutil.rmtree(output)
-        staging.replace(output)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return info
-
-
-def folder_pairs(left_dir: Path, right_dir: Path) -> list[tuple[Path, Path, str]]:
-    """Images of the same file name in two folders, as ``(left, right, name)``, sorted.
-
-    Example:
-        >>> import tempfile
-        >>> root = Path(tempfile.mkdtemp())
-        >>> for side in ("L", "R"):
-        ...     (root / side).mkdir()
-        ...     _ = (root / side / "0001.png").write_bytes(b"")
-        >>> [(l.parent.name, r.parent.name, name) for l, r, name in folder_pairs(root / "L", root / "R")]
-        [('L', 'R', '0001')]
-    """
-    lefts = {p.name: p for p in left_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
-    if not lefts:
-        raise ValueError(f"{left_dir}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-    unmatched = sorted(name for name in lefts if not (right_dir / name).is_file())
-    if unmatched:
-        more = f" and {len(unmatched) - 3} more" if len(unmatched) > 3 else ""
-        raise ValueError(f"{right_dir}: no right image for {', '.join(unmatched[:3])}{more}")
-    return [(lefts[n], right_dir / n, Path(n).stem) for n in sorted(lefts)]
-
-
-def list_pairs(path: Path) -> list[tuple[Path, Path, str]]:
-    """Pairs of a list file: ``LEFT RIGHT [NAME]`` per line, ``#`` comments, paths relative to it.
-
-    Example:
-        >>> import tempfile
-        >>> listing = Path(tempfile.mkdtemp()) / "pairs.txt"
-        >>> _ = listing.write_text("# left right name\\na/l.png a/r.png first\\nb/l.png b/r.png\\n")
-        >>> [(str(l.relative_to(listing.parent)), name) for l, _, name in list_pairs(listing)]
-        [('a/l.png', 'first'), ('b/l.png', 'l')]
-    """
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: pair list not found")
-    pairs, names = [], set()
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        fields = line.split("#", 1)[0].split()
-        if not fields:
-            continue
-        if len(fields) not in (2, 3):
-            raise ValueError(f"{path}:{number}: expected 'LEFT RIGHT [NAME]', got {line.strip()!r}")
-        left, right = (path.parent / f for f in fields[:2])
-        name = fields[2] if len(fields) == 3 else left.stem
-        if name in names:
-            raise ValueError(f"{path}:{number}: output name {name!r} used twice (add a NAME column)")
-        names.add(name)
-        pairs.append((left, right, name))
-    if not pairs:
-        raise ValueError(f"{path}: no pairs listed")
-    return pairs
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -166,6 +43,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _pairs(args) -> tuple[list[tuple[Path, Path, str]] | None, str | None]:
     """(pairs, None) for batch mode, (None, None) for one pair, or (None, error)."""
+    from kstereo.inference.pairs import folder_pairs, list_pairs
+
     if args.pairs is not None:
         if args.left or args.right:
             return None, "give either LEFT RIGHT or --pairs, not both"
@@ -180,6 +59,8 @@ def _pairs(args) -> tuple[list[tuple[Path, Path, str]] | None, str | None]:
 
 def _run_batch(pipeline, pairs, output: Path, calibration) -> int:
     from tqdm import tqdm
+
+    from kstereo.inference.outputs import refine_pair
 
     failed = 0
     densities = []
@@ -204,13 +85,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kstereo.refine: {message}", file=sys.stderr)
         return 2
 
-    if not 0.0 <= args.threshold <= 1.0:
-        return fail(f"--threshold must be in [0, 1], got {args.threshold}")
     try:
         import torch
 
-        from kstereo.geometry import StereoCalibration
-        from kstereo.pipeline import StereoPipeline
+        from kstereo.core.checks import check_probability
+        from kstereo.inference.geometry import StereoCalibration
+        from kstereo.inference.outputs import refine_pair
+        from kstereo.inference.pipeline import StereoPipeline
+
+        check_probability(args.threshold, "--threshold")
 
         if args.device.startswith("cuda") and not torch.cuda.is_available():
             return fail(f"--device {args.device}: no CUDA device is available")

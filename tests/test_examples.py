@@ -30,7 +30,7 @@ def test_train_custom_data(tmp_path):
 
 
 def test_refine_pair(tmp_path):
-    from kstereo.pipeline import WEIGHTS_DIR
+    from kstereo.inference.weights import WEIGHTS_DIR
 
     if not (WEIGHTS_DIR / "refiner.pt").is_file():
         pytest.fail("shipped weights missing: kstereo/weights/refiner.pt")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -36,19 +37,33 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 def safe_load(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
-    """``torch.load(weights_only=True)`` with errors that name the file."""
+    """``torch.load(weights_only=True)`` with errors that name the file and what is wrong with it.
+
+    Raises:
+        CheckpointError: the file is missing, is not a PyTorch file at all (random bytes, an
+            image, a truncated download), or carries pickled objects beyond tensors and plain
+            data, which could run code.
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
+    with open(path, "rb") as handle:
+        magic = handle.read(2)
+    # torch.save writes a zip archive; the legacy format starts with a pickle protocol byte
+    if not (zipfile.is_zipfile(path) or magic[:1] == b"\x80"):
+        raise CheckpointError(f"{path}: not a checkpoint (neither PyTorch's zip format nor a legacy torch file)")
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
+        if "weights only" not in str(err).lower():
+            raise CheckpointError(f"{path}: not a readable checkpoint ({str(err).splitlines()[0]})") from err
         raise CheckpointError(
             f"{path}: refused to load: it carries pickled objects beyond tensors and plain data "
-            f"(weights_only=True), which could run code ({str(err).splitlines()[0]})"
+            "(weights_only=True), which could run code"
         ) from err
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"{path}: not a readable checkpoint ({err})") from err
+    except Exception as err:  # noqa: BLE001 - a corrupt file fails deep in the unpickler in many ways
+        first = str(err).splitlines()[0] if str(err) else ""
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {first})") from err
 
 
 def architecture_mismatch(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> str | None:

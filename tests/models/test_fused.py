@@ -48,8 +48,8 @@ def test_non_nested_pool_windows_pool_directly():
 
 def test_shipped_weights_on_a_matched_pair():
     from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.inference import pretrained
     from kstereo.matching import HierarchicalZNCCMatcher
-    from kstereo.pipeline import pretrained
 
     scene = render_scene(7, RenderConfig(height=96, width=128, max_disparity=40))
     match = HierarchicalZNCCMatcher(40, levels=2)(scene["left"][None], scene["right"][None])

@@ -153,8 +153,8 @@ def test_refiner_names_a_dtype_mismatch_and_runs_in_bfloat16():
 
 
 def test_pipeline_takes_half_precision_images():
+    from kstereo.inference import StereoPipeline
     from kstereo.models import BayesianRefiner
-    from kstereo.pipeline import StereoPipeline
 
     pipe = StereoPipeline(BayesianRefiner(), max_disparity=16, levels=2)
     left = torch.rand(1, 1, 32, 48)

@@ -1,4 +1,5 @@
-"""Disparity metrics: validated MAE, density, bad-x rates, sparsification and AUSE."""
+"""Disparity metrics: validated MAE, density, bad-x rates, sparsification, AUSE, the sub-pixel
+gain and the calibration of p_out."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import torch
 
 from kstereo.core.checks import check_probability
 
-__all__ = ["disparity_metrics", "sparsification", "ause"]
+__all__ = ["ause", "calibration", "disparity_metrics", "sparsification", "subpixel_gain"]
 
 
 def disparity_metrics(
@@ -78,3 +79,45 @@ def ause(error: torch.Tensor, uncertainty: torch.Tensor, steps: int = 20) -> flo
     curve = sparsification(error, uncertainty, steps)
     oracle = sparsification(error, error, steps)
     return float((curve - oracle).mean())
+
+
+def subpixel_gain(
+    error: torch.Tensor, parabola_error: torch.Tensor, raw_error: torch.Tensor, validated: torch.Tensor
+) -> float:
+    """Parabola MAE over refiner MAE on validated pixels whose raw integer disparity is right.
+
+    Both refine the *same* raw integer disparity there (``|d_raw - d_gt| < 1``), so the ratio
+    measures sub-pixel refinement alone: 1 means the refiner only selects pixels.
+
+    Example:
+        >>> raw, validated = torch.tensor([0.4, 0.2, 3.0]), torch.ones(3, dtype=torch.bool)
+        >>> subpixel_gain(torch.tensor([0.1, 0.1, 0.0]), torch.tensor([0.3, 0.1, 9.0]), raw, validated)
+        2.0
+    """
+    kept = validated & (raw_error < 1.0) & torch.isfinite(error) & torch.isfinite(parabola_error)
+    if not kept.any():
+        return float("nan")
+    return float(parabola_error[kept].mean() / error[kept].mean().clamp_min(1e-12))
+
+
+def calibration(p_out: torch.Tensor, outlier: torch.Tensor, bins: int = 10) -> dict:
+    """Reliability of ``p_out`` read as the probability of ``outlier`` (e.g. ``|error| > 1 px``).
+
+    Returns:
+        ``ece``: the bin-size-weighted mean of ``|mean p_out - outlier rate|`` over ``bins``
+        equal bins of [0, 1]; ``bins``: per bin ``[mean p_out, outlier rate, pixels]`` (NaN
+        rates for empty bins), for the reliability diagram.
+
+    Example:
+        >>> p = torch.tensor([0.0, 0.0, 0.9, 0.9])
+        >>> round(calibration(p, torch.tensor([False, False, True, False]))["ece"], 3)
+        0.2
+    """
+    p_out, outlier = p_out.flatten().float(), outlier.flatten().float()
+    index = (p_out * bins).long().clamp(0, bins - 1)
+    count = torch.bincount(index, minlength=bins).double()
+    mean_p = torch.bincount(index, p_out.double(), minlength=bins) / count
+    rate = torch.bincount(index, outlier.double(), minlength=bins) / count
+    filled = count > 0
+    ece = float(((mean_p - rate).abs()[filled] * count[filled]).sum() / count.sum().clamp_min(1))
+    return {"ece": ece, "bins": torch.stack([mean_p, rate, count], 1).tolist()}

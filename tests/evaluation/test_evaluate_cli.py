@@ -30,8 +30,24 @@ def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
     assert "p_out" in results["sparsification"]["refiner"]
     assert (tmp_path / "e" / "results.md").is_file()
     assert any(p.name.startswith("sparsification") for p in (tmp_path / "e").iterdir())
+    generalisation = results["generalisation"]["refiner"]
+    for key in ("gross1_validated", "gross2_validated", "subpixel_gain", "ause", "ece"):
+        assert key in generalisation
+    assert 0 <= generalisation["ece"] <= 1 and generalisation["gross2_validated"] <= generalisation["gross1_validated"]
+    assert sum(b[2] for b in results["calibration"]["refiner"]["bins"]) == methods["refiner"]["pixels"]
+    assert [row["name"] for row in results["per_image"]["refiner"]] == ["rendered_2000000"]
+    for figure in ("reliability_refiner.png", "per_image_refiner.png", "maps_rendered_2000000.png"):
+        assert (tmp_path / "e" / figure).is_file(), figure
 
 
 def test_evaluate_cli_bad_checkpoint(tmp_path):
     out = evaluate("--checkpoint", f"x={tmp_path / 'none.pt'}", "--output", tmp_path / "e")
     assert out.returncode == 2 and "not found" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_evaluate_cli_checkpoint_that_is_random_bytes(tmp_path):
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(bytes((i * 131 + 7) % 256 for i in range(4096)))
+    out = evaluate("--checkpoint", f"x={bad}", "--output", tmp_path / "e")
+    assert out.returncode == 2 and "bad.ckpt: not a checkpoint" in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "e").exists()

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from kstereo.data.io import write_ply
-from kstereo.geometry import StereoCalibration, disparity_to_points
+from kstereo.inference.geometry import StereoCalibration, disparity_to_points
 
 
 def read_ply(path):

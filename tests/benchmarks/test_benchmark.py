@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from kstereo.benchmark import bench_matching, main
+from kstereo.benchmark import main
+from kstereo.benchmarks import bench_matching
 
 
 def test_matching_benchmark_small():

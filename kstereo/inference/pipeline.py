@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -10,12 +9,12 @@ import torch
 from torch import nn
 
 from kstereo.core.checks import check_probability
+from kstereo.inference.tiling import refine_tiled, tile_halo
+from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.models import BayesianRefiner, FusedRefiner
 
-__all__ = ["PipelineResult", "StereoPipeline", "pretrained", "refine_tiled", "WEIGHTS_DIR"]
-
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+__all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
 
 
 class PipelineResult(NamedTuple):
@@ -25,78 +24,6 @@ class PipelineResult(NamedTuple):
     p_out: torch.Tensor
     raw_disparity: torch.Tensor
     validated: torch.Tensor
-
-
-def _load_weights(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    from kstereo.training.checkpoint import safe_load  # noqa: PLC0415 - Lightning only when loading
-
-    payload = safe_load(path)
-    if "state_dict" in payload and "hyper_parameters" in payload:  # a Lightning checkpoint
-        hp = payload["hyper_parameters"]
-        model_kwargs = dict(hp.get("model") or {})
-        state = {k[len("model.") :]: v for k, v in payload["state_dict"].items() if k.startswith("model.")}
-        return {"model": model_kwargs}, state
-    if "model" in payload and "state_dict" in payload:  # shipped weights
-        return {"model": payload["model"], **payload.get("meta", {})}, payload["state_dict"]
-    raise ValueError(f"{path}: neither a kstereo weights file nor a Lightning checkpoint")
-
-
-def _tile_grid(refiner: BayesianRefiner, tile: int) -> tuple[int, int]:
-    """(alignment, halo) for ``tile``, checked: tiles start on multiples of the largest pool
-    window, and the halo covers the receptive field (stem 1 + bilinear reach of one pooled
-    block on each side + the local means 2 + the 5x5 outlier head 2)."""
-    refiner.context.check_aligned(tile, "tile")
-    align = refiner.context.alignment
-    return align, align * ((2 * align + 8 + align - 1) // align)
-
-
-@torch.no_grad()
-def refine_tiled(
-    refiner: BayesianRefiner,
-    d_raw: torch.Tensor,
-    cost_volume: torch.Tensor,
-    support: torch.Tensor,
-    tile: int,
-    fused: bool = True,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Single-pass refinement in overlapping tiles; equal to the full-frame result.
-
-    Each tile of ``tile x tile`` output pixels is computed from a window grown by a halo
-    that covers the receptive field, with window origins on the context's pooling grid, so
-    every pooled block a kept pixel sees is the one the full frame has. Peak memory grows
-    with the tile, not the frame. Each tile runs through :class:`~kstereo.models.FusedRefiner`
-    when ``fused`` (the default), else through the layer-by-layer forward.
-
-    Returns:
-        ``(disparity, p_out)``, each :math:`(B, 1, H, W)`.
-
-    Example:
-        >>> refiner = BayesianRefiner().eval()
-        >>> d, v, s = torch.full((1, 1, 70, 90), 30.0), torch.rand(1, 7, 70, 90), torch.ones(1, 7, 70, 90)
-        >>> disparity, p_out = refine_tiled(refiner, d, v, s, tile=32)
-        >>> torch.allclose(p_out, refiner.predict(d, v, s).p_out, atol=1e-5)
-        True
-    """
-    _, halo = _tile_grid(refiner, tile)
-    height, width = d_raw.shape[-2:]
-    disparity = torch.empty_like(d_raw)
-    p_out = torch.empty_like(d_raw)
-    was_training = refiner.training
-    refiner.eval()
-    run = FusedRefiner(refiner) if fused else refiner
-    try:
-        for y0 in range(0, height, tile):
-            for x0 in range(0, width, tile):
-                ys, xs = max(0, y0 - halo), max(0, x0 - halo)
-                ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
-                out = run(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
-                yk, xk = min(tile, height - y0), min(tile, width - x0)
-                kept = (..., slice(y0 - ys, y0 - ys + yk), slice(x0 - xs, x0 - xs + xk))  # in the window
-                place = (..., slice(y0, y0 + yk), slice(x0, x0 + xk))  # in the frame
-                disparity[place], p_out[place] = out.disparity[kept], out.p_out[kept]
-    finally:
-        refiner.train(was_training)
-    return disparity, p_out
 
 
 class StereoPipeline(nn.Module):
@@ -142,7 +69,7 @@ class StereoPipeline(nn.Module):
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
         self.threshold = float(threshold)
         if tile is not None:
-            _tile_grid(refiner, tile)  # reject a bad tile now, not at the first frame
+            tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile = tile
         self.fused = fused
 
@@ -160,11 +87,7 @@ class StereoPipeline(nn.Module):
         ``options`` go to the constructor; the matcher's ``window`` and ``levels`` default to
         the ones the weights were trained with.
         """
-        from kstereo.training.checkpoint import load_state_dict_strict
-
-        config, state = _load_weights(Path(path))
-        refiner = BayesianRefiner(**config["model"])
-        load_state_dict_strict(refiner, state, str(path))
+        refiner, config = load_refiner(path)
         for key in ("window", "levels"):
             if key in config and key not in options:
                 options[key] = config[key]
@@ -184,11 +107,7 @@ class StereoPipeline(nn.Module):
 
         ``options`` go to the constructor (``tile``, ``fused``, matcher ``window`` / ``levels``).
         """
-        name = "refiner.pt" if outlier_branch else "refiner_no_outlier.pt"
-        path = WEIGHTS_DIR / name
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: shipped weights missing from this installation")
-        return cls.from_checkpoint(path, max_disparity, threshold, device, **options)
+        return cls.from_checkpoint(shipped_weights(outlier_branch), max_disparity, threshold, device, **options)
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
@@ -207,9 +126,3 @@ class StereoPipeline(nn.Module):
 def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
     """The shipped refiner alone (eval mode)."""
     return StereoPipeline.from_pretrained(outlier_branch=outlier_branch).refiner
-
-
-def model_card() -> dict[str, Any]:
-    """Metadata stored beside the shipped weights (data, command, seed, metrics)."""
-    path = WEIGHTS_DIR / "model_card.json"
-    return json.loads(path.read_text()) if path.is_file() else {}

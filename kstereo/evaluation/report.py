@@ -1,0 +1,171 @@
+"""An :class:`~kstereo.evaluation.runner.Evaluation` as Markdown and JSON tables and PNG figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kstereo.evaluation.runner import Evaluation
+
+__all__ = ["file_name", "markdown_tables", "write_report"]
+
+
+def file_name(name: str) -> str:
+    """A method's name as a safe file-name part.
+
+    Example:
+        >>> file_name("refiner w/o outlier branch")
+        'refiner_wo_outlier_branch'
+    """
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("/", "")).strip("_")
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def markdown_tables(results: dict) -> list[str]:
+    """The report's lines: pooled metrics, MAE on each refiner's validated pixels, the
+    generalisation figures and AUSE."""
+    lines = [f"Validated pixels: p_out <= {results['threshold']}.", ""]
+    header = ["method", "MAE validated [px]", "density", "MAE all [px]", "bad-0.5", "bad-1", "bad-2 (all)"]
+    keys = ("mae_validated", "density", "mae_all", "bad0.5_all", "bad1_all", "bad2_all")
+    lines += _table(header, [[n] + [f"{m[k]:.3f}" for k in keys] for n, m in results["methods"].items()])
+    for ref, row in results["on_refiner_validated"].items():
+        lines += ["", f"MAE of every method on the pixels validated by **{ref}**:", ""]
+        lines += _table(["method", "MAE [px]"], [[k, f"{v:.3f}"] for k, v in row.items()])
+    gen = results.get("generalisation", {})
+    if gen:
+        lines += [
+            "",
+            "Generalisation (gross shares and calibration at the input's resolution; outlier := |error| > 1 px):",
+            "",
+        ]
+        header = ["refiner", "MAE validated [px]", "density", "> 1 px", "> 2 px", "sub-pixel gain", "AUSE", "ECE"]
+        keys = ("mae_validated", "density", "gross1_validated", "gross2_validated", "subpixel_gain", "ause", "ece")
+        lines += _table(header, [[n] + [f"{g[k]:.3f}" for k in keys] for n, g in gen.items()])
+    for ref, curves in results["sparsification"].items():
+        lines += ["", f"AUSE of {ref} error (lower is better):", ""]
+        lines += _table(
+            ["confidence", "AUSE [px]"], [[k, f"{v['ause']:.3f}"] for k, v in curves.items() if "ause" in v]
+        )
+    return lines
+
+
+def write_report(evaluation: Evaluation, output: str | Path, title: str) -> Path:
+    """Markdown + JSON tables and PNG figures (error maps, p_out, sparsification, reliability
+    diagram, per-image figures) in ``output``; the evaluation is left as it was.
+
+    Returns:
+        The path of the Markdown report (``output/results.md``).
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> from kstereo.evaluation.runner import evaluate_pairs
+        >>> from kstereo.models import BayesianRefiner
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> run = evaluate_pairs([render_scene(1, tiny)], {"refiner": BayesianRefiner().eval()}, 12, levels=2,
+        ...                      progress=False)
+        >>> write_report(run, tempfile.mkdtemp(), "tiny").name
+        'results.md'
+    """
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    results = evaluation.results
+    (output / "results.json").write_text(json.dumps(results, indent=2))
+    path = output / "results.md"
+    path.write_text("\n".join([f"# {title}", "", *markdown_tables(results)]) + "\n")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+    except ImportError:
+        return path
+    _sparsification_figures(results, output)
+    _reliability_figures(results, output)
+    _per_image_figures(results, output)
+    for entry in evaluation.maps:
+        _maps_figure(entry, output)
+    return path
+
+
+def _sparsification_figures(results: dict, output: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    for ref, curves in results["sparsification"].items():
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for name, c in curves.items():
+            x = np.linspace(0, 95, len(c["curve"]))
+            ax.plot(x, c["curve"], label=name, linestyle="--" if name == "oracle" else "-")
+        ax.set(xlabel="pixels removed [%]", ylabel="MAE of the rest [px]", title=f"sparsification: {ref}")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(output / f"sparsification_{file_name(ref)}.png", dpi=110)
+        plt.close(fig)
+
+
+def _reliability_figures(results: dict, output: Path) -> None:
+    """Reliability diagram: observed outlier rate per p_out bin against the diagonal."""
+    import matplotlib.pyplot as plt
+
+    for ref, cal in results.get("calibration", {}).items():
+        bins = np.array(cal["bins"], dtype=float)
+        filled = bins[:, 2] > 0
+        centres = (np.arange(len(bins)) + 0.5) / len(bins)
+        fig, (ax, hist) = plt.subplots(2, 1, figsize=(4.5, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+        ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+        ax.bar(centres[filled], bins[filled, 1], width=1 / len(bins), alpha=0.6, edgecolor="k", label="observed")
+        ax.plot(bins[filled, 0], bins[filled, 1], "o-", color="C3", label="mean p_out vs rate")
+        ax.set(ylabel="outlier rate (|error| > 1 px)", title=f"reliability: {ref} (ECE {cal['ece']:.3f})")
+        ax.legend(fontsize=8)
+        hist.bar(centres, bins[:, 2] / max(bins[:, 2].sum(), 1), width=1 / len(bins), color="C0")
+        hist.set(xlabel="p_out", ylabel="pixels")
+        fig.tight_layout()
+        fig.savefig(output / f"reliability_{file_name(ref)}.png", dpi=110)
+        plt.close(fig)
+
+
+def _per_image_figures(results: dict, output: Path) -> None:
+    """The paper's Fig. 9 (histogram of per-image inlier proportion) and Fig. 10 (per-image MAE)."""
+    import matplotlib.pyplot as plt
+
+    for ref, rows in results.get("per_image", {}).items():
+        if not rows:
+            continue
+        fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.5))
+        left.hist([r["inlier_proportion"] for r in rows], bins=20, range=(0, 1), color="C0", edgecolor="k")
+        left.set(xlabel="inlier proportion (p_out <= threshold)", ylabel="images", title=f"{ref}: per image")
+        mae = [r["mae_validated"] for r in rows]
+        right.bar(range(len(rows)), mae, color="C1")
+        right.set(xlabel="image", ylabel="MAE validated [px]", title=f"{ref}: per-image MAE")
+        fig.tight_layout()
+        fig.savefig(output / f"per_image_{file_name(ref)}.png", dpi=110)
+        plt.close(fig)
+
+
+def _maps_figure(entry: dict, output: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    names = [n for n in entry["preds"] if n in ("integer ZNCC", "cost interp. (parabola)") or n in entry["p_out"]]
+    fig, axes = plt.subplots(2, len(names) + 1, figsize=(3.2 * (len(names) + 1), 5))
+    gt = entry["gt"]
+    axes[0, 0].imshow(entry["left"], cmap="gray")
+    axes[0, 0].set_title("left")
+    axes[1, 0].imshow(torch.where(torch.isfinite(gt), gt, torch.nan), cmap="turbo")
+    axes[1, 0].set_title("ground truth")
+    for j, name in enumerate(names, 1):
+        err = (entry["preds"][name] - gt).abs()
+        axes[0, j].imshow(torch.where(torch.isfinite(err), err, torch.nan), cmap="magma", vmin=0, vmax=1)
+        axes[0, j].set_title(f"|error| {name}", fontsize=8)
+        if name in entry["p_out"]:
+            axes[1, j].imshow(entry["p_out"][name], cmap="viridis", vmin=0, vmax=1)
+            axes[1, j].set_title(f"p_out {name}", fontsize=8)
+    for ax in axes.flat:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(output / f"maps_{file_name(entry['name'])}.png", dpi=90)
+    plt.close(fig)

@@ -1,0 +1,216 @@
+"""Run every method on every pair and pool the metrics: :func:`evaluate_pairs`."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import torch
+
+from kstereo.core.checks import check_probability
+from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
+from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
+from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.models import BayesianRefiner
+
+__all__ = ["Evaluation", "evaluate_pairs"]
+
+PARABOLA = "cost interp. (parabola)"
+MAPS_KEPT = 2  # pairs whose full maps are kept for the figures
+
+
+@dataclass
+class Evaluation:
+    """What :func:`evaluate_pairs` measured.
+
+    Attributes:
+        results: JSON-ready tables: ``methods`` (pooled metrics per method),
+            ``on_refiner_validated`` (every method's MAE on each refiner's validated pixels),
+            ``generalisation`` (gross shares, sub-pixel gain, ECE per refiner),
+            ``calibration`` (reliability bins), ``sparsification``, ``per_image`` and ``threshold``.
+        maps: the first pairs' maps (left image, ground truth, predictions, p_out) for figures.
+    """
+
+    results: dict
+    maps: list[dict] = field(default_factory=list)
+
+
+@dataclass
+class _Pooled:
+    """Flat per-pixel values of all pairs, per method: errors at the input's resolution."""
+
+    errors: dict[str, list[torch.Tensor]] = field(default_factory=dict)
+    p_out: dict[str, list[torch.Tensor]] = field(default_factory=dict)
+    scale: list[torch.Tensor] = field(default_factory=list)
+    known: list[torch.Tensor] = field(default_factory=list)
+    confidence: dict[str, list[torch.Tensor]] = field(default_factory=dict)
+
+    def add(self, table: dict[str, list[torch.Tensor]], name: str, value: torch.Tensor) -> None:
+        table.setdefault(name, []).append(value.flatten())
+
+    def cat(self) -> tuple[dict, dict, torch.Tensor, torch.Tensor, dict]:
+        def joined(table: dict) -> dict:
+            return {k: torch.cat(v) for k, v in table.items()}
+
+        return (
+            joined(self.errors),
+            joined(self.p_out),
+            torch.cat(self.scale),
+            torch.cat(self.known),
+            joined(self.confidence),
+        )
+
+
+def _ground_truth(pair: dict, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(gt, known)`` of one pair, :math:`(1, 1, H, W)`; unknown pixels hold ``inf``."""
+    missing = [k for k in ("left", "right", "disparity") if k not in pair]
+    if missing:
+        raise ValueError(f"pair {index} lacks {', '.join(missing)}")
+    gt = pair["disparity"][None]
+    known = torch.isfinite(gt) & (gt > 0)
+    if pair.get("mask") is not None:
+        known = known & pair["mask"][None].bool()
+    return torch.where(known, gt, torch.full_like(gt, math.inf)), known
+
+
+def _pair_row(name: str, error: torch.Tensor, p_out: torch.Tensor, known: torch.Tensor, scale: float, t: float) -> dict:
+    """One image's figures for one refiner (the paper's per-image Figs. 9 and 10)."""
+    validated = known & (p_out <= t)
+    n_val = int(validated.sum())
+    return {
+        "name": name,
+        "mae_validated": float(error[validated].mean() * scale) if n_val else float("nan"),
+        "density": n_val / max(int(known.sum()), 1),
+        "gross1_validated": float((error[validated] > 1).float().mean()) if n_val else float("nan"),
+        "inlier_proportion": float((p_out <= t).float().mean()),
+    }
+
+
+def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tensor, p: torch.Tensor | None, t: float):
+    scaled = torch.where(known, err * scale, torch.full_like(err, math.inf))
+    metrics = disparity_metrics(scaled, torch.zeros_like(err), p, t, known & torch.isfinite(err))
+    if p is None:  # methods that invalidate pixels themselves (SGBM): their own density
+        metrics["density"] = float((known & torch.isfinite(err)).sum() / known.sum().clamp_min(1))
+    return metrics
+
+
+def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
+    """The generalisation figures, calibration and sparsification of one refiner."""
+    errors, p_outs, scale, known, confidence = pooled
+    err, p = errors[name], p_outs[name]
+    validated = known & (p <= t)
+    share = validated.sum().clamp_min(1)
+    outlier = err[known] > 1.0
+    curves = {"p_out": p[known], **{k: v[known] for k, v in confidence.items()}}
+    scaled = (err * scale)[known]
+    sparsify = {k: {"ause": ause(scaled, u), "curve": sparsification(scaled, u).tolist()} for k, u in curves.items()}
+    sparsify["oracle"] = {"curve": sparsification(scaled, scaled).tolist()}
+    reliability = calibration(p[known], outlier)
+    return {
+        "on_refiner_validated": {
+            k: float((e * scale)[validated & torch.isfinite(e)].mean()) if validated.any() else float("nan")
+            for k, e in errors.items()
+        },
+        "generalisation": {
+            "mae_validated": float((err * scale)[validated].mean()) if validated.any() else float("nan"),
+            "density": float(validated.sum() / known.sum().clamp_min(1)),
+            "gross1_validated": float(((err > 1) & validated).sum() / share),
+            "gross2_validated": float(((err > 2) & validated).sum() / share),
+            "subpixel_gain": subpixel_gain(err, errors[PARABOLA], errors["integer ZNCC"], validated),
+            "ause": sparsify["p_out"]["ause"],
+            "ece": reliability["ece"],
+        },
+        "calibration": reliability,
+        "sparsification": sparsify,
+    }
+
+
+def _summarise(pooled: _Pooled, per_image: dict, t: float) -> dict:
+    tables = pooled.cat()
+    errors, p_outs, scale, known, _ = tables
+    results: dict = {"threshold": t, "methods": {}}
+    for name, err in errors.items():
+        results["methods"][name] = _summarise_method(err, scale, known, p_outs.get(name), t)
+    for section in ("on_refiner_validated", "generalisation", "calibration", "sparsification"):
+        results[section] = {}
+    for name in p_outs:
+        for section, value in _summarise_refiner(name, tables, t).items():
+            results[section][name] = value
+    results["per_image"] = per_image
+    return results
+
+
+def evaluate_pairs(
+    pairs: Iterable[dict],
+    refiners: dict[str, BayesianRefiner],
+    max_disparity: int,
+    threshold: float = 0.05,
+    window: int = 7,
+    levels: int = 3,
+    progress: bool = True,
+) -> Evaluation:
+    """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
+
+    Errors are measured at the input's resolution; MAE figures are multiplied by each pair's
+    ``scale`` (full-resolution Middlebury figures), while gross shares (``|error| > 1, 2 px``),
+    the sub-pixel gain and the calibration of ``p_out`` (outlier := ``|error| > 1 px``) use the
+    input's resolution (DESIGN, "Judging generalisation").
+
+    Args:
+        pairs: dicts with ``left``, ``right`` (C, H, W) and ``disparity`` (1, H, W, inf where
+            unknown); optional ``mask`` (pixels to score), ``scale`` (default 1) and ``name``.
+        refiners: trained refiners by the name they get in the tables.
+        max_disparity, window, levels: matcher settings.
+        threshold: p_out threshold of the validated pixels.
+        progress: show a progress bar.
+
+    Example:
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
+        >>> pairs = [render_scene(seed, tiny) for seed in (1, 2)]
+        >>> run = evaluate_pairs(pairs, {"refiner": BayesianRefiner().eval()}, 12, levels=2, progress=False)
+        >>> sorted(run.results["methods"]["refiner"])[:4]
+        ['bad0.5_all', 'bad0.5_validated', 'bad1_all', 'bad1_validated']
+        >>> len(run.results["per_image"]["refiner"]), sorted(run.results["generalisation"]["refiner"])[:3]
+        (2, ['ause', 'density', 'ece'])
+    """
+    check_probability(threshold, "threshold")
+    radius = next(iter(refiners.values())).radius if refiners else 3
+    matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
+    sgbm = opencv_sgbm(max_disparity)
+    pooled, per_image, maps = _Pooled(), {name: [] for name in refiners}, []
+    if progress:
+        from tqdm import tqdm
+
+        pairs = tqdm(list(pairs), desc="evaluating", unit="pair")
+    for index, pair in enumerate(pairs):
+        gt, known = _ground_truth(pair, index)
+        left, right = pair["left"][None], pair["right"][None]
+        name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
+        match = matcher(left, right)
+        preds = baseline_predictions(match, left, right, window, max_disparity, sgbm)
+        p_outs = {}
+        for ref_name, refiner in refiners.items():
+            out = refiner.predict(match.disparity, match.cost_volume, match.support)
+            preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
+            per_image[ref_name].append(_pair_row(name, (out.disparity - gt).abs(), out.p_out, known, scale, threshold))
+        for method, pred in preds.items():
+            pooled.add(pooled.errors, method, (pred - gt).abs())
+        for ref_name, p in p_outs.items():
+            pooled.add(pooled.p_out, ref_name, p)
+        pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, radius])
+        pooled.add(pooled.confidence, "left-right check", left_right_difference(matcher, left, right, match.disparity))
+        pooled.known.append(known.flatten())
+        pooled.scale.append(torch.full((known.numel(),), scale))
+        if len(maps) < MAPS_KEPT:
+            maps.append(
+                {
+                    "name": name,
+                    "left": left[0, 0],
+                    "gt": gt[0, 0],
+                    "preds": {k: v[0, 0] for k, v in preds.items()},
+                    "p_out": {k: v[0, 0] for k, v in p_outs.items()},
+                }
+            )
+    return Evaluation(_summarise(pooled, per_image, threshold), maps)

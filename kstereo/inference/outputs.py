@@ -1,0 +1,81 @@
+"""One pair's results on disk: PFM maps, colourised PNGs and, with a calibration, a PLY cloud."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kstereo.core.files import atomic_write
+from kstereo.inference.pairs import load_pair
+
+__all__ = ["refine_pair", "write_result"]
+
+
+def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:
+    """Write the validated pixels as a coloured PLY; returns the number of points."""
+    from kstereo.data.io import write_ply
+    from kstereo.inference.geometry import disparity_to_points
+
+    points, index = disparity_to_points(disparity, calibration, validated)
+    colour = left[0].permute(1, 2, 0).reshape(-1, left.shape[1])[index]  # (N, C) in [0, 1]
+    write_ply(path, points.numpy(), colour[:, 0].numpy() if colour.shape[1] == 1 else colour[:, :3].numpy())
+    return int(points.shape[0])
+
+
+def write_result(result, left: torch.Tensor, output: str | Path, calibration=None) -> dict:
+    """Write one :class:`~kstereo.inference.pipeline.PipelineResult` into the folder ``output``.
+
+    Files: ``disparity.pfm`` (refined, every pixel), ``p_out.pfm``, ``disparity_semidense.pfm``
+    (``+inf`` where not validated), ``raw_disparity.pfm``, their PNG pictures and, with a
+    calibration, ``points.ply``. The folder appears whole or not at all (it replaces an
+    existing one only once every file is written).
+
+    Args:
+        result: the pipeline's output for a batch of one.
+        left: the left image :math:`(1, C, H, W)`, the cloud's colours.
+        output: the folder to write.
+        calibration: a :class:`~kstereo.inference.geometry.StereoCalibration`, or ``None``.
+
+    Returns:
+        ``density`` of the validated map, ``output`` and, with a calibration, ``points``.
+    """
+    from kstereo.core.visualize import colorize, save_png
+    from kstereo.data.io import write_pfm
+
+    disparity = result.disparity[0, 0].cpu()
+    validated = result.validated[0, 0].cpu()
+    disp, p_out = disparity.numpy(), result.p_out[0, 0].cpu().numpy()
+    semi = np.where(validated.numpy(), disp, np.inf)
+    info = {"density": float(np.isfinite(semi).mean()), "output": str(output)}
+    hi = float(np.nanmax(disp)) if np.isfinite(disp).any() else 1.0
+    with atomic_write(output, directory=True) as staging:
+        write_pfm(staging / "disparity.pfm", disp)
+        write_pfm(staging / "p_out.pfm", p_out)
+        write_pfm(staging / "disparity_semidense.pfm", semi)
+        write_pfm(staging / "raw_disparity.pfm", result.raw_disparity[0, 0].cpu().numpy())
+        save_png(staging / "disparity.png", colorize(disp, 0, hi))
+        save_png(staging / "p_out.png", colorize(p_out, 0, 1, cmap="viridis"))
+        save_png(staging / "disparity_semidense.png", colorize(semi, 0, hi))
+        if calibration is not None:
+            info["points"] = _point_cloud(staging / "points.ply", disparity, validated, left.cpu(), calibration)
+    return info
+
+
+def refine_pair(pipeline, left_path, right_path, output: str | Path, calibration=None) -> dict:
+    """Run the pipeline on one pair of files and write the results into ``output``.
+
+    Args:
+        pipeline: a :class:`~kstereo.inference.pipeline.StereoPipeline`.
+        left_path, right_path: the rectified images.
+        output: the folder to create (see :func:`write_result`).
+        calibration: a :class:`~kstereo.inference.geometry.StereoCalibration`; also writes ``points.ply``.
+
+    Returns:
+        As :func:`write_result`.
+    """
+    left, right = load_pair(left_path, right_path)
+    device = next(pipeline.refiner.parameters()).device
+    result = pipeline(left.to(device), right.to(device))
+    return write_result(result, left, output, calibration)

@@ -1,0 +1,37 @@
+import pytest
+import torch
+
+from kstereo.inference import StereoPipeline
+from kstereo.models import BayesianRefiner
+
+
+def test_pipeline_from_checkpoint(weights, pair):
+    _, scene = pair
+    pipe = StereoPipeline.from_checkpoint(weights, max_disparity=24)
+    out = pipe(scene["left"][None], scene["right"][None])
+    assert out.disparity.shape == out.p_out.shape == out.raw_disparity.shape == out.validated.shape == (1, 1, 60, 96)
+    assert out.validated.dtype == torch.bool
+    rgb = pipe(scene["left_rgb"][None], scene["right_rgb"][None])  # colour works too
+    assert rgb.disparity.shape == (1, 1, 60, 96)
+
+
+def test_pipeline_rejects_bad_input(weights):
+    pipe = StereoPipeline.from_checkpoint(weights, max_disparity=24)
+    with pytest.raises(ValueError, match="same shape"):
+        pipe(torch.rand(1, 1, 30, 40), torch.rand(1, 3, 30, 40))
+    with pytest.raises(ValueError, match="smaller than the image width"):
+        pipe(torch.rand(1, 1, 30, 20), torch.rand(1, 1, 30, 20))
+    with pytest.raises(ValueError, match="threshold"):
+        StereoPipeline(BayesianRefiner(), threshold=2.0)
+
+
+def test_pipeline_fused_and_layer_by_layer_agree(weights, pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    fast = StereoPipeline.from_checkpoint(weights, max_disparity=24)  # fused=None: fused on CPU
+    slow = StereoPipeline.from_checkpoint(weights, max_disparity=24, fused=False)
+    a, b = fast(left, right), slow(left, right)
+    torch.testing.assert_close(a.disparity, b.disparity, atol=1e-4, rtol=0)
+    torch.testing.assert_close(a.p_out, b.p_out, atol=1e-5, rtol=0)
+    near = (b.p_out - 0.05).abs() < 1e-5  # only pixels on the threshold may flip
+    assert torch.equal(a.validated[~near], b.validated[~near])
