@@ -1,7 +1,11 @@
+import subprocess
+import sys
+import textwrap
+
 import pytest
 import torch
 
-from kstereo.matching import HierarchicalZNCCMatcher, zncc_cost_volume
+from kstereo.matching import HierarchicalZNCCMatcher, MatchResult, zncc_cost_volume
 
 
 def shifted_pair(height=64, width=160, disparity=23, seed=0, channels=1):
@@ -19,72 +23,166 @@ def two_plane_pair(seed=0):
     return left, right
 
 
-@pytest.mark.parametrize("backend", ["numba", "torch"])
-def test_finds_shift(backend):
-    left, right = shifted_pair(disparity=23)
-    result = HierarchicalZNCCMatcher(48, window=5, levels=3, radius=2, backend=backend)(left, right)
-    assert result.disparity.shape == (1, 1, 64, 160)
-    assert result.cost_volume.shape == result.support.shape == (1, 5, 64, 160)
-    assert (result.disparity[..., 30:] == 23).float().mean() > 0.99
-    centre = result.cost_volume[:, 2]
-    assert (centre >= result.cost_volume.max(1).values - 1e-6)[..., 30:].float().mean() > 0.99
-
-
-def test_backends_agree():
-    left, right = two_plane_pair()
-    kwargs = dict(max_disparity=40, window=5, levels=3, radius=2)
-    a = HierarchicalZNCCMatcher(**kwargs, backend="numba")(left, right)
-    b = HierarchicalZNCCMatcher(**kwargs, backend="torch")(left, right)
-    assert (a.disparity == b.disparity).float().mean() > 0.999
-    same = (a.disparity == b.disparity).expand_as(a.cost_volume)
-    torch.testing.assert_close(a.cost_volume[same], b.cost_volume[same], atol=1e-4, rtol=0)
-    assert torch.equal(a.support, b.support)
-
-
-def test_agrees_with_full_search():
-    left, right = two_plane_pair(seed=3)
-    result = HierarchicalZNCCMatcher(40, window=5, levels=3, radius=2)(left, right)
-    full = zncc_cost_volume(left, right, 40, 5).argmax(1, keepdim=True).float()
-    # x < 40: no match inside the right image; 76..100: half-occluded strip of the construction
-    visible = torch.cat([(result.disparity == full)[..., 40:76], (result.disparity == full)[..., 100:]], -1)
-    assert visible.float().mean() > 0.97, float(visible.float().mean())  # measured: 0.982
-
-
-def test_support_and_truncation_at_range_edges():
-    left, right = shifted_pair(disparity=0)
-    result = HierarchicalZNCCMatcher(16, window=5, levels=2, radius=2)(left, right)
-    # d_raw = 0: offsets -2 and -1 fall below 0
-    inner = result.disparity[..., 10:-10, 10:-10] == 0
-    assert inner.float().mean() > 0.99
-    sup = result.support[..., 10:-10, 10:-10]
-    assert (sup[:, :2][inner.expand(-1, 2, -1, -1)] == 0).all()
+def assert_support_follows_disparity(result, max_disparity, radius):
+    """chi_k = [0 <= d_raw + k <= max_disparity], and V^t is 0 wherever chi is."""
+    offsets = torch.arange(-radius, radius + 1, device=result.disparity.device).view(1, -1, 1, 1)
+    candidates = result.disparity + offsets
+    want = ((candidates >= 0) & (candidates <= max_disparity)).to(result.support.dtype)
+    assert torch.equal(result.support, want)
     assert (result.cost_volume[result.support == 0] == 0).all()
 
 
-def test_odd_sizes_and_batch():
-    left, right = torch.rand(2, 3, 37, 53), torch.rand(2, 3, 37, 53)
-    result = HierarchicalZNCCMatcher(20, window=3, levels=3, radius=1)(left, right)
-    assert result.disparity.shape == (2, 1, 37, 53)
-    assert result.disparity.min() >= 0 and result.disparity.max() <= 20
-    assert torch.equal(result.disparity, result.disparity.round())
+class TestHierarchicalZNCCMatcher:
+    def test_smoke(self, device, dtype):
+        left, right = (t.to(device, dtype) for t in shifted_pair(height=16, width=40, disparity=4))
+        result = HierarchicalZNCCMatcher(8, window=3, levels=2, radius=1)(left, right)
+        assert isinstance(result, MatchResult)
+        for t in result:
+            assert t.device.type == device.type and t.dtype == dtype
+        assert "max_disparity=8, window=3, levels=2, radius=1, backend='auto'" in repr(
+            HierarchicalZNCCMatcher(8, window=3, levels=2, radius=1)
+        )
 
+    @pytest.mark.parametrize("backend", ["numba", "torch"])
+    @pytest.mark.parametrize(("batch", "height", "width"), [(1, 4, 9), (2, 37, 53)])
+    @pytest.mark.parametrize(("levels", "radius"), [(1, 1), (3, 2)])
+    def test_cardinality(self, backend, batch, height, width, levels, radius, dtype):
+        left, right = torch.rand(batch, 2, height, width, dtype=dtype), torch.rand(batch, 2, height, width, dtype=dtype)
+        result = HierarchicalZNCCMatcher(8, window=3, levels=levels, radius=radius, backend=backend)(left, right)
+        assert result.disparity.shape == (batch, 1, height, width)
+        assert result.cost_volume.shape == result.support.shape == (batch, 2 * radius + 1, height, width)
+        assert all(t.dtype == dtype for t in result)
+        assert result.disparity.min() >= 0 and result.disparity.max() <= 8
+        assert_support_follows_disparity(result, 8, radius)
 
-def test_torch_path_is_differentiable():
-    left, right = shifted_pair(height=24, width=48, disparity=5)
-    left.requires_grad_(True)
-    result = HierarchicalZNCCMatcher(12, window=3, levels=2, radius=1)(left, right)
-    result.cost_volume.sum().backward()
-    assert torch.isfinite(left.grad).all() and left.grad.abs().sum() > 0
+    @pytest.mark.parametrize("backend", ["numba", "torch"])
+    def test_finds_shift(self, backend):
+        left, right = shifted_pair(disparity=23)
+        result = HierarchicalZNCCMatcher(48, window=5, levels=3, radius=2, backend=backend)(left, right)
+        assert result.disparity.shape == (1, 1, 64, 160)
+        assert result.cost_volume.shape == result.support.shape == (1, 5, 64, 160)
+        assert (result.disparity[..., 30:] == 23).float().mean() > 0.99
+        centre = result.cost_volume[:, 2]
+        assert (centre >= result.cost_volume.max(1).values - 1e-6)[..., 30:].float().mean() > 0.99
 
+    @pytest.mark.parametrize("levels", [1, 3])
+    def test_backends_agree(self, levels):
+        left, right = two_plane_pair()
+        kwargs = dict(max_disparity=40, window=5, levels=levels, radius=2)
+        a = HierarchicalZNCCMatcher(**kwargs, backend="numba")(left, right)
+        b = HierarchicalZNCCMatcher(**kwargs, backend="torch")(left, right)
+        assert (a.disparity == b.disparity).float().mean() > 0.999
+        same = (a.disparity == b.disparity).expand_as(a.cost_volume)
+        torch.testing.assert_close(a.cost_volume[same], b.cost_volume[same], atol=1e-4, rtol=0)
+        assert torch.equal(a.support, b.support)
 
-def test_bad_settings():
-    with pytest.raises(ValueError, match="window must be odd"):
-        HierarchicalZNCCMatcher(16, window=4)
-    with pytest.raises(ValueError, match="backend"):
-        HierarchicalZNCCMatcher(16, backend="cuda")
-    with pytest.raises(ValueError, match="smaller than the image width"):
-        HierarchicalZNCCMatcher(64)(torch.rand(1, 1, 32, 64), torch.rand(1, 1, 32, 64))
-    with pytest.raises(ValueError, match="fewer levels"):
-        HierarchicalZNCCMatcher(8, levels=6)(torch.rand(1, 1, 16, 16), torch.rand(1, 1, 16, 16))
-    with pytest.raises(ValueError, match="same shape"):
-        HierarchicalZNCCMatcher(8)(torch.rand(1, 1, 16, 16), torch.rand(1, 1, 16, 18))
+    @pytest.mark.parametrize("backend", ["numba", "torch"])
+    def test_frames_of_a_batch_are_independent(self, backend):
+        left, right = two_plane_pair()
+        pair = torch.cat([left, left.flip(-2) * 0.5]), torch.cat([right, right.flip(-2) * 0.5])
+        matcher = HierarchicalZNCCMatcher(40, window=5, levels=3, radius=2, backend=backend)
+        both, second = matcher(*pair), matcher(pair[0][1:], pair[1][1:])
+        assert torch.equal(both.disparity[1:], second.disparity) and torch.equal(both.support[1:], second.support)
+        torch.testing.assert_close(both.cost_volume[1:], second.cost_volume, atol=1e-6, rtol=0)
+
+    def test_agrees_with_full_search(self):
+        left, right = two_plane_pair(seed=3)
+        result = HierarchicalZNCCMatcher(40, window=5, levels=3, radius=2)(left, right)
+        full = zncc_cost_volume(left, right, 40, 5).argmax(1, keepdim=True).float()
+        # x < 40: no match inside the right image; 76..100: half-occluded strip of the construction
+        visible = torch.cat([(result.disparity == full)[..., 40:76], (result.disparity == full)[..., 100:]], -1)
+        assert visible.float().mean() > 0.97, float(visible.float().mean())  # measured: 0.982
+
+    def test_support_and_truncation_at_range_edges(self):
+        left, right = shifted_pair(disparity=0)
+        result = HierarchicalZNCCMatcher(16, window=5, levels=2, radius=2)(left, right)
+        # d_raw = 0: offsets -2 and -1 fall below 0
+        inner = result.disparity[..., 10:-10, 10:-10] == 0
+        assert inner.float().mean() > 0.99
+        sup = result.support[..., 10:-10, 10:-10]
+        assert (sup[:, :2][inner.expand(-1, 2, -1, -1)] == 0).all()
+        assert (result.cost_volume[result.support == 0] == 0).all()
+
+    def test_odd_sizes_and_batch(self):
+        left, right = torch.rand(2, 3, 37, 53), torch.rand(2, 3, 37, 53)
+        result = HierarchicalZNCCMatcher(20, window=3, levels=3, radius=1)(left, right)
+        assert result.disparity.shape == (2, 1, 37, 53)
+        assert result.disparity.min() >= 0 and result.disparity.max() <= 20
+        assert torch.equal(result.disparity, result.disparity.round())
+
+    def test_torch_path_is_differentiable(self):
+        left, right = shifted_pair(height=24, width=48, disparity=5)
+        left.requires_grad_(True)
+        result = HierarchicalZNCCMatcher(12, window=3, levels=2, radius=1)(left, right)
+        result.cost_volume.sum().backward()
+        assert torch.isfinite(left.grad).all() and left.grad.abs().sum() > 0
+
+    def test_bad_settings(self):
+        with pytest.raises(ValueError, match="window must be odd"):
+            HierarchicalZNCCMatcher(16, window=4)
+        with pytest.raises(ValueError, match="backend"):
+            HierarchicalZNCCMatcher(16, backend="cuda")
+        with pytest.raises(ValueError, match="smaller than the image width"):
+            HierarchicalZNCCMatcher(64)(torch.rand(1, 1, 32, 64), torch.rand(1, 1, 32, 64))
+        with pytest.raises(ValueError, match="fewer levels"):
+            HierarchicalZNCCMatcher(8, levels=6)(torch.rand(1, 1, 16, 16), torch.rand(1, 1, 16, 16))
+        with pytest.raises(ValueError, match="same shape"):
+            HierarchicalZNCCMatcher(8)(torch.rand(1, 1, 16, 16), torch.rand(1, 1, 16, 18))
+
+    def test_exception(self):
+        with pytest.raises(ValueError, match="max_disparity must be >= 1, got 0"):
+            HierarchicalZNCCMatcher(0)
+        with pytest.raises(TypeError, match="max_disparity must be an integer, got 8.0"):
+            HierarchicalZNCCMatcher(8.0)
+        with pytest.raises(ValueError, match="levels must be >= 1, got 0"):
+            HierarchicalZNCCMatcher(8, levels=0)
+        with pytest.raises(ValueError, match="radius must be >= 1, got 0"):
+            HierarchicalZNCCMatcher(8, radius=0)
+        with pytest.raises(ValueError, match="eps must be > 0.0, got 0.0"):
+            HierarchicalZNCCMatcher(8, eps=0.0)
+        with pytest.raises(ValueError, match="backend must be 'auto', 'numba' or 'torch', got 'cuda'"):
+            HierarchicalZNCCMatcher(8, backend="cuda")
+        matcher = HierarchicalZNCCMatcher(8, window=3, levels=2, radius=1)
+        image = torch.rand(1, 1, 16, 24)
+        with pytest.raises(TypeError, match="left must be a floating-point tensor"):
+            matcher((image * 255).to(torch.uint8), (image * 255).to(torch.uint8))
+        with pytest.raises(ValueError, match=r"left must have shape \(B, C, H, W\), got \(1, 16, 24\)"):
+            matcher(image[0], image[0])
+        with pytest.raises(ValueError, match="left and right must hold finite values"):
+            matcher(image, torch.full_like(image, float("nan")))
+        with pytest.raises(ValueError, match=r"levels=2 halves the \(1, 24\) image below one pixel"):
+            matcher(torch.rand(1, 1, 1, 24), torch.rand(1, 1, 1, 24))
+
+    @pytest.mark.slow
+    def test_dynamo_torch_backend(self, device, torch_optimizer):
+        # not fullgraph: the band search reads the disparities it gathers
+        matcher = HierarchicalZNCCMatcher(8, window=3, levels=2, radius=1, backend="torch")
+        left, right = (t.to(device) for t in shifted_pair(height=16, width=24, disparity=3))
+        got, want = torch_optimizer(matcher)(left, right), matcher(left, right)
+        assert isinstance(got, MatchResult)
+        for a, b in zip(got, want, strict=True):
+            torch.testing.assert_close(a, b)
+
+    @pytest.mark.slow
+    @pytest.mark.xfail(
+        strict=True,
+        reason="kstereo/matching/hierarchical.py:145/174: torch.compile traces into the numba path "
+        "(_forward_numba), and Dynamo fails inside numba's dispatcher on the kernels' first call in a process "
+        "('exception table entry start instruction has no offset'); torch.compiler.disable on the numba path "
+        "would let the compiled matcher run it eagerly",
+    )
+    def test_dynamo_default_backend_on_cpu(self):
+        """In a fresh process: once the kernels are compiled by an eager call, the same compile passes."""
+        script = textwrap.dedent(
+            """
+            import torch
+            from kstereo.matching import HierarchicalZNCCMatcher
+            left = torch.rand(1, 1, 16, 24)
+            right = torch.roll(left, -3, dims=-1)
+            matcher = HierarchicalZNCCMatcher(8, window=3, levels=2, radius=1)
+            got = torch.compile(matcher, backend="eager")(left, right)
+            assert all(torch.equal(a, b) for a, b in zip(got, matcher(left, right), strict=True))
+            """
+        )
+        run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
