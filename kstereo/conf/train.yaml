@@ -10,3 +10,8 @@ seed: 0
 # Resume from a checkpoint (`ckpt_path=.../last.ckpt`); the schedule state comes with it.
 ckpt_path: null
 run_dir: ${hydra:runtime.output_dir}
+
+hydra:
+  job:
+    # Hydra names its log file after the job: <run_dir>/run.log, where the per-epoch lines go too.
+    name: run

@@ -12,9 +12,30 @@ from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
 from kstereo.models import BayesianRefiner
 
-__all__ = ["RefinerModule"]
+__all__ = ["RefinerModule", "pixels_per_epoch_of"]
 
 log = logging.getLogger(__name__)
+
+
+def pixels_per_epoch_of(datamodule: Any) -> float:
+    """Training pixels per epoch of a data module: ``samples_per_epoch * crop ** 2``.
+
+    Args:
+        datamodule: a :class:`~kstereo.data.datamodule.StereoDataModule` (its ``samples`` and
+            ``crop``).
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> pixels_per_epoch_of(SimpleNamespace(samples=512, crop=96))
+        4718592.0
+    """
+    samples, crop = getattr(datamodule, "samples", None), getattr(datamodule, "crop", None)
+    if samples is None or crop is None:
+        raise ValueError(
+            f"model.pixels_per_epoch is not set and cannot be derived from {type(datamodule).__name__} "
+            "(it needs a data module with samples per epoch and a crop size): set model.pixels_per_epoch"
+        )
+    return float(samples * crop**2)
 
 
 class RefinerModule(L.LightningModule):
@@ -23,7 +44,10 @@ class RefinerModule(L.LightningModule):
     ``N`` is the number of ground-truth pixels in one epoch (``pixels_per_epoch``): the
     KL of the variational posterior and the negative log prior of the point weights are
     spread over the data they explain, the usual ELBO scaling per sample, a sample being a
-    pixel.
+    pixel. Left ``None``, it is taken from the trainer's data module when fitting starts
+    (``samples_per_epoch * crop ** 2`` of :class:`~kstereo.data.datamodule.StereoDataModule`)
+    and saved with the other hyper-parameters, so checkpoints and ``hparams.yaml`` hold the
+    value used.
 
     Args:
         model: keyword arguments of :class:`BayesianRefiner`.
@@ -36,12 +60,12 @@ class RefinerModule(L.LightningModule):
         reward_weight: :math:`\lambda` of the inlier reward.
         reward_fading: ``1 - ramp`` (default) or the printed ``ramp``.
         lr, weight_decay: AdamW settings; the learning rate decays by cosine to ``lr_min``.
-        pixels_per_epoch: ``N`` above.
+        pixels_per_epoch: ``N`` above, or ``None`` for the data module's.
         threshold: p_out threshold of the validated metrics.
         max_bad_steps: consecutive non-finite losses tolerated before training stops.
 
     Example:
-        >>> module = RefinerModule(model={"radius": 3}, e_t=3, e_f=15)
+        >>> module = RefinerModule(model={"radius": 3}, e_t=3, e_f=15, pixels_per_epoch=512 * 96 * 96)
         >>> sum(module.model.parameter_counts().values())
         21736
     """
@@ -60,14 +84,15 @@ class RefinerModule(L.LightningModule):
         lr: float = 3e-3,
         lr_min: float = 1e-4,
         weight_decay: float = 0.0,
-        pixels_per_epoch: float = 512 * 96 * 96,
+        pixels_per_epoch: float | None = None,
         threshold: float = 0.05,
         max_bad_steps: int = 20,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         check_finite_number(lr, "lr", minimum=0.0, strict=True)
-        check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
+        if pixels_per_epoch is not None:
+            check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
         check_probability(threshold, "threshold")
         self.model = BayesianRefiner(**(model or {}))
         self.nll = MixtureSigmaNLL(sigma_in, sigma_out, max_residual)
@@ -75,6 +100,24 @@ class RefinerModule(L.LightningModule):
         self.schedule_out = SigmaSchedule(sigma_0, sigma_out, e_t, e_f)
         self.reward = InlierReward(reward_weight, e_t, e_f, fading=reward_fading)
         self.bad_steps = 0
+
+    def setup(self, stage: str) -> None:
+        """Take ``pixels_per_epoch`` from the data module when it was left ``None``."""
+        if self.hparams.pixels_per_epoch is None and stage == "fit":
+            n = pixels_per_epoch_of(self.trainer.datamodule)
+            # saved through the public API so that hparams.yaml and checkpoints record it
+            self.save_hyperparameters({**self.hparams, "pixels_per_epoch": n})
+
+    @property
+    def pixels_per_epoch(self) -> float:
+        """``N`` of the KL and prior terms; an error if it is neither given nor fitted yet."""
+        n = self.hparams.pixels_per_epoch
+        if n is None:
+            raise RuntimeError(
+                "RefinerModule.pixels_per_epoch is unknown: pass pixels_per_epoch=..., or fit with a "
+                "data module (it is then samples_per_epoch * crop ** 2)"
+            )
+        return n
 
     def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor):
         return self.model(d_raw, cost_volume, support)
@@ -89,7 +132,7 @@ class RefinerModule(L.LightningModule):
         out = self.model(batch["d_raw"], batch["cost_volume"], batch["support"])
         sigma_in, sigma_out = self.sigmas(epoch)
         nll = self.nll(out.disparity, out.p_out, batch["disparity"], batch["valid"], sigma_in, sigma_out)
-        n = self.hparams.pixels_per_epoch
+        n = self.pixels_per_epoch
         kl = self.model.kl().to(nll) / n
         prior = self.model.prior_l2().to(nll) / n
         reward = (

@@ -7,14 +7,10 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 log = logging.getLogger("kstereo.train")
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-
-if not OmegaConf.has_resolver("eval"):
-    OmegaConf.register_new_resolver("eval", eval)
-
 
 def build(cfg: DictConfig):
     """Instantiate (datamodule, module, trainer) from a composed config."""

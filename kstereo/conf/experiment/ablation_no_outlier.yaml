@@ -1,11 +1,13 @@
 # @package _global_
-# The same recipe without the outlier branch: sigma = 1 px for every pixel.
+# The paper's recipe without the outlier branch: sigma = sigma_in = 1 px for every pixel (the
+# default sigma_0 is 1 px too, so the schedule is flat).
 defaults:
   - apstereo
 model:
   model:
     outlier_branch: false
   sigma_in: 1.0
+  # Without the outlier branch the module uses neither sigma_out nor the reward; set here so the
+  # saved hyper-parameters say so.
   sigma_out: 1.0
-  sigma_0: 1.0
   reward_weight: 0.0

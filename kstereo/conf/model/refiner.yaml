@@ -1,4 +1,7 @@
-# RefinerModule: the network widths (model.net.*) and the loss / schedule settings.
+# RefinerModule: the network widths (model.model.*, the keyword arguments of BayesianRefiner)
+# and the loss / schedule settings. These defaults are the paper's recipe (experiment=apstereo);
+# the paper leaves every value below open: the reasons for each choice sit beside it
+# (summarised in docs/open_values.rst).
 _target_: kstereo.training.RefinerModule
 model:
   radius: ${data.radius}
@@ -13,16 +16,32 @@ model:
   variational_outlier: 2
   dropout: 0.1
   prior_std: 1.0
+# The desired accuracy: inlier errors of a few tenths of a pixel.
 sigma_in: 0.25
+# Wide enough for integer mismatches of the coarse-to-fine matcher; with sigma_in it puts the
+# NLL break-even error near 0.66 px.
 sigma_out: 8.0
+# Both sigmas start equal, so p_out gets no gradient from the NLL and the regression trains
+# first (the burn-in of the adaptive scheme).
 sigma_0: 1.0
+# The NLL residual is clipped at r + 1: a raw disparity more than 4 px off cannot be corrected
+# from V^t (it sees d_raw +- 3), so such pixels train p_out only. Without the clip, the ~40% of
+# gross mismatches of rendered scenes (the band without a match at the left border, occlusions,
+# shadows) drowned the sub-pixel signal: the regression learnt nothing (delta uncorrelated with
+# the residual after 8 epochs, sigma_0 = 2).
 max_residual: 4.0
+# Burn-in for 3 epochs, transition up to epoch 15, then the plain Bayesian model.
 e_t: 3
 e_f: 15
+# lambda: a reward of the order of the NLL, fading to 0 by e_f (1 - ramp; `reward_fading: false`
+# gives the factor as printed in the paper, which grows instead: see docs/open_values.rst).
 reward_weight: 2.0
 reward_fading: true
+# AdamW with cosine decay to lr_min over trainer.max_epochs.
 lr: 3.0e-3
 lr_min: 1.0e-4
 weight_decay: 0.0
-pixels_per_epoch: ${eval:'${data.samples_per_epoch} * ${data.crop} ** 2'}
+# N of the KL and prior terms: null takes data.samples_per_epoch * data.crop ** 2 from the data
+# module when fitting (RefinerModule.setup).
+pixels_per_epoch: null
 threshold: 0.05

@@ -1,0 +1,178 @@
+"""kstereo.training.run and ``python -m kstereo.train``: fitting, resuming, the CLI's output and errors."""
+
+import csv
+import re
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from kstereo.training.checkpoint import CheckpointError
+from kstereo.training.run import _one_line, build, train
+
+
+def metrics_rows(run_dir) -> list[dict]:
+    with open(Path(run_dir) / "logs" / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_quick_fast_dev_run(quick_cfg):
+    metrics = train(quick_cfg("+trainer.fast_dev_run=true"))
+    assert "train/loss" in metrics and all(
+        torch.isfinite(torch.tensor(v)) for k, v in metrics.items() if k.startswith("train/")
+    )
+
+
+def test_ablation_fast_dev_run(quick_cfg):
+    datamodule, module, trainer = build(quick_cfg("+trainer.fast_dev_run=true", experiment="ablation_no_outlier"))
+    assert not module.model.has_outlier_branch
+    trainer.fit(module, datamodule=datamodule)
+
+
+def test_schedule_logged_equals_formula_and_pixels_per_epoch_saved(quick_cfg):
+    cfg = quick_cfg(
+        "trainer.max_epochs=3", "model.e_t=1", "model.e_f=3", "data.samples_per_epoch=4", "model.sigma_0=2.0"
+    )
+    train(cfg)
+    logged = {
+        int(r["epoch"]): (
+            float(r["schedule/sigma_in"]),
+            float(r["schedule/sigma_out"]),
+            float(r["schedule/reward_factor"]),
+        )
+        for r in metrics_rows(cfg.run_dir)
+        if r.get("schedule/sigma_in")
+    }
+    assert set(logged) == {0, 1, 2}
+    for epoch, (s_in, s_out, factor) in logged.items():
+        ramp = 0.0 if epoch <= 1 else (min(3, epoch) - 1) / 2
+        assert abs(s_in - (2.0 + ramp * (0.25 - 2.0))) < 1e-6
+        assert abs(s_out - (2.0 + ramp * (8.0 - 2.0))) < 1e-6
+        assert abs(factor - (1 - ramp)) < 1e-6
+    expected = 4 * cfg.data.crop**2  # samples_per_epoch * crop ** 2
+    assert f"pixels_per_epoch: {float(expected)}" in (Path(cfg.run_dir) / "logs" / "hparams.yaml").read_text()
+    ckpt = torch.load(Path(cfg.run_dir) / "checkpoints" / "last.ckpt", weights_only=True)
+    assert ckpt["hyper_parameters"]["pixels_per_epoch"] == expected
+
+
+@pytest.mark.slow
+def test_resume_continues_at_saved_epoch_with_schedule(tmp_path, quick_cfg, make_quick_cfg):
+    schedule = ("model.e_t=0", "model.e_f=4", "model.sigma_0=2.0")
+    cfg = quick_cfg("trainer.max_epochs=2", *schedule)
+    train(cfg)
+    ckpt = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
+    assert torch.load(ckpt, weights_only=True)["epoch"] == 1
+    cfg2 = make_quick_cfg(tmp_path / "run2", "trainer.max_epochs=4", *schedule, f"ckpt_path={ckpt}")
+    train(cfg2)
+    saved = torch.load(Path(cfg2.run_dir) / "checkpoints" / "last.ckpt", weights_only=True)
+    assert saved["epoch"] == 3
+    logged = {
+        int(r["epoch"]): float(r["schedule/sigma_in"]) for r in metrics_rows(cfg2.run_dir) if r.get("schedule/sigma_in")
+    }
+    assert set(logged) == {2, 3}  # resumed at epoch 2
+    for epoch, value in logged.items():  # the paper's formula, e_t = 0, e_f = 4
+        assert abs(value - (2.0 + epoch / 4 * (0.25 - 2.0))) < 1e-6
+
+
+def test_cli_bad_input_is_one_line(tmp_path, run_cli):
+    out = run_cli(
+        "+experiment=quick", f"data.root={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert (
+        out.stderr.strip().splitlines()[-1].startswith("kstereo.train: data.root=") and "folder not found" in out.stderr
+    )
+
+
+@pytest.mark.slow
+def test_cli_unknown_config_option_lists_the_options(tmp_path, run_cli):
+    out = run_cli("model=nope", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    # Hydra reports composition errors itself: the cause and the options that exist, no frames
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert "Could not find 'model/nope'" in out.stderr and "Available options in 'model'" in out.stderr
+
+
+def test_checkpoint_from_other_architecture_refused_before_any_work(tmp_path, compose_cfg):
+    path = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {"model.stem.0.weight": torch.zeros(3, 3, 1, 1)}, "epoch": 0}, path)
+    cfg = compose_cfg("+experiment=quick", f"data.cache_dir={tmp_path / 'cache'}", f"run_dir={tmp_path / 'run'}")
+    cfg.ckpt_path = str(path)
+    with pytest.raises(CheckpointError) as info:
+        train(cfg)
+    assert "another architecture" in _one_line(info.value)
+    assert not (tmp_path / "cache").exists()  # nothing rendered
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("model.e_f=2", r"e_f \(end of the transition\) must be greater than e_t"),
+        ("model.sigma_in=0", "sigma_0 must be > 0|sigma_f must be > 0|sigma_in must be > 0"),
+        ("model.threshold=1.5", r"threshold must be in \[0, 1\]"),
+        ("model.lr=fast", "lr must be a number"),
+        ("model.pixels_per_epoch=-1", "pixels_per_epoch must be > 0"),
+        ("data.crop=8", "data.crop must be at least 16 px"),
+    ],
+)
+def test_impossible_settings_rejected_in_one_line_before_any_work(tmp_path, compose_cfg, override, match):
+    cache = tmp_path / "cache"
+    cfg = compose_cfg("+experiment=quick", f"data.cache_dir={cache}", override, "model.e_t=3", f"run_dir={tmp_path}")
+    with pytest.raises(Exception) as info:
+        train(cfg)
+    message = _one_line(info.value)
+    assert message is not None and re.search(match, message) and "\n" not in message, message
+    assert not cache.exists()  # nothing rendered
+
+
+@pytest.mark.slow
+def test_sigkill_mid_training_resumes_to_same_step_count(tmp_path, quick_cache):
+    """A run killed hard resumes from last.ckpt and ends with the uninterrupted step count."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    run = tmp_path / "run"
+    args = [
+        "+experiment=quick",
+        f"data.cache_dir={quick_cache}",
+        "trainer.max_epochs=8",
+        "data.samples_per_epoch=32",
+        "trainer.enable_progress_bar=false",
+        f"hydra.run.dir={run}",
+    ]
+    command = [sys.executable, "-m", "kstereo.train", *args]
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = run / "checkpoints" / "last.ckpt"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if last.is_file() and torch.load(last, weights_only=True)["epoch"] >= 2:
+            break
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(last, weights_only=True)  # the previous checkpoint is intact
+    assert 2 <= killed_at["epoch"] < 7
+    out = subprocess.run([*command, f"ckpt_path={last}"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    final = torch.load(last, weights_only=True)
+    assert final["epoch"] == 7 and final["global_step"] == 8 * (32 // 4)
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_gloo(tmp_path, quick_cache, run_cli):
+    """trainer=ddp: Lightning's own strategy, two CPU processes with the gloo backend."""
+    out = run_cli(
+        "+experiment=quick",
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.max_epochs=1",
+        f"data.cache_dir={quick_cache}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "distributed_backend=gloo" in out.stderr + out.stdout
+    assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] > 0
