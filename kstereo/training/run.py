@@ -12,17 +12,20 @@ from omegaconf import DictConfig
 log = logging.getLogger("kstereo.train")
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
-def build(cfg: DictConfig):
-    """Instantiate (datamodule, module, trainer) from a composed config."""
-    import lightning as L
+
+def draws_progress_bar(cfg: DictConfig) -> bool:
+    """Whether the rich progress bar is on: asked for, and both output streams are terminals.
+
+    Rich draws on stdout; the epoch lines go to stderr whenever it does not draw.
+    """
+    return bool(cfg.trainer.get("enable_progress_bar", True)) and sys.stdout.isatty() and sys.stderr.isatty()
+
+
+def _callbacks(run_dir: Path, bar: bool) -> list:
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
 
-    from kstereo.training.checkpoint import AtomicCheckpointIO
+    from kstereo.training.callbacks import EpochReport
 
-    L.seed_everything(cfg.seed, workers=True)
-    datamodule = hydra.utils.instantiate(cfg.data)
-    module = hydra.utils.instantiate(cfg.model, _convert_="all")
-    run_dir = Path(cfg.run_dir)
     callbacks = [
         # the best validated MAE, and separately the latest epoch: Lightning's save_last only
         # refreshes last.ckpt when the monitored value improves, which would break resuming
@@ -37,17 +40,43 @@ def build(cfg: DictConfig):
             enable_version_counter=False,
         ),
         LearningRateMonitor(logging_interval="epoch"),
+        EpochReport(run_dir, echo=not bar),
     ]
-    if cfg.trainer.get("enable_progress_bar", True) and sys.stderr.isatty():
-        callbacks.append(RichProgressBar())
+    return [*callbacks, RichProgressBar()] if bar else callbacks
+
+
+def build(cfg: DictConfig):
+    """Instantiate (datamodule, module, trainer) from a composed config; nothing is rendered yet."""
+    import lightning as L
+
+    from kstereo.training.checkpoint import AtomicCheckpointIO
+
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    module = hydra.utils.instantiate(cfg.model, _convert_="all")
+    run_dir = Path(cfg.run_dir)
+    bar = draws_progress_bar(cfg)
     logger = L.pytorch.loggers.CSVLogger(run_dir, name="logs", version="")
     trainer = hydra.utils.instantiate(
-        cfg.trainer, callbacks=callbacks, logger=logger, plugins=[AtomicCheckpointIO()], default_root_dir=str(run_dir)
+        cfg.trainer,
+        callbacks=_callbacks(run_dir, bar),
+        logger=logger,
+        plugins=[AtomicCheckpointIO()],
+        default_root_dir=str(run_dir),
+        enable_progress_bar=bar,  # off a terminal Lightning's default bar would print only its last frame
     )
     return datamodule, module, trainer
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
+    """Build from ``cfg`` and fit (or resume from ``cfg.ckpt_path``); the final logged metrics."""
+    from kstereo.training.quiet import quiet_lightning
+
+    with quiet_lightning():
+        return _fit(cfg)
+
+
+def _fit(cfg: DictConfig) -> dict[str, float]:
     from kstereo.training.checkpoint import check_checkpoint
 
     datamodule, module, trainer = build(cfg)

@@ -1,6 +1,7 @@
 """kstereo.training.run and ``python -m kstereo.train``: fitting, resuming, the CLI's output and errors."""
 
 import csv
+import io
 import re
 import sys
 from pathlib import Path
@@ -8,8 +9,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from kstereo.training.callbacks import CURVES_FILE, LOG_FILE, EpochReport
 from kstereo.training.checkpoint import CheckpointError
-from kstereo.training.run import _one_line, build, train
+from kstereo.training.quiet import quiet_lightning
+from kstereo.training.run import _one_line, build, draws_progress_bar, train
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def metrics_rows(run_dir) -> list[dict]:
@@ -27,7 +32,35 @@ def test_quick_fast_dev_run(quick_cfg):
 def test_ablation_fast_dev_run(quick_cfg):
     datamodule, module, trainer = build(quick_cfg("+trainer.fast_dev_run=true", experiment="ablation_no_outlier"))
     assert not module.model.has_outlier_branch
-    trainer.fit(module, datamodule=datamodule)
+    with quiet_lightning():
+        trainer.fit(module, datamodule=datamodule)
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _report(trainer) -> EpochReport:
+    (report,) = [c for c in trainer.callbacks if isinstance(c, EpochReport)]
+    return report
+
+
+def test_progress_bar_on_a_terminal_epoch_lines_elsewhere(compose_cfg, tmp_path, monkeypatch):
+    from lightning.pytorch.callbacks import RichProgressBar
+
+    cfg = compose_cfg("+experiment=quick", f"data.cache_dir={tmp_path}", f"run_dir={tmp_path / 'run'}")
+    monkeypatch.setattr(sys, "stdout", Terminal())
+    monkeypatch.setattr(sys, "stderr", Terminal())
+    trainer = build(cfg)[2]
+    assert draws_progress_bar(cfg) and isinstance(trainer.progress_bar_callback, RichProgressBar)
+    assert _report(trainer).echo is False
+    monkeypatch.setattr(sys, "stderr", io.StringIO())  # nohup, a cluster job, CI
+    trainer = build(cfg)[2]
+    assert not draws_progress_bar(cfg) and trainer.progress_bar_callback is None and _report(trainer).echo
+    monkeypatch.setattr(sys, "stderr", Terminal())
+    cfg.trainer.enable_progress_bar = False
+    assert not draws_progress_bar(cfg) and _report(build(cfg)[2]).echo
 
 
 def test_schedule_logged_equals_formula_and_pixels_per_epoch_saved(quick_cfg):
@@ -57,7 +90,7 @@ def test_schedule_logged_equals_formula_and_pixels_per_epoch_saved(quick_cfg):
 
 
 @pytest.mark.slow
-def test_resume_continues_at_saved_epoch_with_schedule(tmp_path, quick_cfg, make_quick_cfg):
+def test_resume_continues_at_saved_epoch_with_schedule_and_history(tmp_path, quick_cfg, make_quick_cfg):
     schedule = ("model.e_t=0", "model.e_f=4", "model.sigma_0=2.0")
     cfg = quick_cfg("trainer.max_epochs=2", *schedule)
     train(cfg)
@@ -73,6 +106,26 @@ def test_resume_continues_at_saved_epoch_with_schedule(tmp_path, quick_cfg, make
     assert set(logged) == {2, 3}  # resumed at epoch 2
     for epoch, value in logged.items():  # the paper's formula, e_t = 0, e_f = 4
         assert abs(value - (2.0 + epoch / 4 * (0.25 - 2.0))) < 1e-6
+    # the learning curves of the resumed run cover the epochs before the resume too
+    history = saved["callbacks"]["EpochReport"]["history"]
+    assert [row["epoch"] for row in history] == [0.0, 1.0, 2.0, 3.0]
+    assert (Path(cfg2.run_dir) / CURVES_FILE).is_file()
+
+
+@pytest.mark.slow
+def test_cli_quick_run_reports_itself_off_a_terminal(tmp_path, quick_cache, run_cli):
+    run = tmp_path / "run"
+    out = run_cli("+experiment=quick", f"data.cache_dir={quick_cache}", f"hydra.run.dir={run}", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    epoch_line = re.compile(r"\[kstereo\.train\.epochs\]\[INFO\] - epoch (\d)/1: train loss .* s$", re.M)
+    run_log = (run / LOG_FILE).read_text()
+    assert epoch_line.findall(out.stderr) == epoch_line.findall(run_log) == ["0", "1"]  # once each
+    assert "refiner parameters" in run_log  # Hydra's own lines share the file
+    assert not epoch_line.search(out.stdout) and "Epoch 1/1" not in out.stdout  # neither copied nor a bar frame
+    assert (run / CURVES_FILE).read_bytes()[:8] == PNG_MAGIC
+    output = out.stdout + out.stderr
+    for noise in ("Tip:", "litlogger", "litmodels", "deprecated", "Traceback"):
+        assert noise not in output, noise
 
 
 def test_cli_bad_input_is_one_line(tmp_path, run_cli):
@@ -176,3 +229,5 @@ def test_ddp_two_cpu_processes_gloo(tmp_path, quick_cache, run_cli):
     assert out.returncode == 0, out.stderr[-3000:]
     assert "distributed_backend=gloo" in out.stderr + out.stdout
     assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] > 0
+    # one process writes the epoch lines
+    assert len(re.findall(r"epoch 0/0: train loss", (tmp_path / "run" / LOG_FILE).read_text())) == 1

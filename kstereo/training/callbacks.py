@@ -1,0 +1,149 @@
+"""A Lightning callback that makes a run report itself, on a terminal or not."""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+
+from kstereo.training.report import EPOCH_FIELDS, format_epoch, plot_learning_curves
+
+__all__ = ["CURVES_FILE", "LOG_FILE", "EpochReport"]
+
+LOG_FILE = "run.log"
+CURVES_FILE = "learning_curves.png"
+# Hydra's own log format, so that both writers of run.log read alike
+LOG_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"
+# logged metric -> field of the epoch record
+TRAIN_METRICS = {"schedule/sigma_in": "sigma_in", "schedule/sigma_out": "sigma_out"}
+VAL_METRICS = {"val/mae_validated": "val_mae", "val/density": "density"}
+
+log = logging.getLogger("kstereo.train.epochs")
+
+
+def _metrics(trainer: L.Trainer, names: Mapping[str, str]) -> dict[str, float]:
+    found = trainer.callback_metrics
+    return {field: float(found[key]) for key, field in names.items() if key in found}
+
+
+class EpochReport(L.Callback):
+    """One line per epoch in ``run_dir/run.log`` (and on stderr), learning curves at the end.
+
+    The line holds the epoch's mean training loss, the validated MAE and density of its
+    validation, the scheduled sigma_in / sigma_out and the seconds the epoch took
+    (validation included). Lightning's progress bar only draws on a terminal: elsewhere (a
+    ``nohup`` job, a cluster, CI) these lines are what shows that training advances. At the
+    end of fitting, and when it is interrupted, ``run_dir/learning_curves.png`` plots the
+    epochs so far. The records travel in checkpoints, so a resumed run plots its whole
+    history. Only the global-zero process writes.
+
+    Args:
+        run_dir: the run folder.
+        echo: also write the lines to stderr; ``None``: when stderr is not a terminal.
+        plot: write ``learning_curves.png``.
+    """
+
+    def __init__(self, run_dir: str | Path, echo: bool | None = None, plot: bool = True) -> None:
+        self.run_dir = Path(run_dir)
+        self.echo = echo
+        self.plot = plot
+        self.history: list[dict[str, float]] = []
+        self._handlers: list[logging.Handler] = []
+        self._loss_sum, self._batches, self._start = torch.zeros(()), 0, 0.0
+        self._val: dict[str, float] = {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"history": [dict(row) for row in self.history]}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.history = [dict(row) for row in state_dict.get("history", [])]
+
+    def _open(self) -> None:
+        """Attach run.log (and stderr) to the epoch logger, apart from the loggers above it."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        handlers: list[logging.Handler] = [logging.FileHandler(self.run_dir / LOG_FILE, encoding="utf-8")]
+        if self.echo if self.echo is not None else not sys.stderr.isatty():
+            handlers.append(logging.StreamHandler(sys.stderr))
+        for handler in handlers:
+            handler.setFormatter(logging.Formatter(LOG_FORMAT))
+            log.addHandler(handler)
+        # not propagated: Hydra's handlers would print every line a second time, on stdout
+        log.propagate = False
+        log.setLevel(logging.INFO)
+        self._handlers = handlers
+
+    def _close(self) -> None:
+        for handler in self._handlers:
+            log.removeHandler(handler)
+            handler.close()
+        if self._handlers:
+            log.propagate = True
+        self._handlers = []
+
+    def _say(self, message: str, *args: Any) -> None:
+        if self._handlers:
+            log.info(message, *args)
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.is_global_zero:
+            self._open()
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._loss_sum, self._batches, self._val = torch.zeros(()), 0, {}
+        self._start = time.perf_counter()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        loss = outputs.get("loss") if isinstance(outputs, Mapping) else outputs
+        if isinstance(loss, torch.Tensor):  # None: the module skipped a non-finite batch
+            # summed on the loss's device: no host sync per step
+            self._loss_sum = self._loss_sum.to(loss.device) + loss.detach()
+            self._batches += 1
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not trainer.sanity_checking:
+            self._val = _metrics(trainer, VAL_METRICS)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # runs before the checkpoint callbacks (Lightning calls them last): the row is saved
+        row = dict.fromkeys(EPOCH_FIELDS, math.nan)
+        row.update(_metrics(trainer, TRAIN_METRICS), **self._val)
+        row["epoch"] = float(trainer.current_epoch)
+        if self._batches:
+            row["train_loss"] = float(self._loss_sum) / self._batches
+        row["seconds"] = time.perf_counter() - self._start
+        self.history.append(row)
+        self._say("%s", format_epoch(row, trainer.max_epochs))
+
+    def _write_curves(self) -> None:
+        if self.plot and self._handlers:
+            path = plot_learning_curves(self.history, self.run_dir / CURVES_FILE)
+            if path is not None:
+                self._say("learning curves: %s", path)
+
+    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        scored = [row for row in self.history if math.isfinite(row["val_mae"])]
+        if scored:
+            best = min(scored, key=lambda row: row["val_mae"])
+            self._say(
+                "fit done: %d epochs, %.0f s; best val MAE %.4f px at epoch %d",
+                len(self.history),
+                sum(row["seconds"] for row in self.history),
+                best["val_mae"],
+                int(best["epoch"]),
+            )
+        self._write_curves()
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        self._say("training interrupted in epoch %d (%s)", trainer.current_epoch, type(exception).__name__)
+        self._write_curves()
+        self._close()
+
+    def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        self._close()
