@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from pathlib import Path
 
 import torch
+from torch import nn
 from torch.utils.data import Dataset
 
+from kstereo.core.checks import check_finite_number
 from kstereo.core.files import atomic_write
 from kstereo.matching import HierarchicalZNCCMatcher
 
@@ -16,9 +19,13 @@ __all__ = ["MatchedCache", "RandomCrops", "as_float", "match_item"]
 log = logging.getLogger(__name__)
 
 
-def match_item(item: dict, matcher: HierarchicalZNCCMatcher) -> dict:
-    """Run the matcher on one dataset item; keep what training and evaluation need."""
-    result = matcher(item["left"][None], item["right"][None])
+def match_item(item: dict, matcher: HierarchicalZNCCMatcher, cues: bool = False) -> dict:
+    """Run the matcher on one dataset item; keep what training and evaluation need (with
+    ``cues``, also the confidence cues of :meth:`~HierarchicalZNCCMatcher.match_with_cues`)."""
+    if cues:
+        result, cue_maps = matcher.match_with_cues(item["left"][None], item["right"][None])
+    else:
+        result, cue_maps = matcher(item["left"][None], item["right"][None]), None
     gt = item["disparity"]
     valid = torch.isfinite(gt)
     out = {
@@ -29,6 +36,8 @@ def match_item(item: dict, matcher: HierarchicalZNCCMatcher) -> dict:
         "disparity": gt,
         "valid": valid,
     }
+    if cue_maps is not None:
+        out["cues"] = cue_maps[0].to(torch.float16)
     for mask in ("occlusion", "shadow"):
         if mask in item:
             out[mask] = item[mask]
@@ -38,36 +47,69 @@ def match_item(item: dict, matcher: HierarchicalZNCCMatcher) -> dict:
 class MatchedCache(Dataset):
     """Runs the matcher once per image of ``dataset`` and stores the result under ``cache_dir``.
 
-    The cache key holds the matcher settings, so changing them never reuses stale files.
-    Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support`` (2r+1,H,W),
-    ``disparity`` (1,H,W, inf where unknown) and ``valid`` (1,H,W).
+    The cache key holds the matcher settings, the cues and the jitter, so changing them never
+    reuses stale files. Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support``
+    (2r+1,H,W), ``disparity`` (1,H,W, inf where unknown), ``valid`` (1,H,W) and, with
+    ``cues``, ``cues`` (4,H,W).
+
+    Args:
+        dataset: items with ``left``, ``right``, ``disparity`` and ``name``.
+        matcher: the matcher whose outputs are cached.
+        cache_dir: where the records go (one folder per key).
+        progress: show a progress bar while matching.
+        cues: also store the confidence cues (:meth:`HierarchicalZNCCMatcher.match_with_cues`).
+        variants: records per image: the image as it is, then ``variants - 1`` copies jittered
+            by ``augment`` before matching, each from its own seed.
+        augment: a :class:`~kstereo.data.augment.PhotometricJitter` (needed for ``variants > 1``).
 
     Example:
         >>> import tempfile
         >>> from kstereo.data.render import RenderConfig, write_split
         >>> from kstereo.data.apstereo import ApStereoDataset
+        >>> from kstereo.data.augment import PhotometricJitter
         >>> root = tempfile.mkdtemp()
         >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
         >>> _ = write_split(root, 2, "validation", config=tiny, progress=False)
         >>> matcher = HierarchicalZNCCMatcher(12, levels=2)
         >>> cache = MatchedCache(ApStereoDataset(root, "validation"), matcher, root + "/cache", progress=False)
-        >>> cache[0]["cost_volume"].shape
-        torch.Size([7, 32, 48])
+        >>> len(cache), cache[0]["cost_volume"].shape
+        (2, torch.Size([7, 32, 48]))
         >>> crops = RandomCrops(cache, crop=16, samples=5)
         >>> len(crops), crops[3]["d_raw"].shape
         (5, torch.Size([1, 16, 16]))
+        >>> jittered = MatchedCache(ApStereoDataset(root, "validation"), matcher, root + "/cache", progress=False,
+        ...                         cues=True, variants=2, augment=PhotometricJitter())
+        >>> len(jittered), jittered[1]["cues"].shape
+        (4, torch.Size([4, 32, 48]))
     """
 
     def __init__(
-        self, dataset: Dataset, matcher: HierarchicalZNCCMatcher, cache_dir: str | Path, progress: bool = True
+        self,
+        dataset: Dataset,
+        matcher: HierarchicalZNCCMatcher,
+        cache_dir: str | Path,
+        progress: bool = True,
+        cues: bool = False,
+        variants: int = 1,
+        augment: nn.Module | None = None,
     ) -> None:
-        self.dataset = dataset
+        check_finite_number(variants, "variants", minimum=1, integer=True)
+        if variants > 1 and augment is None:
+            raise ValueError(f"variants={variants} needs an augment module (e.g. PhotometricJitter()) to jitter with")
+        self.dataset, self.matcher, self.cues, self.augment = dataset, matcher, cues, augment
         key = f"d{matcher.max_disparity}_w{matcher.window}_l{matcher.levels}_r{matcher.radius}"
+        if cues:
+            key += "_cues"
+        if variants > 1:  # the jitter's settings name the folder: other settings, other records
+            key += "_aug" + hashlib.sha1(repr(augment).encode()).hexdigest()[:8]
         self.cache_dir = Path(cache_dir) / key
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         names = [entry[0] for entry in getattr(dataset, "items", [])] or [str(i) for i in range(len(dataset))]
-        self.paths = [self.cache_dir / f"{name}.pt" for name in names]
-        missing = [i for i, p in enumerate(self.paths) if not p.is_file()]
+        self.sources = [(i, k) for i in range(len(names)) for k in range(variants)]
+        self.paths = [
+            self.cache_dir / (f"{names[i]}.pt" if k == 0 else f"{names[i]}_jitter{k}.pt") for i, k in self.sources
+        ]
+        missing = [j for j, p in enumerate(self.paths) if not p.is_file()]
         if missing:
             log.info("matching %d images into %s", len(missing), self.cache_dir)
             iterator = missing
@@ -75,11 +117,17 @@ class MatchedCache(Dataset):
                 from tqdm import tqdm
 
                 iterator = tqdm(missing, desc="matching", unit="image")
-            for i in iterator:
-                with torch.no_grad():
-                    record = match_item(self.dataset[i], matcher)
-                with atomic_write(self.paths[i]) as tmp:  # a killed run never leaves half a file
-                    torch.save(record, tmp)
+            for j in iterator:
+                with atomic_write(self.paths[j]) as tmp:  # a killed run never leaves half a file
+                    torch.save(self._match(*self.sources[j]), tmp)
+
+    @torch.no_grad()
+    def _match(self, index: int, variant: int) -> dict:
+        item = self.dataset[index]
+        if variant:
+            left, right = self.augment(item["left"][None], item["right"][None], seed=1_000 * index + variant)
+            item = {**item, "left": left[0], "right": right[0]}
+        return match_item(item, self.matcher, self.cues)
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -95,8 +143,9 @@ class MatchedCache(Dataset):
 def as_float(record: dict) -> dict:
     """Model-ready tensors from a compact record (non-tensor entries dropped)."""
     out = {k: v for k, v in record.items() if torch.is_tensor(v)}
-    for key in ("d_raw", "cost_volume", "support"):
-        out[key] = out[key].float()
+    for key in ("d_raw", "cost_volume", "support", "cues"):
+        if key in out:
+            out[key] = out[key].float()
     return out
 
 

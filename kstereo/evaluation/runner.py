@@ -179,6 +179,7 @@ def evaluate_pairs(
     radius = next(iter(refiners.values())).radius if refiners else 3
     matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
     sgbm = opencv_sgbm(max_disparity)
+    need_cues = any(refiner.cue_channels for refiner in refiners.values())
     pooled, per_image, maps = _Pooled(), {name: [] for name in refiners}, []
     if progress:
         from tqdm import tqdm
@@ -188,11 +189,11 @@ def evaluate_pairs(
         gt, known = _ground_truth(pair, index)
         left, right = pair["left"][None], pair["right"][None]
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
-        match = matcher(left, right)
+        match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
         preds = baseline_predictions(match, left, right, window, max_disparity, sgbm)
         p_outs = {}
         for ref_name, refiner in refiners.items():
-            out = refiner.predict(match.disparity, match.cost_volume, match.support)
+            out = refiner.predict(*match, cues if refiner.cue_channels else None)
             preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
             per_image[ref_name].append(_pair_row(name, (out.disparity - gt).abs(), out.p_out, known, scale, threshold))
         for method, pred in preds.items():

@@ -111,14 +111,19 @@ class StereoPipeline(nn.Module):
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
-        match = self.matcher(left, right)  # checks the pair (shape, dtype, finite) itself
+        # the matcher checks the pair (shape, dtype, finite) itself
+        if self.refiner.cue_channels:
+            match, cues = self.matcher.match_with_cues(left, right)
+        else:
+            match, cues = self.matcher(left, right), None
         fused = left.device.type == "cpu" if self.fused is None else self.fused
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
+        cues = None if cues is None else cues.to(dtype)
         if self.tile is not None:
-            disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused)
+            disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
         else:
-            out = FusedRefiner(self.refiner)(*inputs) if fused else self.refiner(*inputs)
+            out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
         return PipelineResult(disparity, p_out, match.disparity, p_out <= self.threshold)
 

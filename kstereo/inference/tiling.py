@@ -38,6 +38,7 @@ def refine_tiled(
     support: torch.Tensor,
     tile: int,
     fused: bool = True,
+    cues: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Single-pass refinement in overlapping tiles; equal to the full-frame result.
 
@@ -45,10 +46,12 @@ def refine_tiled(
     :func:`tile_halo`, with window origins on the context's pooling grid, so every pooled
     block a kept pixel sees is the one the full frame has. Peak memory grows with the tile,
     not the frame. Each tile runs through :class:`~kstereo.models.FusedRefiner` when
-    ``fused`` (the default), else through the layer-by-layer forward.
+    ``fused`` (the default), else through the layer-by-layer forward. ``cues`` go with the
+    other inputs to a refiner that takes them.
 
     Shape:
-        - Input: d_raw :math:`(B, 1, H, W)`; cost_volume, support :math:`(B, 2r+1, H, W)`
+        - Input: d_raw :math:`(B, 1, H, W)`; cost_volume, support :math:`(B, 2r+1, H, W)`;
+          cues :math:`(B, K, H, W)` or ``None``
         - Output: ``(disparity, p_out)``, each :math:`(B, 1, H, W)`
 
     Example:
@@ -68,7 +71,9 @@ def refine_tiled(
             for x0 in range(0, width, tile):
                 ys, xs = max(0, y0 - halo), max(0, x0 - halo)
                 ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
-                out = run(d_raw[..., ys:ye, xs:xe], cost_volume[..., ys:ye, xs:xe], support[..., ys:ye, xs:xe])
+                window = (..., slice(ys, ye), slice(xs, xe))
+                tile_cues = None if cues is None else cues[window]
+                out = run(d_raw[window], cost_volume[window], support[window], tile_cues)
                 yk, xk = min(tile, height - y0), min(tile, width - x0)
                 kept = (..., slice(y0 - ys, y0 - ys + yk), slice(x0 - xs, x0 - xs + xk))  # in the window
                 place = (..., slice(y0, y0 + yk), slice(x0, x0 + xk))  # in the frame

@@ -145,11 +145,14 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
 
     With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
     (0 outside ``[0, d_max]``) and the support mask, reusing the search's evaluations.
+    ``margin`` is the best score minus the best one more than 1 px from it among the
+    candidates (2 where there is none): at a full search, the distinctiveness of the match.
     Rows are split into ``n_chunks`` parallel chunks, each with its own column cache.
     """
     _, height, width = left.shape
     taps = 2 * radius + 1
     best = np.zeros((height, width), np.int64)
+    margin = np.zeros((height, width), np.float32)
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
     support = np.zeros((taps if truncate else 0, height, width), np.bool_)
     n_chunks = max(1, min(height, n_chunks))
@@ -176,6 +179,12 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                 if best_d < 0:  # empty band (centre far outside the range): fall back to 0
                     best_d = 0
                 best[y, x] = best_d
+                rival = -np.inf
+                for k in range(-radius, radius + 1):
+                    z = cache[k + 2 * radius]
+                    if abs(c + k - best_d) > 1 and not np.isnan(z) and z > rival:
+                        rival = z
+                margin[y, x] = min(best_z - rival, 2.0) if best_z > -np.inf else 0.0
                 if truncate:
                     for k in range(-radius, radius + 1):
                         d = best_d + k
@@ -190,7 +199,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                             )
                         volume[k + radius, y, x] = z
                         support[k + radius, y, x] = True
-    return best, volume, support
+    return best, volume, support, margin
 
 
 @njit(cache=True, parallel=True)

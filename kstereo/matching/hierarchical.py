@@ -12,6 +12,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_odd
 from kstereo.layers.truncate import cost_volume_truncate
+from kstereo.matching.cues import _replicate_interior, cue_channels, peak_margin, window_moments
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, _zncc_volume, check_stereo_pair
 
 __all__ = ["HierarchicalZNCCMatcher", "MatchResult", "numba_available"]
@@ -132,6 +133,28 @@ class HierarchicalZNCCMatcher(nn.Module):
         return left.device.type == "cpu" and not needs_grad and numba_available()
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> MatchResult:
+        return self._match(left, right)[0]
+
+    def match_with_cues(self, left: torch.Tensor, right: torch.Tensor) -> tuple[MatchResult, torch.Tensor]:
+        """The match and its confidence cues (:mod:`kstereo.matching.cues`), from statistics
+        the search computes anyway: the left window moments and the coarsest level's peak margin.
+
+        Shape:
+            - Output: :class:`MatchResult` and cues :math:`(B, 4, H, W)`
+
+        Example:
+            >>> matcher = HierarchicalZNCCMatcher(16, levels=2)
+            >>> left = torch.rand(1, 1, 32, 48)
+            >>> match, cues = matcher.match_with_cues(left, torch.roll(left, -4, dims=-1))
+            >>> cues.shape
+            torch.Size([1, 4, 32, 48])
+        """
+        match, (grey, mean, std, margin) = self._match(left, right, cues=True)
+        return match, cue_channels(grey, mean, std, margin, match.disparity, self.radius)
+
+    def _match(self, left: torch.Tensor, right: torch.Tensor, cues: bool = False):
+        """``(MatchResult, extras)``; extras (with ``cues``): the centred left grey image, its
+        window moments and the coarsest level's peak margin, else ``None``."""
         check_stereo_pair(left, right)
         _check_settings(self.max_disparity, self.window, left.shape[-1])
         smallest = min(left.shape[-2:]) // 2 ** (self.levels - 1)
@@ -142,13 +165,19 @@ class HierarchicalZNCCMatcher(nn.Module):
         pyr_l = _pyramid(_center(left), self.levels)
         pyr_r = _pyramid(_center(right), self.levels)
         if self._use_numba(left, right):
-            return self._forward_numba(pyr_l, pyr_r)
-        return self._forward_torch(pyr_l, pyr_r)
+            match, margin, moments = self._forward_numba(pyr_l, pyr_r, cues)
+        else:
+            match, margin = self._forward_torch(pyr_l, pyr_r)
+            moments = window_moments(pyr_l[0], self.window) if cues else None
+        if not cues:
+            return match, None
+        return match, (pyr_l[0].mean(1, keepdim=True), *moments, margin.to(pyr_l[0].dtype))
 
     # -- PyTorch path: full volume per level, band search by gathering -------------------
-    def _forward_torch(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor]) -> MatchResult:
+    def _forward_torch(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor]) -> tuple[MatchResult, torch.Tensor]:
         best = None
         volume = None
+        margin = None
         for level in reversed(range(self.levels)):
             left, right = pyr_l[level], pyr_r[level]
             d_max = self._level_max(level)
@@ -164,21 +193,24 @@ class HierarchicalZNCCMatcher(nn.Module):
             inside = (cand >= 0) & (cand <= d_max)
             scores = torch.gather(volume, 1, cand.clamp(0, d_max))
             scores = torch.where(inside, scores, torch.full_like(scores, -math.inf))
+            if margin is None:  # the coarsest level searched the whole range
+                margin = peak_margin(scores.detach())
             pick = scores.argmax(1, keepdim=True)
             best = torch.gather(cand, 1, pick)
             best = torch.where(inside.any(1, keepdim=True), best, torch.zeros_like(best))
         truncated, support = cost_volume_truncate(volume, best.to(volume.dtype), self.radius)
-        return MatchResult(best.to(volume.dtype), truncated, support)
+        return MatchResult(best.to(volume.dtype), truncated, support), margin
 
     # -- numba path: only the candidates are evaluated -------------------------------------
-    def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor]) -> MatchResult:
+    def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], cues: bool = False):
+        """``(MatchResult, coarsest peak margin, level-0 left window moments or None)``."""
         import numba
 
         from kstereo.matching import _zncc_kernel as kernel
 
         dtype, device = pyr_l[0].dtype, pyr_l[0].device
         half = self.window // 2
-        outputs = []
+        outputs, margins, moments = [], [], []
         for b in range(pyr_l[0].shape[0]):
             best = None
             for level in reversed(range(self.levels)):
@@ -192,7 +224,7 @@ class HierarchicalZNCCMatcher(nn.Module):
                 else:
                     center = _upsample_center(torch.from_numpy(best), *left.shape[1:]).numpy()
                     radius = self.radius
-                best, volume, support = kernel.band_search(
+                best, volume, support, margin = kernel.band_search(
                     left,
                     right,
                     np.ascontiguousarray(center),
@@ -204,6 +236,8 @@ class HierarchicalZNCCMatcher(nn.Module):
                     level == 0 and radius == self.radius,
                     2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
                 )
+                if level == self.levels - 1:
+                    margins.append(torch.from_numpy(margin))
             if self.levels == 1:  # the full search had its own radius: truncate separately
                 # left, right and stats still hold level 0, the loop's last level
                 cand = best[None] + np.arange(-self.radius, self.radius + 1)[:, None, None]
@@ -213,6 +247,8 @@ class HierarchicalZNCCMatcher(nn.Module):
                 support = (cand >= 0) & (cand <= self.max_disparity)
                 volume = np.where(support, volume, 0.0).astype(np.float32)
             outputs.append((best, volume, support))
+            if cues:  # level 0's statistics, from the loop's last level
+                moments.append((torch.from_numpy(stats[0]), torch.from_numpy(stats[1])))
 
         def batch(i: int) -> torch.Tensor:  # one frame: a view of the kernel's array, no copy
             return (
@@ -222,8 +258,19 @@ class HierarchicalZNCCMatcher(nn.Module):
             )
 
         disparity, volume, support = batch(0)[:, None], batch(1), batch(2)
-        return MatchResult(
+        match = MatchResult(
             disparity.to(device=device, dtype=dtype),
             volume.to(device=device, dtype=dtype),
             support.to(device=device, dtype=dtype),
         )
+        margin = torch.stack(margins)[:, None].to(device=device, dtype=dtype)
+        if not cues:
+            return match, margin, None
+        half = self.window // 2
+        height, width = pyr_l[0].shape[-2:]
+
+        def full_size(index: int) -> torch.Tensor:  # the kernel fills full windows only
+            interior = torch.stack([m[index] for m in moments])[:, None, half : height - half, half : width - half]
+            return _replicate_interior(interior.to(device=device, dtype=dtype), half)
+
+        return match, margin, (full_size(0), full_size(1).clamp_min(0).sqrt())

@@ -292,12 +292,14 @@ class FusedRefiner(nn.Module):
         return delta, logit
 
     @torch.no_grad()
-    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
+    def forward(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> RefinerOutput:
         refiner = self.refiner
-        refiner._check_inputs(d_raw, cost_volume, support)
+        refiner._check_inputs(d_raw, cost_volume, support, cues)
         batch, _, height, width = d_raw.shape
         band_rows = min(self.band_rows, height)
-        parts = (cost_volume, support, refiner.structure(d_raw))
+        parts = refiner.input_parts(d_raw, cost_volume, support, cues)
         pad = refiner.stem[0].kernel_size[0] // 2
         stem_channels = refiner.context.in_channels
         in_channels = sum(p.shape[1] for p in parts)

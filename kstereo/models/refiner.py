@@ -84,9 +84,12 @@ class BayesianRefiner(nn.Module):
         variational_outlier: variational layers in the outlier branch.
         dropout: MC-dropout probability of the intermediate layers.
         prior_std: :math:`\sigma_\theta` of the Gaussian prior.
+        cue_channels: extra per-pixel inputs beside ``(d_raw, V^t, chi)``, e.g. the four
+            domain-free confidence cues of :mod:`kstereo.matching.cues`; 0 is the paper's input set.
 
     Shape:
-        - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`
+        - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`;
+          cues (with ``cue_channels``): :math:`(B, K, H, W)`
         - Output: :class:`RefinerOutput` of three :math:`(B, 1, H, W)` tensors
 
     Example:
@@ -110,9 +113,11 @@ class BayesianRefiner(nn.Module):
         variational_outlier: int = 2,
         dropout: float = 0.1,
         prior_std: float = 1.0,
+        cue_channels: int = 0,
     ) -> None:
         super().__init__()
         check_finite_number(radius, "radius", minimum=1, integer=True)
+        check_finite_number(cue_channels, "cue_channels", minimum=0, integer=True)
         regression_channels, hardswish_channels = tuple(regression_channels), tuple(hardswish_channels)
         outlier_channels = tuple(outlier_channels)
         if len(regression_channels) != 2:
@@ -129,7 +134,8 @@ class BayesianRefiner(nn.Module):
         self.taps = 2 * radius + 1
         self.has_outlier_branch = outlier_branch
         self.prior_std = float(prior_std)
-        in_channels = 2 * self.taps + 2
+        self.cue_channels = cue_channels
+        in_channels = 2 * self.taps + 2 + cue_channels
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, stem_channels, 3, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.3)
         )
@@ -172,7 +178,20 @@ class BayesianRefiner(nn.Module):
             self.head = None
 
     # -- inputs -------------------------------------------------------------------------------
-    def _check_inputs(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> None:
+    def _check_inputs(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> None:
+        if self.cue_channels and cues is None:
+            raise ValueError(
+                f"this refiner takes {self.cue_channels} cue channels beside (d_raw, cost_volume, support): "
+                "pass cues= (HierarchicalZNCCMatcher.match_with_cues gives them)"
+            )
+        if not self.cue_channels and cues is not None:
+            raise ValueError("this refiner takes no cues (cue_channels=0): leave cues out")
+        if cues is not None:
+            check_shape(cues, "cues", ["B", str(self.cue_channels), "H", "W"])
+            if cues.shape[0] != d_raw.shape[0] or cues.shape[-2:] != d_raw.shape[-2:]:
+                raise ValueError(f"cues {tuple(cues.shape)} must share B, H and W with d_raw {tuple(d_raw.shape)}")
         check_shape(d_raw, "d_raw", ["B", "1", "H", "W"])
         check_shape(cost_volume, "cost_volume", ["B", str(self.taps), "H", "W"])
         check_shape(support, "support", ["B", str(self.taps), "H", "W"])
@@ -188,7 +207,8 @@ class BayesianRefiner(nn.Module):
                 f"{tuple(support.shape)} must share B, H and W"
             )
         weight = self.stem[0].weight
-        for name, t in (("d_raw", d_raw), ("cost_volume", cost_volume), ("support", support)):
+        named = [("d_raw", d_raw), ("cost_volume", cost_volume), ("support", support)]
+        for name, t in named + ([("cues", cues)] if cues is not None else []):
             if t.dtype != weight.dtype or t.device != weight.device:
                 raise TypeError(
                     f"{name} is {t.dtype} on {t.device}, the model is {weight.dtype} on {weight.device}: "
@@ -202,13 +222,24 @@ class BayesianRefiner(nn.Module):
         local3 = F.avg_pool2d(F.pad(d_raw, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
         return torch.cat([d_raw - local5, d_raw - local3], 1).clamp(-4 * r, 4 * r) / r
 
-    def features(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
-        """Network input: V^t, chi and :meth:`structure`."""
-        return torch.cat([cost_volume, support, self.structure(d_raw)], 1)
+    def input_parts(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, ...]:
+        """The network's input channels in order: V^t, chi, :meth:`structure` and the cues."""
+        parts = (cost_volume, support, self.structure(d_raw))
+        return parts if cues is None else (*parts, cues)
 
-    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
-        self._check_inputs(d_raw, cost_volume, support)
-        context = self.context(self.stem(self.features(d_raw, cost_volume, support)))
+    def features(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Network input: :meth:`input_parts` concatenated."""
+        return torch.cat(self.input_parts(d_raw, cost_volume, support, cues), 1)
+
+    def forward(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> RefinerOutput:
+        self._check_inputs(d_raw, cost_volume, support, cues)
+        context = self.context(self.stem(self.features(d_raw, cost_volume, support, cues)))
         shared = self.shared(context)
         delta = self.regression(shared)
         if self.outlier is not None:
@@ -244,18 +275,25 @@ class BayesianRefiner(nn.Module):
         return {"point": total - extra, "variational_extra": extra}
 
     @torch.no_grad()
-    def predict(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor) -> RefinerOutput:
+    def predict(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ) -> RefinerOutput:
         """Single-pass prediction: dropout flattened, variational layers at their mean."""
         with eval_mode(self):
-            return self(d_raw, cost_volume, support)
+            return self(d_raw, cost_volume, support, cues)
 
     @torch.no_grad()
     def predict_mc(
-        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, passes: int = 16
+        self,
+        d_raw: torch.Tensor,
+        cost_volume: torch.Tensor,
+        support: torch.Tensor,
+        passes: int = 16,
+        cues: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``passes`` Monte-Carlo passes: mean and standard deviation of d_hat, mean p_out."""
         check_finite_number(passes, "passes", minimum=2, integer=True)
         with eval_mode(self), mc_mode(self):
-            outs = [self(d_raw, cost_volume, support) for _ in range(passes)]
+            outs = [self(d_raw, cost_volume, support, cues) for _ in range(passes)]
         disp = torch.stack([o.disparity for o in outs])
         return disp.mean(0), disp.std(0), torch.stack([o.p_out for o in outs]).mean(0)

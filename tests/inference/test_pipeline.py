@@ -35,3 +35,32 @@ def test_pipeline_fused_and_layer_by_layer_agree(weights, pair):
     torch.testing.assert_close(a.p_out, b.p_out, atol=1e-5, rtol=0)
     near = (b.p_out - 0.05).abs() < 1e-5  # only pixels on the threshold may flip
     assert torch.equal(a.validated[~near], b.validated[~near])
+
+
+def test_a_refiner_with_cues_runs_fused_tiled_and_layer_by_layer(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    refiner = BayesianRefiner(radius=3, cue_channels=4).eval()
+    with torch.no_grad():  # cues must reach the output: make their stem weights count
+        refiner.stem[0].weight[:, -4:].mul_(50)
+    fused = StereoPipeline(refiner, 24, levels=2)(left, right)
+    layered = StereoPipeline(refiner, 24, levels=2, fused=False)(left, right)
+    tiled = StereoPipeline(refiner, 24, levels=2, tile=32)(left, right)
+    for other in (layered, tiled):
+        torch.testing.assert_close(fused.disparity, other.disparity, atol=1e-4, rtol=0)
+        torch.testing.assert_close(fused.p_out, other.p_out, atol=1e-5, rtol=0)
+    match, cues = StereoPipeline(refiner, 24, levels=2).matcher.match_with_cues(left, right)
+    without = refiner(*match, torch.zeros_like(cues))
+    assert (without.p_out - fused.p_out).abs().max() > 1e-3  # the cues changed the answer
+
+
+def test_cues_must_match_the_refiner():
+    d, v, s = torch.zeros(1, 1, 16, 16), torch.zeros(1, 7, 16, 16), torch.ones(1, 7, 16, 16)
+    with pytest.raises(ValueError, match="takes 4 cue channels"):
+        BayesianRefiner(cue_channels=4)(d, v, s)
+    with pytest.raises(ValueError, match="takes no cues"):
+        BayesianRefiner()(d, v, s, torch.zeros(1, 4, 16, 16))
+    with pytest.raises(ValueError, match=r"cues must have shape \(B, 4, H, W\)"):
+        BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(1, 3, 16, 16))
+    with pytest.raises(ValueError, match="share B, H and W"):
+        BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(1, 4, 16, 15))

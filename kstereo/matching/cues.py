@@ -1,0 +1,216 @@
+"""Domain-free confidence cues: what the truncated volume cannot show the refiner.
+
+The refiner sees the ZNCC volume only at ``d_raw +- r`` and never the image. Four cheap
+per-pixel channels fill that gap, each invariant to the gain and offset of the images, so
+they mean the same on any sensor:
+
+- ``texture``: log standard deviation of the left window, relative to the frame's median
+  (textureless and dark surfaces, where noise decides the match);
+- ``intensity``: the left image normalised by its window mean and standard deviation, so the
+  refiner sees image edges (window fattening at depth discontinuities starts there);
+- ``peak_margin``: best minus second-best ZNCC peak of the full search at the coarsest level
+  (repetitive textures and ambiguous matches, beyond the +- r band);
+- ``uniqueness``: how much nearer another left pixel is that claims the same right pixel
+  (occlusions and the wrong matches that violate the uniqueness constraint), a left-right
+  check from the left map alone, without matching the right view.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number, check_odd, check_shape
+from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_stereo_pair
+
+__all__ = ["CUE_NAMES", "ConfidenceCues", "confidence_cues", "cue_channels", "peak_margin", "window_moments"]
+
+#: The cue channels, in order.
+CUE_NAMES = ("texture", "intensity", "peak_margin", "uniqueness")
+
+
+def _replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
+    """Pad an interior map (full windows only) back to full size by replicating its borders."""
+    if t.shape[-1] == 0 or t.shape[-2] == 0:  # no full window fits: one value for the frame
+        return t.new_zeros(t.shape[0], 1, t.shape[-2] + 2 * half, t.shape[-1] + 2 * half)
+    return F.pad(t, (half, half, half, half), mode="replicate")
+
+
+def window_moments(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and standard deviation of each full ``window x window`` neighbourhood over all
+    channels; pixels closer than ``window // 2`` to the border take their nearest full window's.
+
+    Shape:
+        - Input: :math:`(B, C, H, W)`
+        - Output: two :math:`(B, 1, H, W)`
+
+    Example:
+        >>> mean, std = window_moments(torch.arange(25.0).view(1, 1, 5, 5), 3)
+        >>> mean[0, 0, 2].tolist(), round(float(std[0, 0, 0, 0]), 3)
+        ([11.0, 11.0, 12.0, 13.0, 13.0], 4.163)
+    """
+    half = window // 2
+    mean = F.avg_pool2d(image.mean(1, keepdim=True), window, stride=1)
+    square = F.avg_pool2d((image * image).mean(1, keepdim=True), window, stride=1)
+    var = (square - mean * mean).clamp_min(0.0)
+    return _replicate_interior(mean, half), _replicate_interior(var, half).sqrt()
+
+
+def peak_margin(volume: torch.Tensor) -> torch.Tensor:
+    """Best score minus the best one more than 1 px from it, per pixel of a full volume.
+
+    Shape:
+        - Input: :math:`(B, D, H, W)`, ``-inf`` for candidates that were not searched
+        - Output: :math:`(B, 1, H, W)` in [0, 2]
+
+    Example:
+        >>> round(float(peak_margin(torch.tensor([0.9, 0.8, 0.1, 0.5]).view(1, 4, 1, 1))), 4)  # 0.8 is the peak's flank
+        0.4
+    """
+    best, index = volume.max(1, keepdim=True)
+    ds = torch.arange(volume.shape[1], device=volume.device).view(1, -1, 1, 1)
+    rivals = torch.where((ds - index).abs() <= 1, torch.full_like(volume, -math.inf), volume)
+    margin = (best - rivals.max(1, keepdim=True).values).clamp(0.0, 2.0)
+    return torch.where(torch.isfinite(best), margin, torch.zeros_like(margin))
+
+
+def _upsample_nearest(coarse: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Each full-resolution pixel takes its parent's value (the matcher's own upsampling)."""
+    factor_y, factor_x = -(-height // coarse.shape[-2]), -(-width // coarse.shape[-1])
+    factor = max(factor_y, factor_x)
+    rows = (torch.arange(height, device=coarse.device) // factor).clamp(max=coarse.shape[-2] - 1)
+    cols = (torch.arange(width, device=coarse.device) // factor).clamp(max=coarse.shape[-1] - 1)
+    return coarse[..., rows[:, None], cols[None, :]]
+
+
+def _uniqueness(disparity: torch.Tensor, radius: int) -> torch.Tensor:
+    """``max d`` of the left pixels that land on the same right pixel, minus this pixel's ``d``."""
+    width = disparity.shape[-1]
+    target = (torch.arange(width, device=disparity.device).view(1, 1, 1, -1) - disparity.long()).clamp(0, width - 1)
+    claimed = torch.full_like(disparity, -math.inf).scatter_reduce(3, target, disparity, "amax")
+    return (torch.gather(claimed, 3, target) - disparity).clamp(0, 4 * radius) / radius
+
+
+def _frame_median(x: torch.Tensor) -> torch.Tensor:
+    """Median of each frame, from every 4th row and column (cheap, and stable enough)."""
+    return x[..., ::4, ::4].flatten(1).median(1).values.view(-1, 1, 1, 1)
+
+
+def cue_channels(
+    grey: torch.Tensor,
+    mean: torch.Tensor,
+    std: torch.Tensor,
+    margin: torch.Tensor,
+    disparity: torch.Tensor,
+    radius: int,
+) -> torch.Tensor:
+    """The four :data:`CUE_NAMES` channels from what the matcher computed anyway.
+
+    Args:
+        grey: the centred left image's channel mean, :math:`(B, 1, H, W)`.
+        mean, std: its window moments (:func:`window_moments`).
+        margin: :func:`peak_margin` of the coarsest level's full search, :math:`(B, 1, h, w)`.
+        disparity: the integer raw disparity, :math:`(B, 1, H, W)`.
+        radius: the matcher's radius (scales the uniqueness cue).
+
+    Returns:
+        :math:`(B, 4, H, W)`, each channel of order 1.
+    """
+    height, width = disparity.shape[-2:]
+    scale = _frame_median(std).clamp_min(1e-12)
+    log_std = torch.log(std + 1e-3 * scale)
+    texture = ((log_std - _frame_median(log_std)) / 2).clamp(-2, 2)
+    intensity = ((grey - mean) / (std + 0.1 * scale)).clamp(-3, 3) / 3
+    up = _upsample_nearest(margin, height, width)
+    return torch.cat([texture, intensity, up, _uniqueness(disparity, radius)], 1).to(disparity.dtype)
+
+
+def confidence_cues(
+    left: torch.Tensor,
+    right: torch.Tensor,
+    disparity: torch.Tensor,
+    max_disparity: int,
+    window: int = 7,
+    levels: int = 3,
+    radius: int = 3,
+) -> torch.Tensor:
+    """The four :data:`CUE_NAMES` channels of a matched pair, computed from scratch in PyTorch.
+
+    :meth:`HierarchicalZNCCMatcher.match_with_cues
+    <kstereo.matching.HierarchicalZNCCMatcher.match_with_cues>` gives the same channels at
+    almost no cost, from statistics the matcher computes anyway; use this function for a
+    disparity that came from elsewhere.
+
+    Args:
+        left, right: the rectified pair, as given to the matcher.
+        disparity: the integer raw disparity.
+        max_disparity, window, levels, radius: the matcher's settings.
+
+    Shape:
+        - left, right: :math:`(B, C, H, W)`; disparity :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 4, H, W)`
+
+    Example:
+        >>> left = torch.rand(1, 1, 32, 48)
+        >>> right = torch.roll(left, -4, dims=-1)
+        >>> d = torch.full((1, 1, 32, 48), 4.0)
+        >>> cues = confidence_cues(left, right, d, 12, levels=2)
+        >>> cues.shape, bool(torch.isfinite(cues).all())
+        (torch.Size([1, 4, 32, 48]), True)
+        >>> torch.allclose(cues, confidence_cues(3 * left + 1, 3 * right + 1, d, 12, levels=2), atol=1e-4)
+        True
+    """
+    check_stereo_pair(left, right)
+    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
+    if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
+        raise ValueError(f"disparity {tuple(disparity.shape)} must match the pair's B, H, W {tuple(left.shape)}")
+    left, right = _center(left), _center(right)
+    mean, std = window_moments(left, window)
+    coarse_l, coarse_r = left, right
+    for _ in range(levels - 1):
+        coarse_l, coarse_r = F.avg_pool2d(coarse_l, 2), F.avg_pool2d(coarse_r, 2)
+    d_max = math.ceil(max_disparity / 2 ** (levels - 1))
+    volume, _ = _zncc_volume(coarse_l, coarse_r, d_max, window, DEFAULT_EPS)
+    return cue_channels(left.mean(1, keepdim=True), mean, std, peak_margin(volume), disparity, radius)
+
+
+class ConfidenceCues(nn.Module):
+    """Module form of :func:`confidence_cues` with the matcher's settings.
+
+    Args:
+        max_disparity, window, levels, radius: as the :class:`~kstereo.matching.HierarchicalZNCCMatcher`.
+
+    Shape:
+        - left, right: :math:`(B, C, H, W)`; disparity :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 4, H, W)`
+
+    Example:
+        >>> cues = ConfidenceCues(12, levels=2)
+        >>> left = torch.rand(2, 1, 16, 32)
+        >>> cues(left, left, torch.zeros(2, 1, 16, 32)).shape
+        torch.Size([2, 4, 16, 32])
+    """
+
+    channels = len(CUE_NAMES)
+
+    def __init__(self, max_disparity: int, window: int = 7, levels: int = 3, radius: int = 3) -> None:
+        super().__init__()
+        check_finite_number(max_disparity, "max_disparity", minimum=1, integer=True)
+        check_odd(window, "window")
+        check_finite_number(levels, "levels", minimum=1, integer=True)
+        check_finite_number(radius, "radius", minimum=1, integer=True)
+        self.max_disparity, self.window, self.levels, self.radius = max_disparity, window, levels, radius
+
+    @classmethod
+    def like(cls, matcher: nn.Module) -> ConfidenceCues:
+        """The cues of a :class:`~kstereo.matching.HierarchicalZNCCMatcher`'s settings."""
+        return cls(matcher.max_disparity, matcher.window, matcher.levels, matcher.radius)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+        return confidence_cues(left, right, disparity, self.max_disparity, self.window, self.levels, self.radius)
+
+    def extra_repr(self) -> str:
+        return f"max_disparity={self.max_disparity}, window={self.window}, levels={self.levels}, radius={self.radius}"

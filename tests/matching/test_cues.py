@@ -1,0 +1,93 @@
+import pytest
+import torch
+
+from kstereo.data.render import RenderConfig, render_scene
+from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.cues import CUE_NAMES, ConfidenceCues, confidence_cues, peak_margin, window_moments
+
+SMALL = RenderConfig(height=64, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return render_scene(3, SMALL)
+
+
+class TestConfidenceCues:
+    def test_smoke(self, scene):
+        left, right = scene["left"][None], scene["right"][None]
+        match, cues = HierarchicalZNCCMatcher(24, levels=2).match_with_cues(left, right)
+        assert cues.shape == (1, len(CUE_NAMES), 64, 96) and torch.isfinite(cues).all()
+
+    @pytest.mark.parametrize("backend", ["numba", "torch"])
+    def test_matcher_equals_function(self, scene, backend):
+        left, right = scene["left"][None], scene["right"][None]
+        matcher = HierarchicalZNCCMatcher(24, levels=2, backend=backend)
+        match, cues = matcher.match_with_cues(left, right)
+        reference = ConfidenceCues.like(matcher)(left, right, match.disparity)
+        # the numba kernel sums in float64, the reference in float32
+        torch.testing.assert_close(cues, reference, atol=1e-3, rtol=0)
+        assert torch.equal(match.disparity, matcher(left, right).disparity)  # the match is unchanged
+
+    def test_gain_and_offset_do_not_matter(self):
+        # every window textured: ZNCC's absolute textureless floor plays no part
+        left = torch.rand(1, 1, 48, 80)
+        right = torch.roll(left, -5, dims=-1)
+        d = HierarchicalZNCCMatcher(24, levels=2)(left, right).disparity
+        a = confidence_cues(left, right, d, 24, levels=2)
+        b = confidence_cues(0.3 * left + 0.5, 0.3 * right + 0.5, d, 24, levels=2)
+        torch.testing.assert_close(a, b, atol=2e-3, rtol=0)
+
+    def test_texture_is_low_where_the_image_is_flat(self):
+        left = torch.rand(1, 1, 32, 64)
+        left[..., :, :32] = 0.5  # left half textureless
+        cues = confidence_cues(left, left.clone(), torch.zeros(1, 1, 32, 64), 8, levels=1)
+        texture = cues[0, CUE_NAMES.index("texture")]
+        assert texture[:, 4:24].max() < texture[:, 40:60].min()
+
+    def test_peak_margin_is_low_on_repetitive_texture(self):
+        x = torch.arange(96.0)
+        stripes = (0.5 + 0.5 * torch.sin(2 * torch.pi * x / 8)).expand(1, 1, 32, 96).contiguous()
+        noise = torch.rand(1, 1, 32, 96)
+        margin = {}
+        for name, left in (("stripes", stripes), ("random", noise)):
+            right = torch.roll(left, -3, dims=-1)
+            cues = confidence_cues(left, right, torch.full((1, 1, 32, 96), 3.0), 30, levels=1)
+            margin[name] = float(cues[0, CUE_NAMES.index("peak_margin"), 8:-8, 40:-8].mean())
+        assert margin["stripes"] < 0.1 < margin["random"]
+
+    def test_uniqueness_flags_a_pixel_hidden_behind_a_nearer_one(self):
+        d = torch.zeros(1, 1, 1, 10)
+        d[..., 5] = 2.0  # pixel 5 lands on right pixel 3, which pixel 3 (d = 0) claims too
+        cues = confidence_cues(torch.rand(1, 1, 1, 10), torch.rand(1, 1, 1, 10), d, 4, window=1, levels=1, radius=2)
+        unique = cues[0, CUE_NAMES.index("uniqueness"), 0]
+        assert unique[3] == pytest.approx(1.0) and unique[5] == 0 and unique[[0, 1, 2, 4, 6]].abs().max() == 0
+
+    def test_exception(self):
+        with pytest.raises(ValueError, match="disparity"):
+            confidence_cues(torch.rand(1, 1, 8, 16), torch.rand(1, 1, 8, 16), torch.zeros(1, 1, 8, 15), 4)
+        with pytest.raises(ValueError, match="window must be odd"):
+            ConfidenceCues(8, window=4)
+        with pytest.raises(ValueError, match="same shape"):
+            confidence_cues(torch.rand(1, 1, 8, 16), torch.rand(1, 3, 8, 16), torch.zeros(1, 1, 8, 16), 4)
+
+    def test_dynamo(self, scene):
+        left, right = scene["left"][None], scene["right"][None]
+        d = HierarchicalZNCCMatcher(24, levels=2)(left, right).disparity
+        compiled = torch.compile(ConfidenceCues(24, levels=2), backend="eager")
+        torch.testing.assert_close(compiled(left, right, d), confidence_cues(left, right, d, 24, levels=2))
+
+
+def test_window_moments_match_a_direct_computation():
+    image = torch.rand(2, 3, 9, 11)
+    mean, std = window_moments(image, 5)
+    patch = image[1, :, 2:7, 3:8]  # the full window centred at (4, 5)
+    assert mean[1, 0, 4, 5] == pytest.approx(float(patch.mean()), abs=1e-6)
+    assert std[1, 0, 4, 5] == pytest.approx(float(patch.std(unbiased=False)), abs=1e-5)
+    assert torch.equal(mean[..., 0, :], mean[..., 2, :])  # border rows take the nearest full window
+
+
+def test_peak_margin_ignores_unsearched_candidates():
+    volume = torch.tensor([-float("inf"), 0.9, 0.5, 0.2, -float("inf")]).view(1, 5, 1, 1)  # 0.5: the flank
+    assert float(peak_margin(volume)) == pytest.approx(0.7)
+    assert float(peak_margin(torch.full((1, 3, 1, 1), -float("inf")))) == 0.0
