@@ -46,6 +46,7 @@ def test_non_nested_pool_windows_pool_directly():
     assert_same(model, FusedRefiner(model, band_rows=12), inputs(h=41, w=37))
 
 
+@pytest.mark.slow  # renders a scene and runs the matcher
 def test_shipped_weights_on_a_matched_pair():
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.inference import pretrained
@@ -69,12 +70,52 @@ def test_single_pass_whatever_the_mode_and_follows_weight_changes():
     assert_same(model, fused, args)
 
 
+@pytest.mark.slow  # Inductor: C++ builds, seconds on a CPU
 def test_compiles():
     model = scrambled()
     fused = FusedRefiner(model, band_rows=16, chunk_pixels=512)
     args = inputs(b=1, h=16, w=24)
     compiled = torch.compile(fused, dynamic=False)
     torch.testing.assert_close(compiled(*args).disparity, fused(*args).disparity, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize(("h", "w"), [(1, 1), (40, 33)])
+def test_equals_prediction_on_every_device_and_dtype(h, w, device, dtype):
+    model = scrambled().to(device, dtype)
+    fused = FusedRefiner(model, band_rows=16, chunk_pixels=256)
+    args = tuple(t.to(device) for t in inputs(h=h, w=w, dtype=dtype))
+    out = fused(*args)
+    assert all(t.device.type == device.type and t.dtype == dtype for t in out)
+    assert_same(model, fused, args, tol=5e-6 if dtype == torch.float32 else 1e-12)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+@pytest.mark.parametrize("radius", [1, 3])
+def test_cardinality(batch, radius):
+    model = scrambled(radius=radius)
+    out = FusedRefiner(model, band_rows=16)(*inputs(b=batch, h=21, w=18, taps=2 * radius + 1))
+    assert out.disparity.shape == out.p_out.shape == out.delta.shape == (batch, 1, 21, 18)
+
+
+def test_return_logits_head():
+    model = scrambled()
+    model.head.return_logits = True
+    assert_same(model, FusedRefiner(model, band_rows=16), inputs(h=20, w=17))
+
+
+def test_has_no_gradient():
+    model = scrambled()
+    d, v, s = inputs(h=8, w=9)
+    out = FusedRefiner(model, band_rows=16)(d, v.requires_grad_(True), s)
+    assert not any(t.requires_grad for t in out)
+
+
+@pytest.mark.slow  # Dynamo unrolls the band and chunk loops
+def test_dynamo_eager(torch_optimizer):
+    model = scrambled()
+    fused = FusedRefiner(model, band_rows=16, chunk_pixels=512)
+    args = inputs(b=1, h=20, w=24)
+    torch.testing.assert_close(torch_optimizer(fused)(*args).disparity, fused(*args).disparity)
 
 
 def test_errors_name_the_problem():
@@ -90,3 +131,26 @@ def test_errors_name_the_problem():
         fused(d, v[:, :5], s)
     with pytest.raises(TypeError, match="floating-point"):
         fused(d.long(), v, s)
+
+
+def test_exception():
+    with pytest.raises(ValueError, match="band_rows must be >= 1, got 0"):
+        FusedRefiner(BayesianRefiner(), band_rows=0)
+    with pytest.raises(TypeError, match="band_rows must be an integer, got 16.0"):
+        FusedRefiner(BayesianRefiner(), band_rows=16.0)
+    with pytest.raises(ValueError, match="band_rows must be a positive multiple of 8"):
+        FusedRefiner(BayesianRefiner(context_windows=(2, 8)), band_rows=12)
+    unfusable = BayesianRefiner()
+    unfusable.stem[0].padding_mode = "zeros"
+    with pytest.raises(ValueError, match="odd square stem convolution with 'same' replicate padding"):
+        FusedRefiner(unfusable)
+    unfusable = BayesianRefiner(context_channels=8)
+    unfusable.context.level_convs[0] = torch.nn.Conv2d(72, 8, 3, padding=1)
+    with pytest.raises(ValueError, match=r"1x1 context convolutions, got kernel \(3, 3\)"):
+        FusedRefiner(unfusable)
+    fused = FusedRefiner(BayesianRefiner())
+    d, v, s = inputs()
+    with pytest.raises(TypeError, match="the model is torch.float32"):
+        fused(d.double(), v.double(), s.double())
+    with pytest.raises(ValueError, match="share B, H and W"):
+        fused(d[..., :5], v, s)
