@@ -2,8 +2,9 @@
 
 Examples::
 
-    python -m kstereo.evaluate --dataset rendered --count 20 --output eval/rendered
+    python -m kstereo.evaluate --dataset rendered --profile passive --count 10 --output eval/passive
     python -m kstereo.evaluate --dataset motorcycle --max-disparity 80 --output eval/motorcycle
+    python -m kstereo.evaluate --dataset domains --output docs/results   # every profile + Motorcycle
 """
 
 from __future__ import annotations
@@ -12,17 +13,22 @@ import argparse
 import sys
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    from kstereo.data.render.profiles import PROFILE_NAMES
+
     parser = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m kstereo.evaluate",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--dataset", choices=("rendered", "motorcycle", "middlebury"), default="rendered")
+    parser.add_argument("--dataset", choices=("rendered", "motorcycle", "middlebury", "domains"), default="rendered")
+    parser.add_argument("--profile", choices=PROFILE_NAMES, default="active", help="render profile (rendered)")
     parser.add_argument("--root", default=None, help="Middlebury 2014 (MiddEval3) folder for --dataset middlebury")
     parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"))
-    parser.add_argument("--count", type=int, default=10, help="rendered test scenes")
+    parser.add_argument("--count", type=int, default=10, help="rendered test scenes (per profile for domains)")
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--max-disparity", type=int, default=160)
+    parser.add_argument("--max-disparity", type=int, default=None, help="default: 160, Motorcycle 80")
     parser.add_argument("--threshold", type=float, default=0.05)
     parser.add_argument(
         "--checkpoint",
@@ -32,40 +38,59 @@ def main(argv: list[str] | None = None) -> int:
         help="refiner to evaluate (repeatable); default: the shipped weights",
     )
     parser.add_argument("--output", default="eval")
+    return parser
+
+
+def _refiners(specs: list[str]) -> dict:
+    from kstereo.inference.weights import load_refiner, shipped_weights
+
+    if not specs:
+        return {
+            "refiner w/o outlier branch": load_refiner(shipped_weights(outlier_branch=False))[0],
+            "refiner": load_refiner(shipped_weights())[0],
+        }
+    return {name or path: load_refiner(path)[0] for name, _, path in (spec.rpartition("=") for spec in specs)}
+
+
+def _pairs(args, parser):
+    """(pairs, title, max disparity) of a single dataset."""
+    from kstereo.evaluation import middlebury_pairs, motorcycle_pairs, rendered_pairs
+
+    if args.dataset == "rendered":
+        title = f"Rendered test split, profile {args.profile} ({args.count} scenes, {args.width}x{args.height})"
+        return rendered_pairs(args.count, args.height, args.width, args.profile), title, args.max_disparity or 160
+    if args.dataset == "middlebury":
+        if not args.root:
+            parser.error("--dataset middlebury needs --root")
+        title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution)"
+        return list(middlebury_pairs(args.root, args.resolution)), title, args.max_disparity or 160
+    title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"
+    return motorcycle_pairs(), title, args.max_disparity or 80
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
     if not 0.0 <= args.threshold <= 1.0:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
     if args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
-
-    from kstereo.evaluation import evaluate_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs, write_report
-    from kstereo.inference.weights import load_refiner, shipped_weights
-
-    refiners = {}
     try:
-        if args.checkpoint:
-            for spec in args.checkpoint:
-                name, _, path = spec.rpartition("=")
-                refiners[name or path] = load_refiner(path)[0]
-        else:
-            refiners["refiner w/o outlier branch"] = load_refiner(shipped_weights(outlier_branch=False))[0]
-            refiners["refiner"] = load_refiner(shipped_weights())[0]
+        refiners = _refiners(args.checkpoint)
     except (OSError, ValueError) as err:
         print(f"kstereo.evaluate: {err}", file=sys.stderr)
         return 2
-    if args.dataset == "rendered":
-        pairs = rendered_pairs(args.count, args.height, args.width)
-        title = f"Rendered test split ({args.count} scenes, {args.width}x{args.height})"
-    elif args.dataset == "middlebury":
-        if not args.root:
-            parser.error("--dataset middlebury needs --root")
-        pairs = list(middlebury_pairs(args.root, args.resolution))
-        title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution)"
+    from kstereo.evaluation import evaluate_pairs, write_report
+    from kstereo.evaluation.domains import domain_matrix
+
+    if args.dataset == "domains":
+        d_max = args.max_disparity or 160
+        path = domain_matrix(
+            refiners, args.output, args.count, args.height, args.width, d_max, threshold=args.threshold
+        )
     else:
-        pairs = motorcycle_pairs()
-        title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"
-    evaluation = evaluate_pairs(pairs, refiners, args.max_disparity, args.threshold)
-    path = write_report(evaluation, args.output, title)
+        pairs, title, d_max = _pairs(args, parser)
+        path = write_report(evaluate_pairs(pairs, refiners, d_max, args.threshold), args.output, title)
     print(path.read_text())
     return 0
 

@@ -10,6 +10,7 @@ import lightning as L
 from torch.utils.data import DataLoader
 
 from kstereo.data.apstereo import ApStereoDataset
+from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
 from kstereo.data.render import RenderConfig, config_digest, write_split
@@ -45,6 +46,12 @@ class StereoDataModule(L.LightningDataModule):
         val_split: split of ``root`` used for validation.
         num_workers: data-loader workers.
         seed: seed of the crop sampler.
+        profile: render profile of the built-in data (:data:`~kstereo.data.render.PROFILE_NAMES`;
+            ``randomised`` is the domain-randomised training distribution). Validation renders
+            the same profile from its own seeds.
+        cues: cache the matcher's confidence cues too (for a refiner with ``cue_channels=4``).
+        variants: training records per scene: the scene, then ``variants - 1`` copies jittered
+            by :class:`~kstereo.data.augment.PhotometricJitter` before matching.
 
     Example:
         >>> import tempfile
@@ -74,8 +81,14 @@ class StereoDataModule(L.LightningDataModule):
         val_split: str = "validation",
         num_workers: int = 0,
         seed: int = 0,
+        profile: str = "active",
+        cues: bool = False,
+        variants: int = 1,
     ) -> None:
         super().__init__()
+        from kstereo.data.render import get_profile
+
+        get_profile(profile)  # an unknown name fails here, naming the known ones
         if crop < 16:
             raise ValueError(f"data.crop must be at least 16 px, got {crop}")
         for name, value in (
@@ -83,6 +96,7 @@ class StereoDataModule(L.LightningDataModule):
             ("samples_per_epoch", samples_per_epoch),
             ("train_scenes", train_scenes),
             ("val_scenes", val_scenes),
+            ("variants", variants),
         ):
             if value < 1:
                 raise ValueError(f"data.{name} must be at least 1, got {value}")
@@ -98,6 +112,7 @@ class StereoDataModule(L.LightningDataModule):
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
         self.crop, self.batch_size, self.samples = crop, batch_size, samples_per_epoch
         self.val_split, self.num_workers, self.seed = val_split, num_workers, seed
+        self.profile, self.cues, self.variants = profile, cues, variants
         self.train_crops: RandomCrops | None = None
         self.val_cache: MatchedCache | None = None
 
@@ -106,7 +121,8 @@ class StereoDataModule(L.LightningDataModule):
         if self.root is not None:
             return self.root
         cfg = self.render_config  # the digest: renderer version and every setting, never a stale render
-        return self.cache_dir / f"rendered_{cfg.height}x{cfg.width}_{config_digest(cfg)}"
+        kind = "rendered" if self.profile == "active" else f"rendered_{self.profile}"
+        return self.cache_dir / f"{kind}_{cfg.height}x{cfg.width}_{config_digest(cfg)}"
 
     def prepare_data(self) -> None:
         if self.root is not None:
@@ -114,18 +130,20 @@ class StereoDataModule(L.LightningDataModule):
         root = self.data_root
         for split, count in (("training", self.train_scenes), ("validation", self.val_scenes)):
             log.info("rendering %d built-in %s scenes into %s (once; reused afterwards)", count, split, root)
-            write_split(root, count, split, config=self.render_config)
+            write_split(root, count, split, config=self.render_config, profile=self.profile)
 
-    def _cache(self, split: str, count: int | None) -> MatchedCache:
+    def _cache(self, split: str, count: int | None, variants: int = 1) -> MatchedCache:
         dataset = ApStereoDataset(self.data_root, split)
         if count is not None and self.root is None:
             dataset.items = dataset.items[:count]
-        return MatchedCache(dataset, self.matcher, self.cache_dir / "matched" / self.data_root.name / split)
+        augment = PhotometricJitter() if variants > 1 else None
+        folder = self.cache_dir / "matched" / self.data_root.name / split
+        return MatchedCache(dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_crops is None and stage in (None, "fit"):
             self.train_crops = RandomCrops(
-                self._cache("training", self.train_scenes), self.crop, self.samples, self.seed
+                self._cache("training", self.train_scenes, self.variants), self.crop, self.samples, self.seed
             )
         if self.val_cache is None and stage in (None, "fit", "validate"):
             split = "validation" if self.root is None else self.val_split

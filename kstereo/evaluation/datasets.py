@@ -9,46 +9,27 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-__all__ = ["TEST_SEED_OFFSET", "middlebury_pairs", "motorcycle_pairs", "rendered_pairs"]
-
-# seeds of the rendered test split; training uses 0.., validation 1,000,000..
-TEST_SEED_OFFSET = 2_000_000
+__all__ = ["middlebury_pairs", "motorcycle_pairs", "rendered_pairs"]
 
 
 def rendered_pairs(
-    count: int, height: int = 480, width: int = 640, seed_offset: int = TEST_SEED_OFFSET
+    count: int, height: int = 480, width: int = 640, profile: str = "active", split: str = "test"
 ) -> Iterator[dict]:
-    """Rendered test scenes from seeds never used in training (training: 0.., validation: 1e6..).
+    """Rendered scenes of a render profile's test split, from seeds training never uses.
 
     Smaller frames scale the focal length and the disparity range with the width, so the
-    scenes look the same at any size.
+    scenes look the same at any size. Occluded pixels (seen by the left camera only) are not
+    scored.
 
     Example:
         >>> pair = next(rendered_pairs(1, height=24, width=32))
-        >>> pair["name"], tuple(pair["left"].shape), pair["scale"]
-        ('rendered_2000000', (1, 24, 32), 1.0)
+        >>> pair["name"], tuple(pair["left"].shape), pair["scale"], pair["mask"].dtype
+        ('active_2000000', (1, 24, 32), 1.0, torch.bool)
     """
-    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.data.render import profile_pairs
 
-    base = RenderConfig()
-    scale = width / base.width
-    cfg = RenderConfig(
-        height=height,
-        width=width,
-        focal=base.focal * scale,
-        min_disparity=base.min_disparity * scale,
-        max_disparity=base.max_disparity * scale,
-    )
-    for i in range(count):
-        out = render_scene(seed_offset + i, cfg)
-        yield {
-            "name": f"rendered_{seed_offset + i}",
-            "left": out["left"],
-            "right": out["right"],
-            "disparity": out["disparity"],
-            "mask": None,
-            "scale": 1.0,
-        }
+    for pair in profile_pairs(profile, count, height, width, split):
+        yield {**pair, "mask": ~pair["occlusion"], "scale": 1.0}
 
 
 def motorcycle_pairs() -> Iterator[dict]:

@@ -12,7 +12,7 @@ from kstereo.core.checks import check_probability
 from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.models import BayesianRefiner
+from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
 
@@ -62,13 +62,18 @@ class _Pooled:
         )
 
 
-def _ground_truth(pair: dict, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(gt, known)`` of one pair, :math:`(1, 1, H, W)`; unknown pixels hold ``inf``."""
+def _ground_truth(pair: dict, index: int, max_disparity: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(gt, evaluable)`` of one pair, :math:`(1, 1, H, W)`; pixels not evaluated hold ``inf``.
+
+    Evaluable: finite positive ground truth, inside the pair's ``mask`` (non-occluded where
+    known) and with the whole search range inside the frame (``x >= max_disparity``).
+    """
     missing = [k for k in ("left", "right", "disparity") if k not in pair]
     if missing:
         raise ValueError(f"pair {index} lacks {', '.join(missing)}")
     gt = pair["disparity"][None]
-    known = torch.isfinite(gt) & (gt > 0)
+    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
+    known = torch.isfinite(gt) & (gt > 0) & (columns >= max_disparity)
     if pair.get("mask") is not None:
         known = known & pair["mask"][None].bool()
     return torch.where(known, gt, torch.full_like(gt, math.inf)), known
@@ -152,10 +157,12 @@ def evaluate_pairs(
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
-    Errors are measured at the input's resolution; MAE figures are multiplied by each pair's
-    ``scale`` (full-resolution Middlebury figures), while gross shares (``|error| > 1, 2 px``),
-    the sub-pixel gain and the calibration of ``p_out`` (outlier := ``|error| > 1 px``) use the
-    input's resolution (DESIGN, "Judging generalisation").
+    Pixels count where they are evaluable: finite ground truth, inside the pair's ``mask``
+    and with the whole search range inside the frame. Errors are measured at the input's
+    resolution; MAE figures are multiplied by each pair's ``scale`` (full-resolution
+    Middlebury figures), while gross shares (``|error| > 1, 2 px``), the sub-pixel gain and
+    the calibration of ``p_out`` (outlier := ``|error| > 1 px``) use the input's resolution
+    (DESIGN, "Judging generalisation").
 
     Args:
         pairs: dicts with ``left``, ``right`` (C, H, W) and ``disparity`` (1, H, W, inf where
@@ -186,14 +193,16 @@ def evaluate_pairs(
 
         pairs = tqdm(list(pairs), desc="evaluating", unit="pair")
     for index, pair in enumerate(pairs):
-        gt, known = _ground_truth(pair, index)
+        gt, known = _ground_truth(pair, index, max_disparity)
         left, right = pair["left"][None], pair["right"][None]
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
         match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
         preds = baseline_predictions(match, left, right, window, max_disparity, sgbm)
         p_outs = {}
         for ref_name, refiner in refiners.items():
-            out = refiner.predict(*match, cues if refiner.cue_channels else None)
+            # the single-pass prediction; on a CPU the fused path gives it ~5x faster
+            predict = FusedRefiner(refiner) if left.device.type == "cpu" else refiner.predict
+            out = predict(*match, cues if refiner.cue_channels else None)
             preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
             per_image[ref_name].append(_pair_row(name, (out.disparity - gt).abs(), out.p_out, known, scale, threshold))
         for method, pred in preds.items():

@@ -35,8 +35,8 @@ def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
         assert key in generalisation
     assert 0 <= generalisation["ece"] <= 1 and generalisation["gross2_validated"] <= generalisation["gross1_validated"]
     assert sum(b[2] for b in results["calibration"]["refiner"]["bins"]) == methods["refiner"]["pixels"]
-    assert [row["name"] for row in results["per_image"]["refiner"]] == ["rendered_2000000"]
-    for figure in ("reliability_refiner.png", "per_image_refiner.png", "maps_rendered_2000000.png"):
+    assert [row["name"] for row in results["per_image"]["refiner"]] == ["active_2000000"]
+    for figure in ("reliability_refiner.png", "per_image_refiner.png", "maps_active_2000000.png"):
         assert (tmp_path / "e" / figure).is_file(), figure
 
 
@@ -51,3 +51,18 @@ def test_evaluate_cli_checkpoint_that_is_random_bytes(tmp_path):
     out = evaluate("--checkpoint", f"x={bad}", "--output", tmp_path / "e")
     assert out.returncode == 2 and "bad.ckpt: not a checkpoint" in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "e").exists()
+
+
+def test_evaluate_cli_domain_matrix(tmp_path):
+    weights = tmp_path / "w.pt"
+    torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, weights)
+    out = evaluate(
+        "--dataset", "domains", "--count", 1, "--height", 64, "--width", 96, "--max-disparity", 24,
+        "--checkpoint", f"refiner={weights}", "--output", tmp_path / "d",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    table = (tmp_path / "d" / "domains.md").read_text()
+    for dataset in ("active", "sparse", "ambient", "passive", "lowlight", "motorcycle"):
+        assert f"| {dataset} |" in table and (tmp_path / "d" / dataset / "results.json").is_file()
+    rows = json.loads((tmp_path / "d" / "domains.json").read_text())
+    assert set(rows["passive"]["refiner"]) >= {"mae_validated", "gross1_validated", "ece", "subpixel_gain"}

@@ -1,0 +1,94 @@
+"""The domain matrix: every refiner on every render profile's test split and on Motorcycle.
+
+A refiner is judged on data it was not trained on (DESIGN, "Judging generalisation"): per
+dataset, the validated MAE and density, the share of validated pixels off by more than 1 and
+2 px, the sub-pixel gain over parabola interpolation, AUSE and the ECE of ``p_out``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
+from kstereo.evaluation.report import write_report
+from kstereo.evaluation.runner import evaluate_pairs
+from kstereo.models import BayesianRefiner
+
+__all__ = ["DOMAIN_PROFILES", "domain_matrix", "domain_table"]
+
+#: The evaluation profiles of the matrix (``randomised`` is the training distribution).
+DOMAIN_PROFILES = ("active", "sparse", "ambient", "passive", "lowlight")
+COLUMNS = {
+    "mae_validated": "MAE validated [px]",
+    "density": "density",
+    "gross1_validated": "> 1 px",
+    "gross2_validated": "> 2 px",
+    "subpixel_gain": "sub-pixel gain",
+    "ause": "AUSE",
+    "ece": "ECE",
+}
+
+
+def domain_table(rows: dict[str, dict[str, dict]]) -> list[str]:
+    """Markdown lines: one table per refiner, one row per dataset (``rows[dataset][refiner]``).
+
+    Example:
+        >>> row = dict.fromkeys(COLUMNS, 0.5)
+        >>> domain_table({"active": {"refiner": row}})[2]
+        '| active | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 |'
+    """
+    refiners = list(dict.fromkeys(name for per in rows.values() for name in per))
+    lines: list[str] = []
+    for name in refiners:
+        lines += [f"**{name}**", "", "| dataset | " + " | ".join(COLUMNS.values()) + " |"]
+        lines.append("|" + "---|" * (len(COLUMNS) + 1))
+        for dataset, per in rows.items():
+            if name in per:
+                lines.append(f"| {dataset} | " + " | ".join(f"{per[name][k]:.3f}" for k in COLUMNS) + " |")
+        lines.append("")
+    return lines[2:] if len(refiners) == 1 else lines
+
+
+def domain_matrix(
+    refiners: dict[str, BayesianRefiner],
+    output: str | Path,
+    count: int = 10,
+    height: int = 480,
+    width: int = 640,
+    max_disparity: int = 160,
+    motorcycle_max_disparity: int = 80,
+    profiles: tuple[str, ...] = DOMAIN_PROFILES,
+    threshold: float = 0.05,
+    progress: bool = True,
+) -> Path:
+    """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
+
+    Each dataset's full report goes to ``output/<dataset>/``; the matrix to
+    ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
+    """
+    import json
+
+    output = Path(output)
+    rows: dict[str, dict[str, dict]] = {}
+    datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
+    datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
+    for name, pairs, d_max in datasets:
+        run = evaluate_pairs(pairs, refiners, d_max, threshold, progress=progress)
+        write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
+        rows[name] = run.results["generalisation"]
+    (output / "domains.json").write_text(json.dumps(rows, indent=2))
+    lines = [
+        "# Domain matrix",
+        "",
+        f"Rendered profiles: {count} test scenes each at {width}x{height}, max disparity {max_disparity}; "
+        f"Motorcycle: scikit-image's quarter-resolution Middlebury 2014 scene, max disparity "
+        f"{motorcycle_max_disparity}, MAE at full resolution (x4). Gross shares, the sub-pixel gain and the "
+        "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
+        "not occluded (rendered), the whole search range inside the frame. Validated: p_out <= "
+        f"{threshold}.",
+        "",
+        *domain_table(rows),
+    ]
+    path = output / "domains.md"
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path
