@@ -119,8 +119,21 @@ class RefinerModule(L.LightningModule):
             )
         return n
 
-    def forward(self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor):
-        return self.model(d_raw, cost_volume, support)
+    def forward(
+        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+    ):
+        return self.model(d_raw, cost_volume, support, cues)
+
+    def _inputs(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """The refiner's inputs of a batch: the matcher's outputs and, for a cue refiner, its cues."""
+        inputs = (batch["d_raw"], batch["cost_volume"], batch["support"])
+        if not self.model.cue_channels:
+            return inputs
+        if "cues" not in batch:
+            raise ValueError(
+                f"model.model.cue_channels={self.model.cue_channels} but the batches carry no cues: set data.cues=true"
+            )
+        return (*inputs, batch["cues"])
 
     def sigmas(self, epoch: float) -> tuple[float, float]:
         """(sigma_in, sigma_out) at ``epoch``; without the outlier branch both are sigma_in-scheduled."""
@@ -129,7 +142,7 @@ class RefinerModule(L.LightningModule):
         return self.schedule_in(epoch), self.schedule_out(epoch)
 
     def loss_terms(self, batch: dict[str, torch.Tensor], epoch: float) -> dict[str, torch.Tensor]:
-        out = self.model(batch["d_raw"], batch["cost_volume"], batch["support"])
+        out = self.model(*self._inputs(batch))
         sigma_in, sigma_out = self.sigmas(epoch)
         nll = self.nll(out.disparity, out.p_out, batch["disparity"], batch["valid"], sigma_in, sigma_out)
         n = self.pixels_per_epoch
@@ -184,7 +197,7 @@ class RefinerModule(L.LightningModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         # Pixel-weighted over the whole validation set: sums here, ratios at epoch end.
-        out = self.model(batch["d_raw"], batch["cost_volume"], batch["support"])
+        out = self.model(*self._inputs(batch))
         known = batch["valid"].bool() & torch.isfinite(batch["disparity"])
         error = torch.where(known, (out.disparity - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
         raw_error = torch.where(known, (batch["d_raw"] - batch["disparity"]).abs(), torch.zeros_like(out.disparity))

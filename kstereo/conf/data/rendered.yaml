@@ -15,4 +15,11 @@ batch_size: 8
 samples_per_epoch: 512
 val_split: validation
 num_workers: 0
+# Render profile of the built-in data (kstereo.data.render.PROFILE_NAMES); `randomised` is the
+# domain-randomised training distribution.
+profile: active
+# Cache the matcher's confidence cues too (for model.model.cue_channels: 4).
+cues: false
+# Training records per scene: as rendered, then variants - 1 photometrically jittered copies.
+variants: 1
 seed: ${seed}

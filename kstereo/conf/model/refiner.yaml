@@ -16,6 +16,9 @@ model:
   variational_outlier: 2
   dropout: 0.1
   prior_std: 1.0
+  # Extra inputs beside (d_raw, V^t, chi): 4 for the confidence cues (data.cues: true); 0 is the
+  # paper's input set.
+  cue_channels: 0
 # The desired accuracy: inlier errors of a few tenths of a pixel.
 sigma_in: 0.25
 # Wide enough for integer mismatches of the coarse-to-fine matcher; with sigma_in it puts the
