@@ -22,6 +22,18 @@ def test_outputs_and_determinism():
     assert not torch.equal(render_scene(4, SMALL)["left"], a["left"])
 
 
+def test_default_frames_are_pinned():
+    """The original renderer's frames for this seed; if this fails, the default render changed:
+    bump ``RENDERER_VERSION`` (cache keys) and say so, the shipped weights were trained on it."""
+    out = render_scene(3, SMALL)
+    assert abs(float((out["left"].double() * 255).round().sum()) - 1751196.0) <= 20
+    assert abs(float(out["right"].double().sum()) - 6403.584466151893) <= 0.1
+    assert abs(float(out["left_rgb"].double().sum()) - 31009.346134275198) <= 0.3
+    assert abs(float(out["disparity"].double().sum()) - 426182.13326120377) <= 1e-2
+    assert abs(int(out["occlusion"].sum()) - 5113) <= 2 and abs(int(out["shadow"].sum()) - 2052) <= 2
+    assert torch.equal(render_scene(3, SMALL, profile="active")["left"], out["left"])
+
+
 def _bilinear_row(values: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     lo = x.floor().long().clamp(0, values.shape[-1] - 2)
     frac = (x - lo).clamp(0, 1)

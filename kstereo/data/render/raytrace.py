@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from kstereo.data.render.config import RenderConfig
 from kstereo.data.render.scene import Scene
 
-__all__ = ["camera_rays", "intersect"]
+__all__ = ["camera_rays", "intersect", "ray_box", "ray_cylinder", "ray_sphere"]
 
 
 def ray_sphere(o: torch.Tensor, dirs: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
@@ -38,11 +38,56 @@ def ray_box(o: torch.Tensor, dirs: torch.Tensor, centre, rot, half) -> tuple[tor
     return torch.where((t_out >= t_in) & (t > 1e-6), t, torch.full_like(t, math.inf)), axis
 
 
+def ray_cylinder(o: torch.Tensor, dirs: torch.Tensor, cylinder: torch.Tensor) -> torch.Tensor:
+    """Nearest positive hit distance of each ray with a capped cylinder (inf on a miss).
+
+    ``cylinder`` (8,): centre (3), unit axis (3), radius, half length.
+
+    Example:
+        >>> pole = torch.tensor([0.0, 0.0, 5.0, 0.0, 1.0, 0.0, 0.5, 2.0])
+        >>> ray_cylinder(torch.zeros(2, 3), torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]), pole)
+        tensor([4.5000,    inf])
+    """
+    centre, axis, radius, half = cylinder[:3], cylinder[3:6], cylinder[6], cylinder[7]
+    oc = o - centre
+    da, oa = dirs @ axis, oc @ axis
+    dp, op = dirs - da[:, None] * axis, oc - oa[:, None] * axis
+    a = (dp * dp).sum(-1).clamp_min(1e-18)
+    b = (op * dp).sum(-1)
+    disc = b * b - a * ((op * op).sum(-1) - radius**2)
+    root = disc.clamp_min(0).sqrt()
+    inf = torch.full_like(b, math.inf)
+    best = inf
+    for t in ((-b - root) / a, (-b + root) / a):  # the side: within the caps
+        ok = (disc >= 0) & (t > 1e-6) & ((oa + t * da).abs() <= half)
+        best = torch.minimum(best, torch.where(ok, t, inf))
+    da_safe = torch.where(da.abs() < 1e-12, torch.full_like(da, 1e-12), da)
+    for cap in (half, -half):  # the caps: within the radius
+        t = (cap - oa) / da_safe
+        rim = op + t[:, None] * dp
+        ok = (t > 1e-6) & ((rim * rim).sum(-1) <= radius**2)
+        best = torch.minimum(best, torch.where(ok, t, inf))
+    return best
+
+
 def _bounds(scene: Scene) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Bounding sphere (centre, radius) of every object, in object-id order (plane excluded)."""
-    return [(sph[:3], sph[3]) for sph in scene.spheres] + [
-        (c, h.norm()) for c, h in zip(scene.boxes_center, scene.boxes_half, strict=True)
-    ]
+    return (
+        [(sph[:3], sph[3]) for sph in scene.spheres]
+        + [(c, h.norm()) for c, h in zip(scene.boxes_center, scene.boxes_half, strict=True)]
+        + [(cyl[:3], torch.hypot(cyl[6], cyl[7])) for cyl in scene.cylinders]
+    )
+
+
+def _hit(scene: Scene, i: int, o: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """Hit distance of rays with object ``1 + i`` (sphere, box or cylinder)."""
+    n_sph, n_box = scene.spheres.shape[0], scene.boxes_half.shape[0]
+    if i < n_sph:
+        return ray_sphere(o, dirs, scene.spheres[i, :3], scene.spheres[i, 3])
+    k = i - n_sph
+    if k < n_box:
+        return ray_box(o, dirs, scene.boxes_center[k], scene.boxes_rot[k], scene.boxes_half[k])[0]
+    return ray_cylinder(o, dirs, scene.cylinders[k - n_box])
 
 
 def _candidates(origin, o, dirs, dir_sq, centre, radius) -> torch.Tensor:
@@ -55,19 +100,32 @@ def _candidates(origin, o, dirs, dir_sq, centre, radius) -> torch.Tensor:
     return torch.isfinite(ray_sphere(o, dirs, centre, radius * 1.0001)).nonzero().squeeze(1)
 
 
+def _cylinder_normal(cylinder: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """Outward normal of a capped cylinder at surface points: the side's or a cap's, whichever is nearer."""
+    centre, axis, radius, half = cylinder[:3], cylinder[3:6], cylinder[6], cylinder[7]
+    local = point - centre
+    along = local @ axis
+    radial = local - along[:, None] * axis
+    dist = radial.norm(dim=-1)
+    on_cap = ((along.abs() - half).abs() < (dist - radius).abs())[:, None]
+    return torch.where(on_cap, along.sign()[:, None] * axis, radial / dist.clamp_min(1e-12)[:, None])
+
+
 def _normals(scene: Scene, o, dirs, best_t, best_id, plane_normal, denom) -> torch.Tensor:
     """Surface normal at each ray's final hit (the plane's faces the ray)."""
     n = dirs.shape[0]
-    n_sph = scene.spheres.shape[0]
+    n_sph, n_box = scene.spheres.shape[0], scene.boxes_half.shape[0]
     normals = plane_normal.expand(n, 3) * -denom.sign()[:, None]
     normals = normals.clone()
-    for i in range(n_sph + scene.boxes_half.shape[0]):
+    for i in range(n_sph + n_box + scene.cylinders.shape[0]):
         rays = (best_id == 1 + i).nonzero().squeeze(1)
         if rays.numel() == 0:
             continue
         point = o[rays] + best_t[rays, None] * dirs[rays]
         if i < n_sph:
             normals[rays] = (point - scene.spheres[i, :3]) / scene.spheres[i, 3]
+        elif i >= n_sph + n_box:
+            normals[rays] = _cylinder_normal(scene.cylinders[i - n_sph - n_box], point)
         else:
             k = i - n_sph
             rot = scene.boxes_rot[k]
@@ -84,7 +142,7 @@ def intersect(
     """Nearest hit of rays ``origin + t * dirs`` (N, 3): distance t, object id, normal.
 
     Each object is tested only on the rays that pass its bounding sphere, and normals are
-    computed once, for the final hit. Object ids: 0 the plane, then spheres, then boxes.
+    computed once, for the final hit. Object ids: 0 the plane, then spheres, boxes, cylinders.
 
     Example:
         >>> from kstereo.data.render.scene import sample_scene
@@ -101,17 +159,12 @@ def intersect(
     t = (offset - o @ normal) / torch.where(denom.abs() > 1e-12, denom, torch.full_like(denom, 1e-12))
     best_t = torch.where(t > 1e-6, t, torch.full_like(t, math.inf))
     best_id = torch.zeros(n, dtype=torch.long)
-    n_sph = scene.spheres.shape[0]
     dir_sq = (dirs * dirs).sum(-1)
     for i, (centre, radius) in enumerate(_bounds(scene)):
         cand = _candidates(origin, o, dirs, dir_sq, centre, radius)
         if cand.numel() == 0:
             continue
-        if i < n_sph:
-            t = ray_sphere(o[cand], dirs[cand], centre, radius)
-        else:
-            k = i - n_sph
-            t, _ = ray_box(o[cand], dirs[cand], scene.boxes_center[k], scene.boxes_rot[k], scene.boxes_half[k])
+        t = _hit(scene, i, o[cand], dirs[cand])
         closer = t < best_t[cand]
         sel = cand[closer]
         best_t[sel] = t[closer]

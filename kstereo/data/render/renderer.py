@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
 from kstereo.data.render.config import RenderConfig
+from kstereo.data.render.profiles import DomainRanges, get_profile
 from kstereo.data.render.raytrace import camera_rays, intersect
 from kstereo.data.render.scene import Scene, as_dtype, sample_scene
-from kstereo.data.render.sensor import finish
+from kstereo.data.render.sensor import auto_gain, finish
 from kstereo.data.render.shading import shade
 
 __all__ = ["render_scene"]
@@ -35,12 +38,22 @@ def _left_masks(scene: Scene, cfg: RenderConfig, t: torch.Tensor, dirs: torch.Te
     return occlusion, (t_p < d_p * (1 - 1e-6)).view(shape)
 
 
-def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, torch.Tensor]:
+def render_scene(
+    seed: int, config: RenderConfig | None = None, profile: str | DomainRanges | None = None
+) -> dict[str, torch.Tensor]:
     """Render one random scene: both views, active and passive, with exact ground truth.
 
+    Args:
+        seed: the scene (see :func:`~kstereo.data.render.profiles.profile_seed` for the splits').
+        config: base settings (default :class:`RenderConfig`).
+        profile: a profile name (:data:`~kstereo.data.render.profiles.PROFILES`) or
+            :class:`~kstereo.data.render.profiles.DomainRanges`, sampled from ``seed`` over
+            ``config``; ``None`` or ``"active"`` renders ``config`` as it is.
+
     Returns:
-        ``left``, ``right`` (1, H, W) active NIR frames; ``left_rgb``, ``right_rgb``
-        (3, H, W) passive frames; ``disparity``, ``disparity_right`` (1, H, W) float ground
+        ``left``, ``right`` (1, H, W) active NIR frames (the sensor's exposure, gain, gamma and
+        bit depth); ``left_rgb``, ``right_rgb`` (3, H, W) passive RGB albedo frames (blur,
+        noise and bit depth only); ``disparity``, ``disparity_right`` (1, H, W) float ground
         truth at pixel centres; ``occlusion`` and ``shadow`` (1, H, W) bool masks of the
         left view (occlusion: not visible from the right camera; shadow: not lit by the
         projector).
@@ -50,8 +63,13 @@ def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, tor
         >>> out = render_scene(0, cfg)
         >>> out["left"].shape, out["disparity"].shape
         (torch.Size([1, 48, 64]), torch.Size([1, 48, 64]))
+        >>> passive = render_scene(0, cfg, profile="passive")
+        >>> bool(passive["left"].ne(out["left"]).any())
+        True
     """
     cfg = config or RenderConfig()
+    if profile is not None:
+        cfg = get_profile(profile).sample(seed, cfg)
     scene = sample_scene(seed, cfg)
     g = torch.Generator().manual_seed(int(seed) + 7_777_777)
     s = cfg.supersample
@@ -59,6 +77,7 @@ def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, tor
     centre_dirs = camera_rays(cfg, torch.zeros(1, 2, dtype=torch.float64))
     projector = torch.tensor(cfg.projector_offset, dtype=torch.float64)
     out: dict[str, torch.Tensor] = {}
+    frames: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
     fb = cfg.focal * cfg.baseline
     scene32 = as_dtype(scene, torch.float32)  # shading rays in float32; ground truth in float64
     for name, cam in (
@@ -68,11 +87,18 @@ def render_scene(seed: int, config: RenderConfig | None = None) -> dict[str, tor
         active, passive, _, _ = shade(scene32, cfg, cam.float(), dirs.float(), projector.float())
         active = active.view(s * s, cfg.height, cfg.width).mean(0, keepdim=True)
         passive = passive.view(s * s, cfg.height, cfg.width, 3).mean(0).permute(2, 0, 1)
-        out[name] = finish(active, cfg, g)
-        out[f"{name}_rgb"] = finish(passive, cfg, g)
+        frames[name] = active, passive
         t, _, _ = intersect(scene, cam, centre_dirs, need_normal=False)
         depth = (t * centre_dirs[:, 2]).view(1, cfg.height, cfg.width)
         out["disparity" if name == "left" else "disparity_right"] = (fb / depth).float()
         if name == "left":
             out["occlusion"], out["shadow"] = _left_masks(scene, cfg, t, centre_dirs, out["disparity"], projector)
-    return out
+    sensor = replace(cfg, gain=auto_gain(frames["left"][0], cfg)) if cfg.auto_exposure > 0 else cfg
+    plain = replace(cfg, gain=1.0, gamma=1.0) if (cfg.gain, cfg.gamma) != (1.0, 1.0) else cfg
+    for name, (active, passive) in frames.items():  # noise drawn in the original order
+        out[name] = finish(active, sensor, g)
+        out[f"{name}_rgb"] = finish(passive, plain, g)
+    return {k: out[k] for k in _KEYS}
+
+
+_KEYS = ("left", "left_rgb", "disparity", "occlusion", "shadow", "right", "right_rgb", "disparity_right")
