@@ -13,7 +13,7 @@ from kstereo.data.apstereo import ApStereoDataset
 from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
-from kstereo.data.render import RenderConfig, config_digest, write_split
+from kstereo.data.render import RenderConfig, split_digest, write_split
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["StereoDataModule", "default_cache_dir"]
@@ -120,9 +120,9 @@ class StereoDataModule(L.LightningDataModule):
     def data_root(self) -> Path:
         if self.root is not None:
             return self.root
-        cfg = self.render_config  # the digest: renderer version and every setting, never a stale render
+        cfg = self.render_config  # the digest: renderer version, every setting and the profile's ranges
         kind = "rendered" if self.profile == "active" else f"rendered_{self.profile}"
-        return self.cache_dir / f"{kind}_{cfg.height}x{cfg.width}_{config_digest(cfg)}"
+        return self.cache_dir / f"{kind}_{cfg.height}x{cfg.width}_{split_digest(cfg, self.profile)}"
 
     def prepare_data(self) -> None:
         if self.root is not None:
