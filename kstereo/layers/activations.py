@@ -10,6 +10,11 @@ from kstereo.core.checks import check_finite_number, check_float_tensor
 __all__ = ["LeakyHardswish", "leaky_hardswish"]
 
 
+def _check_negative_slope(negative_slope: object) -> None:
+    """The one check of the leak, shared by the function and the module (finite, ``>= 0``)."""
+    check_finite_number(negative_slope, "negative_slope", minimum=0.0)
+
+
 def leaky_hardswish(x: torch.Tensor, negative_slope: float = 0.1) -> torch.Tensor:
     r"""Leaky-Hardswish: :math:`f(x) = x \cdot \max(0, \min(1, (x + 1) / 2)) + \lambda x`.
 
@@ -18,7 +23,11 @@ def leaky_hardswish(x: torch.Tensor, negative_slope: float = 0.1) -> torch.Tenso
 
     Args:
         x: any tensor.
-        negative_slope: the leak :math:`\lambda`.
+        negative_slope: the leak :math:`\lambda`, a finite number ``>= 0``.
+
+    Raises:
+        TypeError: if ``x`` is not floating point or ``negative_slope`` is not a number.
+        ValueError: if ``negative_slope`` is NaN, infinite or negative.
 
     Shape:
         - Input: :math:`(*)`
@@ -29,6 +38,7 @@ def leaky_hardswish(x: torch.Tensor, negative_slope: float = 0.1) -> torch.Tenso
         tensor([-0.2000,  0.0000,  0.4250,  2.2000])
     """
     check_float_tensor(x, "x")
+    _check_negative_slope(negative_slope)
     gate = ((x + 1.0) * 0.5).clamp(0.0, 1.0)
     return x * gate + negative_slope * x
 
@@ -50,7 +60,7 @@ class LeakyHardswish(nn.Module):
 
     def __init__(self, negative_slope: float = 0.1) -> None:
         super().__init__()
-        check_finite_number(negative_slope, "negative_slope", minimum=0.0)
+        _check_negative_slope(negative_slope)
         self.negative_slope = float(negative_slope)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,18 @@ from kstereo.core.checks import check_finite_number, check_float_tensor
 __all__ = ["MCDropout", "mc_dropout"]
 
 
+def _check_p(p: object) -> None:
+    """The one check of the drop probability, shared by the function and the module.
+
+    A non-number (``str``, ``bool``, ``None``) is a ``TypeError`` naming its type; any number
+    outside ``[0, 1)``, NaN included, a ``ValueError``.
+    """
+    if isinstance(p, bool) or not isinstance(p, (int, float)):
+        raise TypeError(f"p must be a number, got {type(p).__name__}")
+    if not 0.0 <= p < 1.0:  # False for NaN too
+        raise ValueError(f"dropout probability p must be in [0, 1), got {p}")
+
+
 def mc_dropout(x: torch.Tensor, p: float = 0.1, active: bool = True) -> torch.Tensor:
     """Channel-wise-independent dropout that can stay on outside training.
 
@@ -22,6 +34,10 @@ def mc_dropout(x: torch.Tensor, p: float = 0.1, active: bool = True) -> torch.Te
         p: drop probability in ``[0, 1)``.
         active: sample a mask (training, Monte-Carlo passes) or pass through.
 
+    Raises:
+        TypeError: if ``x`` is not floating point or ``p`` is not a number.
+        ValueError: if ``p`` is not in ``[0, 1)``.
+
     Shape:
         - Input: :math:`(*)`
         - Output: :math:`(*)`
@@ -32,8 +48,7 @@ def mc_dropout(x: torch.Tensor, p: float = 0.1, active: bool = True) -> torch.Te
         True
     """
     check_float_tensor(x, "x")
-    if not 0.0 <= p < 1.0:
-        raise ValueError(f"dropout probability p must be in [0, 1), got {p}")
+    _check_p(p)
     if not active or p == 0.0:
         return x  # flattened: no Dropout node at all in traced or exported graphs
     return F.dropout(x, p, training=True)
@@ -64,9 +79,8 @@ class MCDropout(nn.Module):
 
     def __init__(self, p: float = 0.1) -> None:
         super().__init__()
-        check_finite_number(p, "p", minimum=0.0)
-        if p >= 1.0:
-            raise ValueError(f"dropout probability p must be in [0, 1), got {p}")
+        check_finite_number(p, "p", minimum=0.0)  # names NaN and negatives the way every setting does
+        _check_p(p)
         self.p = float(p)
         self.mc = False
 

@@ -202,6 +202,11 @@ class HierarchicalZNCCMatcher(nn.Module):
         return MatchResult(best.to(volume.dtype), truncated, support), margin
 
     # -- numba path: only the candidates are evaluated -------------------------------------
+    # Kept out of Dynamo's tracing: it converts to NumPy and calls numba's dispatchers, which
+    # Dynamo cannot trace (it fails inside the dispatcher on the kernels' first call in a
+    # process). A compiled module holding the matcher runs this part eagerly, a graph break;
+    # the torch path stays traceable.
+    @torch.compiler.disable
     def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], cues: bool = False):
         """``(MatchResult, coarsest peak margin, level-0 left window moments or None)``."""
         import numba

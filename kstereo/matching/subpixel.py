@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from kstereo.core.checks import check_float_tensor, check_shape
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
 from kstereo.matching.zncc import _center, check_stereo_pair
 
 __all__ = ["cost_interpolation", "image_interpolation"]
@@ -53,6 +53,12 @@ def cost_interpolation(
         support: :math:`\chi` of the same shape.
         method: ``"parabola"``, ``"equiangular"`` or ``"gaussian"``.
 
+    Raises:
+        ValueError: if a shape is wrong (the disparity's B, H, W must be the volume's: nothing
+            is broadcast), the volume has an even or too small number of channels, or
+            ``method`` is unknown.
+        TypeError: if a tensor is missing or ``cost_volume`` is not floating point.
+
     Shape:
         - disparity: :math:`(B, 1, H, W)`
         - cost_volume, support: :math:`(B, 2r+1, H, W)`
@@ -68,6 +74,10 @@ def cost_interpolation(
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     c_m, c_0, c_p, usable = _three_taps(cost_volume, support)
+    if disparity.shape[0] != cost_volume.shape[0] or disparity.shape[-2:] != cost_volume.shape[-2:]:
+        raise ValueError(
+            f"disparity {tuple(disparity.shape)} must match the cost volume's B, H, W {tuple(cost_volume.shape)}"
+        )
     if method == "gaussian":
         c_m, c_0, c_p = (torch.log(((1.0 + c) * 0.5).clamp_min(1e-6)) for c in (c_m, c_0, c_p))
     if method == "equiangular":
@@ -103,7 +113,13 @@ def image_interpolation(
         right: other view.
         disparity: integer raw disparity.
         window: odd window side.
-        max_disparity: neighbours above it are not used (default: no bound).
+        max_disparity: neighbours above it are not used (default: no bound); an integer ``>= 0``.
+
+    Raises:
+        ValueError: if a shape is wrong (the disparity's B, H, W must be the images'), the
+            images are not finite, ``window`` is not a positive odd integer or
+            ``max_disparity`` is negative.
+        TypeError: if an input is not a floating-point tensor or a setting not an integer.
 
     Shape:
         - left, right: :math:`(B, C, H, W)`
@@ -121,6 +137,9 @@ def image_interpolation(
     check_shape(disparity, "disparity", ["B", "1", "H", "W"])
     if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
         raise ValueError(f"disparity {tuple(disparity.shape)} must match the images' B, H, W {tuple(left.shape)}")
+    check_odd(window, "window")
+    if max_disparity is not None:
+        check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
     width = left.shape[-1]
     a = _patches(_center(left), window)
     r_patches = _patches(_center(right), window)

@@ -110,7 +110,7 @@ def zncc_cost_volume(
         eps: floor on the product of the window variances; below it the pair counts as
             textureless, gives 0 and is flagged.
         return_valid: also return the validity mask.
-        chunk: disparities evaluated at once (memory against speed).
+        chunk: disparities evaluated at once (memory against speed), an integer ``>= 1``.
 
     Returns:
         The volume, and with ``return_valid`` a bool mask that is ``True`` where the whole
@@ -132,6 +132,7 @@ def zncc_cost_volume(
     check_stereo_pair(left, right)
     _check_settings(max_disparity, window, left.shape[-1])
     check_finite_number(eps, "eps", minimum=0.0, strict=True)
+    check_finite_number(chunk, "chunk", minimum=1, integer=True)
     volume, valid = _zncc_volume(_center(left), _center(right), max_disparity, window, eps, chunk)
     return (volume, valid) if return_valid else volume
 
@@ -174,7 +175,8 @@ class ZNCCCostVolume(nn.Module):
     Args:
         max_disparity: largest disparity evaluated (inclusive).
         window: odd side of the correlation window.
-        eps: textureless floor on the product of window variances.
+        eps: textureless floor on the product of window variances (``> 0``, checked here,
+            not first on the first call).
 
     Shape:
         - Input: two tensors :math:`(B, C, H, W)`
@@ -190,6 +192,7 @@ class ZNCCCostVolume(nn.Module):
         super().__init__()
         check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
         check_odd(window, "window")
+        check_finite_number(eps, "eps", minimum=0.0, strict=True)
         self.max_disparity = max_disparity
         self.window = window
         self.eps = eps

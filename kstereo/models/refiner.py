@@ -48,22 +48,47 @@ def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
 
 
 @contextlib.contextmanager
-def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
-    """Keep dropout and weight sampling on in eval mode (Monte-Carlo passes), then restore."""
+def _stochastic_layers(model: nn.Module, sample: bool) -> Iterator[nn.Module]:
+    """Set every MCDropout's ``mc`` to ``sample`` and every variational layer's ``mode`` to
+    ``"sample"`` or ``"mean"`` for the block, then restore each one's own setting (also on errors)."""
     dropouts = [m for m in model.modules() if isinstance(m, MCDropout)]
     variationals = [m for m in model.modules() if isinstance(m, VariationalConv1x1)]
     saved = [m.mc for m in dropouts], [m.mode for m in variationals]
     try:
         for m in dropouts:
-            m.mc = True
+            m.mc = sample
         for m in variationals:
-            m.mode = "sample"
+            m.mode = "sample" if sample else "mean"
         yield model
     finally:
         for m, s in zip(dropouts, saved[0], strict=True):
             m.mc = s
         for m, s in zip(variationals, saved[1], strict=True):
             m.mode = s
+
+
+@contextlib.contextmanager
+def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
+    """Keep dropout and weight sampling on in eval mode (Monte-Carlo passes), then restore.
+
+    Calls of the model in the block are stochastic; :meth:`BayesianRefiner.predict` stays the
+    deterministic single pass even here (it clears the flags for its own call).
+
+    Args:
+        model: any module; its :class:`~kstereo.layers.MCDropout` and
+            :class:`~kstereo.layers.VariationalConv1x1` layers are switched.
+
+    Example:
+        >>> model = BayesianRefiner().eval()
+        >>> d, v, s = torch.rand(1, 1, 8, 8), torch.rand(1, 7, 8, 8), torch.ones(1, 7, 8, 8)
+        >>> with mc_mode(model):
+        ...     torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
+        False
+        >>> torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
+        True
+    """
+    with _stochastic_layers(model, sample=True):
+        yield model
 
 
 class BayesianRefiner(nn.Module):
@@ -278,8 +303,25 @@ class BayesianRefiner(nn.Module):
     def predict(
         self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
     ) -> RefinerOutput:
-        """Single-pass prediction: dropout flattened, variational layers at their mean."""
-        with eval_mode(self):
+        """Single-pass prediction: dropout flattened, variational layers at their mean.
+
+        Deterministic whatever the modes: in training, inside :func:`mc_mode` or with a
+        variational layer's ``mode`` set to ``"sample"``, the call runs in eval mode with every
+        MC flag cleared, and each setting is restored afterwards.
+
+        Shape:
+            - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`;
+              cues (with ``cue_channels``): :math:`(B, K, H, W)`
+            - Output: :class:`RefinerOutput` of three :math:`(B, 1, H, W)` tensors
+
+        Example:
+            >>> model = BayesianRefiner()
+            >>> d, v, s = torch.rand(1, 1, 8, 8), torch.rand(1, 7, 8, 8), torch.ones(1, 7, 8, 8)
+            >>> with mc_mode(model):
+            ...     torch.equal(model.predict(d, v, s).disparity, model.predict(d, v, s).disparity)
+            True
+        """
+        with eval_mode(self), _stochastic_layers(self, sample=False):
             return self(d_raw, cost_volume, support, cues)
 
     @torch.no_grad()

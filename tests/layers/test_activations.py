@@ -53,11 +53,6 @@ class TestLeakyHardswish:
         with pytest.raises(TypeError, match="negative_slope must be a number, got str"):
             LeakyHardswish("0.1")
 
-    @pytest.mark.xfail(
-        strict=True,
-        reason="kstereo/layers/activations.py:31 checks x but not negative_slope: the function form takes a NaN "
-        "slope that LeakyHardswish rejects and returns NaN everywhere instead of raising",
-    )
     def test_function_rejects_a_nan_slope(self):
         with pytest.raises(ValueError, match="negative_slope must be a finite number"):
             leaky_hardswish(torch.ones(3), float("nan"))

@@ -67,12 +67,6 @@ class TestMCDropout:
         with pytest.raises(TypeError, match="x must be a floating-point tensor"):
             mc_dropout(torch.ones(3, dtype=torch.long), 0.1)
 
-    @pytest.mark.xfail(
-        strict=True,
-        raises=AssertionError,
-        reason="kstereo/layers/dropout.py:35 compares p with 0 and 1 without checking it is a number first: "
-        "a string p raises Python's \"'<=' not supported\" TypeError, not the clear one MCDropout raises",
-    )
     def test_function_rejects_a_non_number_clearly(self):
         with pytest.raises(TypeError) as info:
             mc_dropout(torch.ones(3), "0.1")

@@ -164,13 +164,6 @@ class TestHierarchicalZNCCMatcher:
             torch.testing.assert_close(a, b)
 
     @pytest.mark.slow
-    @pytest.mark.xfail(
-        strict=True,
-        reason="kstereo/matching/hierarchical.py:168 (HierarchicalZNCCMatcher._match): torch.compile traces "
-        "into the numba path (_forward_numba, line 205), and Dynamo fails inside numba's dispatcher on the "
-        "kernels' first call in a process ('exception table entry start instruction has no offset'); "
-        "torch.compiler.disable on the numba path would let the compiled matcher run it eagerly",
-    )
     def test_dynamo_default_backend_on_cpu(self):
         """In a fresh process: once the kernels are compiled by an eager call, the same compile passes."""
         script = textwrap.dedent(

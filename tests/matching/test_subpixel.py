@@ -103,17 +103,17 @@ class TestCostInterpolation:
         with pytest.raises(ValueError, match=r"method must be one of \('parabola', 'equiangular', 'gaussian'\)"):
             cost_interpolation(d, v, torch.ones_like(v), "Parabola")
 
-    @pytest.mark.xfail(
-        strict=True,
-        reason="kstereo/matching/subpixel.py:67 checks disparity's rank but not that its B, H, W match the "
-        "volume's (image_interpolation and cost_volume_truncate do): a (1, 1, 1, 1) disparity broadcasts "
-        "silently over a (2, 5, 3, 3) volume, a (2, 1, 4, 4) one fails inside torch with a size mismatch",
-    )
     @pytest.mark.parametrize("shape", [(1, 1, 1, 1), (2, 1, 4, 4)])
     def test_disparity_must_match_the_volume(self, shape):
         volume = torch.rand(2, 5, 3, 3)
         with pytest.raises(ValueError, match="disparity"):
             cost_interpolation(torch.zeros(shape), volume, torch.ones_like(volume))
+
+    def test_shape_mismatch_names_both_shapes(self):
+        volume = torch.rand(2, 5, 3, 3)
+        match = r"disparity \(1, 1, 1, 1\) must match the cost volume's B, H, W \(2, 5, 3, 3\)"
+        with pytest.raises(ValueError, match=match):
+            cost_interpolation(torch.zeros(1, 1, 1, 1), volume, torch.ones_like(volume))
 
     @pytest.mark.parametrize("method", METHODS)
     def test_gradcheck(self, method, device):
@@ -173,6 +173,20 @@ class TestImageInterpolation:
             image_interpolation(image, image[..., :8], torch.zeros(1, 1, 5, 9))
         with pytest.raises(TypeError, match="left must be a floating-point tensor"):
             image_interpolation(image.long(), image.long(), torch.zeros(1, 1, 5, 9))
+
+    @pytest.mark.parametrize(
+        ("kwargs", "error", "match"),
+        [
+            ({"window": 4}, ValueError, "window must be odd, got 4"),
+            ({"window": 0}, ValueError, "window must be >= 1, got 0"),
+            ({"window": 3.0}, TypeError, "window must be an integer, got 3.0"),
+            ({"max_disparity": -1}, ValueError, "max_disparity must be >= 0, got -1"),
+        ],
+    )
+    def test_bad_settings_are_named(self, kwargs, error, match):
+        image = torch.rand(1, 1, 5, 9)
+        with pytest.raises(error, match=match):
+            image_interpolation(image, image, torch.zeros(1, 1, 5, 9), **kwargs)
 
     def test_gradcheck(self, device):
         left = torch.rand(1, 1, 4, 10, device=device, dtype=torch.float64, requires_grad=True)

@@ -163,18 +163,18 @@ class TestZNCCCostVolume:
         with pytest.raises(ValueError, match="smaller than the image width 10, got 10"):
             ZNCCCostVolume(10)(image, image)
 
-    @pytest.mark.xfail(
-        strict=True,
-        raises=AssertionError,
-        reason="kstereo/matching/zncc.py:154 loops range(0, D, chunk) with chunk unchecked: chunk=0 raises "
-        "range()'s own error and chunk=-1 torch.cat's 'expected a non-empty list', not a clear ValueError naming chunk",
-    )
     @pytest.mark.parametrize("chunk", [0, -1])
     def test_bad_chunk_is_named(self, chunk):
         image = torch.rand(1, 1, 4, 6)
         with pytest.raises(ValueError) as info:
             zncc_cost_volume(image, image, 2, 3, chunk=chunk)
         assert "chunk" in str(info.value)
+
+    def test_module_checks_eps_when_built(self):
+        with pytest.raises(ValueError, match="eps must be > 0.0, got 0.0"):
+            ZNCCCostVolume(2, 3, eps=0.0)
+        with pytest.raises(ValueError, match="eps must be a finite number, got nan"):
+            ZNCCCostVolume(2, 3, eps=float("nan"))
 
     def test_dynamo(self, device, dtype, torch_optimizer):
         # not fullgraph: the finiteness checks and the shift of each disparity chunk read tensor values

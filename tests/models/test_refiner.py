@@ -89,6 +89,24 @@ class TestBayesianRefiner:
             assert not torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
         torch.testing.assert_close(model(d, v, s).disparity, first.disparity)
 
+    def test_predict_is_the_single_pass_inside_mc_mode(self):
+        """predict clears the MC flags for its own call (dropout flattened, variational means)."""
+        model = BayesianRefiner()
+        d, v, s = inputs()
+        want = model.predict(d, v, s)
+        model.regression[-1].mode = "sample"  # a layer set to sample by hand is cleared too
+        with mc_mode(model.eval()):
+            first, second = model.predict(d, v, s), model.predict(d, v, s)
+            assert all(m.mc for m in model.modules() if isinstance(m, MCDropout))  # restored after predict
+            assert {m.mode for m in model.variational_layers()} == {"sample"}
+            assert not torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
+        for got in (first, second):
+            torch.testing.assert_close(got.disparity, want.disparity, rtol=0, atol=0)
+            torch.testing.assert_close(got.p_out, want.p_out, rtol=0, atol=0)
+        assert model.regression[-1].mode == "sample"
+        model.regression[-1].mode = None
+        torch.testing.assert_close(model.predict(d, v, s).disparity, want.disparity, rtol=0, atol=0)
+
     def test_mc_mode_restores_on_errors(self):
         model = BayesianRefiner().eval()
         model.regression[-1].mode = "mean"
