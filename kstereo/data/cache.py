@@ -116,7 +116,7 @@ class MatchedCache(Dataset):
             if progress:
                 from tqdm import tqdm
 
-                iterator = tqdm(missing, desc="matching", unit="image")
+                iterator = tqdm(missing, desc="matching", unit="image", disable=None)  # off when not on a terminal
             for j in iterator:
                 with atomic_write(self.paths[j]) as tmp:  # a killed run never leaves half a file
                     torch.save(self._match(*self.sources[j]), tmp)

@@ -191,7 +191,7 @@ def evaluate_pairs(
     if progress:
         from tqdm import tqdm
 
-        pairs = tqdm(list(pairs), desc="evaluating", unit="pair")
+        pairs = tqdm(list(pairs), desc="evaluating", unit="pair", disable=None)  # off when not on a terminal
     for index, pair in enumerate(pairs):
         gt, known = _ground_truth(pair, index, max_disparity)
         left, right = pair["left"][None], pair["right"][None]

@@ -206,54 +206,62 @@ class HierarchicalZNCCMatcher(nn.Module):
     # Dynamo cannot trace (it fails inside the dispatcher on the kernels' first call in a
     # process). A compiled module holding the matcher runs this part eagerly, a graph break;
     # the torch path stays traceable.
-    @torch.compiler.disable
-    def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], cues: bool = False):
-        """``(MatchResult, coarsest peak margin, level-0 left window moments or None)``."""
+    def _numba_frame(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], b: int) -> tuple:
+        """Frame ``b``'s search: ``(best, volume, support)``, the coarsest level's peak margin
+        and level 0's left window statistics (mean, variance), all NumPy arrays."""
         import numba
 
         from kstereo.matching import _zncc_kernel as kernel
 
-        dtype, device = pyr_l[0].dtype, pyr_l[0].device
         half = self.window // 2
-        outputs, margins, moments = [], [], []
-        for b in range(pyr_l[0].shape[0]):
-            best = None
-            for level in reversed(range(self.levels)):
-                left = np.ascontiguousarray(pyr_l[level][b].detach().float().numpy())
-                right = np.ascontiguousarray(pyr_r[level][b].detach().float().numpy())
-                d_max = self._level_max(level)
-                stats = (*kernel.window_stats(left, half), *kernel.window_stats(right, half))
-                if best is None:
-                    center = np.full(left.shape[1:], d_max // 2, np.int64)
-                    radius = d_max - d_max // 2
-                else:
-                    center = _upsample_center(torch.from_numpy(best), *left.shape[1:]).numpy()
-                    radius = self.radius
-                best, volume, support, margin = kernel.band_search(
-                    left,
-                    right,
-                    np.ascontiguousarray(center),
-                    radius,
-                    d_max,
-                    half,
-                    self.eps,
-                    *stats,
-                    level == 0 and radius == self.radius,
-                    2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
-                )
-                if level == self.levels - 1:
-                    margins.append(torch.from_numpy(margin))
-            if self.levels == 1:  # the full search had its own radius: truncate separately
-                # left, right and stats still hold level 0, the loop's last level
-                cand = best[None] + np.arange(-self.radius, self.radius + 1)[:, None, None]
-                volume, _ = kernel.zncc_at_candidates(
-                    left, right, np.ascontiguousarray(cand), half, self.eps, *stats, 2 * numba.get_num_threads()
-                )
-                support = (cand >= 0) & (cand <= self.max_disparity)
-                volume = np.where(support, volume, 0.0).astype(np.float32)
-            outputs.append((best, volume, support))
-            if cues:  # level 0's statistics, from the loop's last level
-                moments.append((torch.from_numpy(stats[0]), torch.from_numpy(stats[1])))
+        best = None
+        for level in reversed(range(self.levels)):
+            left = np.ascontiguousarray(pyr_l[level][b].detach().float().numpy())
+            right = np.ascontiguousarray(pyr_r[level][b].detach().float().numpy())
+            d_max = self._level_max(level)
+            stats = (*kernel.window_stats(left, half), *kernel.window_stats(right, half))
+            if best is None:
+                center = np.full(left.shape[1:], d_max // 2, np.int64)
+                radius = d_max - d_max // 2
+            else:
+                center = _upsample_center(torch.from_numpy(best), *left.shape[1:]).numpy()
+                radius = self.radius
+            best, volume, support, margin = kernel.band_search(
+                left,
+                right,
+                np.ascontiguousarray(center),
+                radius,
+                d_max,
+                half,
+                self.eps,
+                *stats,
+                level == 0 and radius == self.radius,
+                2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
+            )
+            if level == self.levels - 1:
+                coarse_margin = margin
+        if self.levels == 1:  # the full search had its own radius: truncate separately
+            # left, right and stats still hold level 0, the loop's last level
+            cand = best[None] + np.arange(-self.radius, self.radius + 1)[:, None, None]
+            volume, _ = kernel.zncc_at_candidates(
+                left, right, np.ascontiguousarray(cand), half, self.eps, *stats, 2 * numba.get_num_threads()
+            )
+            support = (cand >= 0) & (cand <= self.max_disparity)
+            volume = np.where(support, volume, 0.0).astype(np.float32)
+        return (best, volume, support), coarse_margin, stats[:2]
+
+    # Kept out of Dynamo's tracing: it converts to NumPy and calls numba's dispatchers, which
+    # Dynamo cannot trace (it fails inside the dispatcher on the kernels' first call in a
+    # process). A compiled module holding the matcher runs this part eagerly, a graph break;
+    # the torch path stays traceable.
+    @torch.compiler.disable
+    def _forward_numba(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], cues: bool = False):
+        """``(MatchResult, coarsest peak margin, level-0 left window moments or None)``."""
+        dtype, device = pyr_l[0].dtype, pyr_l[0].device
+        frames = [self._numba_frame(pyr_l, pyr_r, b) for b in range(pyr_l[0].shape[0])]
+        outputs = [f[0] for f in frames]
+        margins = [torch.from_numpy(f[1]) for f in frames]
+        moments = [(torch.from_numpy(f[2][0]), torch.from_numpy(f[2][1])) for f in frames]
 
         def batch(i: int) -> torch.Tensor:  # one frame: a view of the kernel's array, no copy
             return (
