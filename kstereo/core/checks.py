@@ -75,6 +75,11 @@ def check_same_shape(a: torch.Tensor, b: torch.Tensor, name_a: str, name_b: str)
         raise ValueError(f"{name_a} and {name_b} must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
 
 
+def _check_number(value: object, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+
+
 def check_finite_number(
     value: object, name: str, *, minimum: float | None = None, strict: bool = False, integer: bool = False
 ) -> None:
@@ -94,8 +99,7 @@ def check_finite_number(
         ...
         ValueError: sigma_in must be a finite number, got nan
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    _check_number(value, name)
     if integer and not isinstance(value, int):
         raise TypeError(f"{name} must be an integer, got {value!r}")
     if not math.isfinite(value):
@@ -130,7 +134,6 @@ def check_probability(value: object, name: str) -> None:
         ...
         ValueError: threshold must be in [0, 1], got 5
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    _check_number(value, name)
     if not 0.0 <= value <= 1.0:  # False for NaN too
         raise ValueError(f"{name} must be in [0, 1], got {value}")

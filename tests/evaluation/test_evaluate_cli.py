@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from kstereo.models import BayesianRefiner
@@ -13,9 +14,14 @@ def evaluate(*args):
     )
 
 
-def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path):
-    weights = tmp_path / "w.pt"
-    torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, weights)
+@pytest.fixture
+def weights(tmp_path):
+    path = tmp_path / "w.pt"
+    torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, path)
+    return path
+
+
+def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path, weights):
     out = evaluate(
         "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,
         "--checkpoint", f"refiner={weights}", "--output", tmp_path / "e",
@@ -53,9 +59,7 @@ def test_evaluate_cli_checkpoint_that_is_random_bytes(tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "e").exists()
 
 
-def test_evaluate_cli_domain_matrix(tmp_path):
-    weights = tmp_path / "w.pt"
-    torch.save({"model": {"radius": 3}, "state_dict": BayesianRefiner().state_dict()}, weights)
+def test_evaluate_cli_domain_matrix(tmp_path, weights):
     out = evaluate(
         "--dataset", "domains", "--count", 1, "--height", 64, "--width", 96, "--max-disparity", 24,
         "--checkpoint", f"refiner={weights}", "--output", tmp_path / "d",
