@@ -222,3 +222,25 @@ def test_profile_pairs():
     assert pairs[0]["mask"] is None and pairs[0]["scale"] == 1.0
     with pytest.raises(ValueError, match="unknown render profile"):
         next(profile_pairs("sunny", 1, 24, 32))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["passive", "randomised"])
+def test_sub_pixel_ground_truth_on_textures(profile):
+    """Sub-pixel estimates on well-matched visible pixels: near-zero mean signed error (no bias)."""
+    from kstereo.matching import HierarchicalZNCCMatcher
+    from kstereo.matching.subpixel import image_interpolation
+
+    errors = []
+    for i in range(3):
+        seed = profile_seed(profile, "test", i)
+        out = render_scene(seed, scaled_config(120, 160), profile=profile)
+        left, right = out["left"][None], out["right"][None]
+        match = HierarchicalZNCCMatcher(48, window=7, levels=2, radius=2)(left, right)
+        err = (image_interpolation(left, right, match.disparity, window=7) - out["disparity"][None])[0, 0]
+        good = ~out["occlusion"][0] & (err.abs() < 0.5) & (match.cost_volume[0, 2] > 0.9)
+        good[:8], good[-8:], good[:, :56], good[:, -8:] = False, False, False, False
+        errors.append(err[good])
+    err = torch.cat(errors)
+    assert err.numel() > 1500
+    assert abs(float(err.mean())) < 0.03, (float(err.mean()), err.numel())

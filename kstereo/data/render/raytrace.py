@@ -14,7 +14,12 @@ __all__ = ["camera_rays", "intersect", "ray_box", "ray_cylinder", "ray_sphere"]
 
 
 def ray_sphere(o: torch.Tensor, dirs: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
-    """Nearest positive hit distance of each ray with a sphere (inf on a miss)."""
+    """Nearest positive hit distance of each ray with a sphere (inf on a miss).
+
+    Example:
+        >>> ray_sphere(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 1.0]]), torch.tensor([0.0, 0.0, 5.0]), 1.0)
+        tensor([4.])
+    """
     oc = o - centre
     b = (dirs * oc).sum(-1)
     a = (dirs * dirs).sum(-1)
@@ -27,7 +32,14 @@ def ray_sphere(o: torch.Tensor, dirs: torch.Tensor, centre: torch.Tensor, radius
 
 
 def ray_box(o: torch.Tensor, dirs: torch.Tensor, centre, rot, half) -> tuple[torch.Tensor, torch.Tensor]:
-    """Slab test in the box frame: hit distance (inf on a miss) and entry axis."""
+    """Slab test in the box frame: hit distance (inf on a miss) and entry axis.
+
+    Example:
+        >>> t, axis = ray_box(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 1.0]]), torch.tensor([0.0, 0.0, 5.0]),
+        ...                   torch.eye(3), torch.ones(3))
+        >>> t, axis
+        (tensor([4.]), tensor([2]))
+    """
     lo = (o - centre) @ rot
     ld = dirs @ rot
     ld = torch.where(ld.abs() < 1e-12, torch.full_like(ld, 1e-12), ld)
