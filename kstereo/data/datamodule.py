@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import lightning as L
@@ -13,7 +14,7 @@ from kstereo.data.apstereo import ApStereoDataset
 from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
-from kstereo.data.render import RenderConfig, split_digest, write_split
+from kstereo.data.render import scaled_config, split_digest, write_split
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["StereoDataModule", "default_cache_dir"]
@@ -108,7 +109,10 @@ class StereoDataModule(L.LightningDataModule):
             )
         self.cache_dir = Path(cache_dir).expanduser() if cache_dir else default_cache_dir()
         self.train_scenes, self.val_scenes = train_scenes, val_scenes
-        self.render_config = RenderConfig(height=height, width=width, max_disparity=min(150.0, max_disparity - 10.0))
+        # the default camera at this size (focal length and range scale with the width), its
+        # scene content kept inside the matcher's range
+        base = scaled_config(height, width)
+        self.render_config = replace(base, max_disparity=min(base.max_disparity, max_disparity - 10.0))
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
         self.crop, self.batch_size, self.samples = crop, batch_size, samples_per_epoch
         self.val_split, self.num_workers, self.seed = val_split, num_workers, seed

@@ -9,9 +9,16 @@
 # - the refiner also reads the four domain-free confidence cues of kstereo.matching.cues
 #   (texture, normalised intensity for image edges, full-search peak margin, uniqueness).
 # The trainer default (trainer/default.yaml) gives 40 epochs.
+# Scenes are rendered at 320x240 (a randomised 640x480 scene takes ~30 s to ray-trace on 2
+# cores, a quarter of that here): the refiner reads disparity differences, never absolute
+# values, and trains on 96x96 crops, so the smaller camera (focal length and range scaled with
+# the width, disparities 10-70 px) teaches the same task. Evaluation stays at 640x480.
 data:
   profile: randomised
-  train_scenes: 160
+  train_scenes: 120
+  height: 240
+  width: 320
+  max_disparity: 80
   cues: true
   variants: 2
 model:
