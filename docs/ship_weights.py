@@ -1,6 +1,7 @@
 """Package trained runs as the shipped weights and write the model card's JSON.
 
-    python docs/ship_weights.py --run runs/apstereo --name refiner.pt
+    python docs/ship_weights.py --run runs/robust --name refiner.pt \\
+        --command "python -m kstereo.train +experiment=robust" --minutes 23
 """
 
 from __future__ import annotations
@@ -10,8 +11,23 @@ import csv
 import json
 from pathlib import Path
 
-from kstereo.inference.weights import WEIGHTS_DIR
-from kstereo.inference.weights import save_weights as export_weights
+from omegaconf import OmegaConf
+
+from kstereo.data.render import profile_seed
+from kstereo.inference.weights import WEIGHTS_DIR, save_weights
+
+
+def _data_description(data) -> str:
+    if data.root:
+        return f"{data.root} (training split)"
+    first = profile_seed(data.profile, "training")
+    val = profile_seed(data.profile, "validation")
+    jitter = f", each also matched after {data.variants - 1} photometric jitter(s)" if data.variants > 1 else ""
+    return (
+        f"built-in rendered scenes, profile {data.profile}, {data.width}x{data.height}: {data.train_scenes} training "
+        f"(seeds {first}-{first + data.train_scenes - 1}{jitter}), {data.val_scenes} validation "
+        f"({val}-{val + data.val_scenes - 1})"
+    )
 
 
 def main() -> None:
@@ -22,19 +38,20 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, required=True, help="wall-clock training time")
     args = parser.parse_args()
     run = Path(args.run)
+    cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
     rows = list(csv.DictReader(open(run / "logs" / "metrics.csv")))
     last_val = [r for r in rows if r.get("val/mae_validated")][-1]
     meta = {
         "command": args.command,
-        "seed": 0,
-        "data": "built-in rendered active-stereo scenes: 120 training (seeds 0-119), 8 validation (1000000-1000007)",
+        "seed": int(cfg.seed),
+        "data": _data_description(cfg.data),
         "training_minutes_2_cpu_cores": args.minutes,
         "epochs": int(last_val["epoch"]) + 1,
         "validation": {k.split("/")[1]: float(v) for k, v in last_val.items() if k.startswith("val/") and v},
-        "levels": 3,
-        "window": 7,
+        "levels": int(cfg.data.levels),
+        "window": int(cfg.data.window),
     }
-    path = export_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta)
+    path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta)
     card_path = WEIGHTS_DIR / "model_card.json"
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
     card[args.name] = meta
