@@ -3,19 +3,19 @@
 # honest p_out beyond the built-in renderer (issue #12):
 # - data: the domain-randomised render distribution (profile `randomised`: projector on and
 #   off, dot densities 5-50%, photographs and repetitive textures, exposure, gain, gamma,
-#   vignetting, blur, noise, bit depth, thin and slanted structures), 160 scenes;
+#   vignetting, blur, noise, bit depth, thin and slanted structures), the default 120 scenes;
 # - each scene matched as rendered and once more after a per-view photometric jitter
 #   (kornia.augmentation: gain, gamma, illumination gradient, blur, noise) before matching;
 # - the refiner also reads the four domain-free confidence cues of kstereo.matching.cues
 #   (texture, normalised intensity for image edges, full-search peak margin, uniqueness).
 # The trainer default (trainer/default.yaml) gives 40 epochs.
-# Scenes are rendered at 320x240 (a randomised 640x480 scene takes ~30 s to ray-trace on 2
-# cores, a quarter of that here): the refiner reads disparity differences, never absolute
-# values, and trains on 96x96 crops, so the smaller camera (focal length and range scaled with
-# the width, disparities 10-70 px) teaches the same task. Evaluation stays at 640x480.
+# Its scenes are rendered and matched at 320x240, a quarter of the cost of 640x480 (the whole
+# run, rendering included, takes about 25 minutes on 2 cores). The refiner reads disparity
+# differences, never absolute values, and trains on 96x96 crops, so the smaller camera (focal
+# length and range scaled with the width, disparities 10-70 px) teaches the same task.
+# Evaluation stays at 640x480.
 data:
   profile: randomised
-  train_scenes: 120
   height: 240
   width: 320
   max_disparity: 80
