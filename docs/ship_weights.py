@@ -30,12 +30,30 @@ def _data_description(data) -> str:
     )
 
 
+def _calibration(checkpoint: Path, cfg) -> tuple[float, float]:
+    """Fit p_out's Platt map on the run's validation split (its matched cache)."""
+    import hydra
+
+    from kstereo.inference.weights import load_refiner
+    from kstereo.training.calibration import fit_p_out_calibration
+
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("validate")
+    refiner, _ = load_refiner(checkpoint)
+    cache = datamodule.val_cache
+    scale, shift = fit_p_out_calibration(refiner, (cache.record(i) for i in range(len(cache))), cfg.data.max_disparity)
+    print(f"p_out calibration: scale {scale:.4f}, shift {shift:.4f}")
+    return scale, shift
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--run", required=True, help="hydra run folder (checkpoints/last.ckpt, logs/metrics.csv)")
     parser.add_argument("--name", required=True, help="file name under kstereo/weights/")
     parser.add_argument("--command", required=True, help="the command line that trained it")
     parser.add_argument("--minutes", type=float, required=True, help="wall-clock training time")
+    parser.add_argument("--calibrate", action="store_true", help="fit p_out's Platt map on the validation split")
     args = parser.parse_args()
     run = Path(args.run)
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
@@ -51,7 +69,11 @@ def main() -> None:
         "levels": int(cfg.data.levels),
         "window": int(cfg.data.window),
     }
-    path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta)
+    changes = {}
+    if args.calibrate:
+        changes["p_out_calibration"] = list(_calibration(run / "checkpoints" / "last.ckpt", cfg))
+        meta["p_out_calibration"] = f"Platt map fitted on the {cfg.data.val_scenes} validation scenes"
+    path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta, changes)
     card_path = WEIGHTS_DIR / "model_card.json"
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
     card[args.name] = meta

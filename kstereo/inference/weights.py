@@ -56,8 +56,12 @@ def load_refiner(path: str | Path) -> tuple[BayesianRefiner, dict[str, Any]]:
     return refiner.eval(), config
 
 
-def save_weights(checkpoint: str | Path, output: str | Path, meta: dict | None = None) -> Path:
+def save_weights(
+    checkpoint: str | Path, output: str | Path, meta: dict | None = None, model_changes: dict | None = None
+) -> Path:
     """Write a small ``weights_only``-loadable file: model kwargs, state dict (float32), meta.
+
+    ``model_changes`` update the model's keyword arguments (e.g. a fitted ``p_out_calibration``).
 
     Example:
         >>> import tempfile
@@ -67,7 +71,7 @@ def save_weights(checkpoint: str | Path, output: str | Path, meta: dict | None =
     """
     config, state = load_weights(checkpoint)
     payload = {
-        "model": config["model"],
+        "model": {**config["model"], **(model_changes or {})},
         "state_dict": {k: v.float().cpu() for k, v in state.items()},
         "meta": meta or {},
     }

@@ -31,6 +31,10 @@ class SeparableOutlierHead(nn.Module):
             drives its logits down through the shared layers in the first steps, and the
             regression then learnt nothing for hundreds of steps (correlation of delta with
             the true residual 0.0 after 100 steps, against 0.36 when starting at 0.02).
+        calibration: ``(scale, shift)`` of a Platt map on the logit, ``scale * z + shift``,
+            fitted after training (:func:`kstereo.training.calibration.fit_p_out_calibration`)
+            so that :math:`p_{out}` reads as the probability of an outlier; ``(1, 0)`` is none.
+            A setting, not a weight: it travels with the model's keyword arguments.
 
     Shape:
         - Input: :math:`(B, C_{in}, H, W)`
@@ -45,9 +49,19 @@ class SeparableOutlierHead(nn.Module):
     """
 
     def __init__(
-        self, in_channels: int = 25, kernel_size: int = 5, return_logits: bool = False, initial_p_out: float = 0.02
+        self,
+        in_channels: int = 25,
+        kernel_size: int = 5,
+        return_logits: bool = False,
+        initial_p_out: float = 0.02,
+        calibration: tuple[float, float] = (1.0, 0.0),
     ) -> None:
         super().__init__()
+        if len(calibration) != 2:
+            raise ValueError(f"calibration must be (scale, shift), got {calibration!r}")
+        check_finite_number(calibration[0], "calibration scale", minimum=0.0, strict=True)
+        check_finite_number(calibration[1], "calibration shift")
+        self.calibration = (float(calibration[0]), float(calibration[1]))
         check_finite_number(in_channels, "in_channels", minimum=1, integer=True)
         check_finite_number(initial_p_out, "initial_p_out", minimum=0.0, strict=True)
         if initial_p_out >= 1.0:
@@ -71,11 +85,19 @@ class SeparableOutlierHead(nn.Module):
             _line_filter(logits, self.horizontal.weight.flatten(), -1), self.vertical.weight.flatten(), -2
         )
 
+    def calibrate(self, logits: torch.Tensor) -> torch.Tensor:
+        """The Platt map ``scale * z + shift`` of :attr:`calibration` (identity by default)."""
+        scale, shift = self.calibration
+        return logits if (scale, shift) == (1.0, 0.0) else logits * scale + shift
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         check_shape(x, "features", ["B", str(self.in_channels), "H", "W"])
         check_float_tensor(x, "features")
-        logits = self.spatial_filter(self.reduce(x))
+        logits = self.calibrate(self.spatial_filter(self.reduce(x)))
         return logits if self.return_logits else torch.sigmoid(logits)
+
+    def extra_repr(self) -> str:
+        return f"in_channels={self.in_channels}, calibration={self.calibration}"
 
 
 def _line_filter(x: torch.Tensor, taps: torch.Tensor, dim: int) -> torch.Tensor:

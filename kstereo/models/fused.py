@@ -335,7 +335,7 @@ class FusedRefiner(nn.Module):
             p_out = torch.zeros_like(delta)
         else:
             head = refiner.head
-            logit = head.spatial_filter(logit)
+            logit = head.calibrate(head.spatial_filter(logit))
             p_out = logit if head.return_logits else torch.sigmoid(logit)
         return RefinerOutput(d_raw + delta, p_out, delta)
 

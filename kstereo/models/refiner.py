@@ -111,6 +111,8 @@ class BayesianRefiner(nn.Module):
         prior_std: :math:`\sigma_\theta` of the Gaussian prior.
         cue_channels: extra per-pixel inputs beside ``(d_raw, V^t, chi)``, e.g. the four
             domain-free confidence cues of :mod:`kstereo.matching.cues`; 0 is the paper's input set.
+        p_out_calibration: ``(scale, shift)`` of the outlier head's Platt map on its logit
+            (:class:`~kstereo.layers.SeparableOutlierHead`), fitted after training; ``(1, 0)`` is none.
 
     Shape:
         - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`;
@@ -139,6 +141,7 @@ class BayesianRefiner(nn.Module):
         dropout: float = 0.1,
         prior_std: float = 1.0,
         cue_channels: int = 0,
+        p_out_calibration: Sequence[float] = (1.0, 0.0),
     ) -> None:
         super().__init__()
         check_finite_number(radius, "radius", minimum=1, integer=True)
@@ -197,7 +200,7 @@ class BayesianRefiner(nn.Module):
                     out_layers.append(MCDropout(dropout))
                 cin = width
             self.outlier = nn.Sequential(*out_layers)
-            self.head = SeparableOutlierHead(25)
+            self.head = SeparableOutlierHead(25, calibration=tuple(p_out_calibration))
         else:
             self.outlier = None
             self.head = None

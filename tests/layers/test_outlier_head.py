@@ -120,3 +120,15 @@ class TestSeparableOutlierHead:
         compiled = torch_optimizer(net)
         x = torch.rand(1, 2, 9, 11)
         torch.testing.assert_close(compiled(x), net(x))
+
+
+def test_calibration_is_a_platt_map_on_the_logit():
+    torch.manual_seed(0)
+    plain = SeparableOutlierHead(25, return_logits=True)
+    calibrated = SeparableOutlierHead(25, calibration=(2.0, -0.5))
+    calibrated.load_state_dict(plain.state_dict())
+    x = torch.rand(1, 25, 6, 7)
+    torch.testing.assert_close(calibrated(x), torch.sigmoid(2.0 * plain(x) - 0.5))
+    assert plain.calibration == (1.0, 0.0) and "calibration=(2.0, -0.5)" in repr(calibrated)
+    with pytest.raises(ValueError, match="calibration scale must be > 0.0"):
+        SeparableOutlierHead(25, calibration=(-1.0, 0.0))

@@ -53,9 +53,9 @@ def test_shipped_weights_on_a_matched_pair():
     from kstereo.matching import HierarchicalZNCCMatcher
 
     scene = render_scene(7, RenderConfig(height=96, width=128, max_disparity=40))
-    match = HierarchicalZNCCMatcher(40, levels=2)(scene["left"][None], scene["right"][None])
+    match, cues = HierarchicalZNCCMatcher(40, levels=2).match_with_cues(scene["left"][None], scene["right"][None])
     model = pretrained()
-    assert_same(model, FusedRefiner(model), (match.disparity, match.cost_volume, match.support))
+    assert_same(model, FusedRefiner(model), (*match, cues) if model.cue_channels else tuple(match))
 
 
 def test_single_pass_whatever_the_mode_and_follows_weight_changes():

@@ -1,0 +1,77 @@
+import pytest
+import torch
+
+from kstereo.data.cache import match_item
+from kstereo.data.render import RenderConfig, render_scene
+from kstereo.inference.weights import load_refiner, save_weights
+from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.models import BayesianRefiner, FusedRefiner
+from kstereo.training.calibration import fit_logistic, fit_p_out_calibration
+
+TINY = RenderConfig(height=48, width=80, focal=72.5, min_disparity=3, max_disparity=16, supersample=1)
+
+
+@pytest.fixture(scope="module")
+def records():
+    matcher = HierarchicalZNCCMatcher(20, levels=2)
+    out = []
+    for seed in (1, 2):
+        scene = render_scene(seed, TINY)
+        out.append(match_item({**scene, "name": str(seed)}, matcher, cues=True))
+    return out
+
+
+def test_fit_logistic_recovers_a_known_map():
+    gen = torch.Generator().manual_seed(1)
+    z = torch.randn(100_000, generator=gen, dtype=torch.float64) * 2
+    y = torch.rand(100_000, generator=gen, dtype=torch.float64) < torch.sigmoid(0.5 * z - 1.5)
+    scale, shift = fit_logistic(z, y)
+    assert scale == pytest.approx(0.5, abs=0.03) and shift == pytest.approx(-1.5, abs=0.05)
+    with pytest.raises(ValueError, match="no evaluable pixels"):
+        fit_logistic(torch.zeros(0), torch.zeros(0, dtype=torch.bool))
+
+
+def test_calibrated_refiner_applies_the_map_on_every_path(records):
+    torch.manual_seed(0)
+    plain = BayesianRefiner(radius=3).eval()
+    calibrated = BayesianRefiner(radius=3, p_out_calibration=(1.7, 0.8)).eval()
+    calibrated.load_state_dict(plain.state_dict())  # the map is a setting: the state dict is the same
+    r = records[0]
+    inputs = [r[k][None].float() for k in ("d_raw", "cost_volume", "support")]
+    p = plain.predict(*inputs).p_out.double()
+    want = torch.sigmoid(1.7 * torch.log(p / (1 - p)) + 0.8)
+    torch.testing.assert_close(calibrated.predict(*inputs).p_out.double(), want, atol=1e-5, rtol=0)
+    torch.testing.assert_close(FusedRefiner(calibrated)(*inputs).p_out.double(), want, atol=1e-5, rtol=0)
+
+
+def test_fit_on_records_and_ship_with_the_map(records, tmp_path):
+    from kstereo.inference.weights import shipped_weights
+
+    refiner, _ = load_refiner(shipped_weights())  # trained: its p_out ranks outliers
+    scale, shift = fit_p_out_calibration(refiner, records, max_disparity=20)
+    assert scale > 0
+    source = tmp_path / "w.pt"
+    save_weights(shipped_weights(), source, model_changes={"p_out_calibration": [1.0, 0.0]})
+    path = save_weights(source, tmp_path / "cal.pt", model_changes={"p_out_calibration": [scale, shift]})
+    loaded, config = load_refiner(path)
+    assert loaded.head.calibration == pytest.approx((scale, shift)) and config["model"]["p_out_calibration"]
+    # refitting the calibrated refiner finds the identity: the logit is read before the map
+    again = fit_p_out_calibration(loaded, records, max_disparity=20)
+    assert again == pytest.approx((scale, shift), abs=1e-6)
+
+
+def test_errors(records):
+    from kstereo.inference.weights import shipped_weights
+
+    inverted, _ = load_refiner(shipped_weights())
+    with torch.no_grad():  # the logit negated: p_out high on inliers, low on outliers
+        inverted.head.reduce.weight.neg_()
+        inverted.head.reduce.bias.neg_()
+    with pytest.raises(ValueError, match="does not rank outliers"):
+        fit_p_out_calibration(inverted, records, 20)
+    with pytest.raises(ValueError, match="without an outlier branch"):
+        fit_p_out_calibration(BayesianRefiner(outlier_branch=False), records, 20)
+    with pytest.raises(ValueError, match="calibration scale must be > 0.0"):
+        BayesianRefiner(p_out_calibration=(0.0, 1.0))
+    with pytest.raises(ValueError, match=r"calibration must be \(scale, shift\)"):
+        BayesianRefiner(p_out_calibration=(1.0,))
