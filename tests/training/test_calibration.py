@@ -57,7 +57,7 @@ def test_fit_on_records_and_ship_with_the_map(records, tmp_path):
     assert loaded.head.calibration == pytest.approx((scale, shift)) and config["model"]["p_out_calibration"]
     # refitting the calibrated refiner finds the identity: the logit is read before the map
     again = fit_p_out_calibration(loaded, records, max_disparity=20)
-    assert again == pytest.approx((scale, shift), abs=1e-6)
+    assert again == pytest.approx((scale, shift), abs=1e-4)  # p_out passes through float32
 
 
 def test_errors(records):
