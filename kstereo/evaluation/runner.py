@@ -132,6 +132,8 @@ def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
 
 
 def _summarise(pooled: _Pooled, per_image: dict, t: float) -> dict:
+    if not pooled.known:
+        raise ValueError("no pairs to evaluate: the dataset is empty")
     tables = pooled.cat()
     errors, p_outs, scale, known, _ = tables
     results: dict = {"threshold": t, "methods": {}}
