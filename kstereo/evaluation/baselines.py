@@ -51,6 +51,12 @@ def sgbm_disparity(sgbm, left: torch.Tensor, right: torch.Tensor) -> torch.Tenso
     Shape:
         - Input: left, right :math:`(B, 1, H, W)`
         - Output: :math:`(1, 1, H, W)`
+
+    Example:
+        >>> left = torch.rand(1, 1, 32, 64)
+        >>> sgbm = opencv_sgbm(16)
+        >>> sgbm is None or sgbm_disparity(sgbm, left, torch.roll(left, -4, dims=-1)).shape == (1, 1, 32, 64)
+        True
     """
     d = torch.from_numpy(sgbm.compute(to_uint8(left), to_uint8(right)).astype(np.float32) / 16.0)[None, None]
     return torch.where(d >= 0, d, torch.full_like(d, math.inf))
@@ -60,7 +66,16 @@ def baseline_predictions(
     match: MatchResult, left: torch.Tensor, right: torch.Tensor, window: int, max_disparity: int, sgbm=None
 ) -> dict[str, torch.Tensor]:
     """Every peer's disparity from one match: integer ZNCC, three cost interpolations, image
-    interpolation and, given an ``sgbm``, OpenCV SGBM; each :math:`(B, 1, H, W)`."""
+    interpolation and, given an ``sgbm``, OpenCV SGBM; each :math:`(B, 1, H, W)`.
+
+    Example:
+        >>> matcher = HierarchicalZNCCMatcher(8, levels=1)
+        >>> left = torch.rand(1, 1, 16, 32)
+        >>> right = torch.roll(left, -3, dims=-1)
+        >>> preds = baseline_predictions(matcher(left, right), left, right, 7, 8, opencv_sgbm(8))
+        >>> list(preds)[:2], preds["image interp."].shape
+        (['integer ZNCC', 'cost interp. (parabola)'], torch.Size([1, 1, 16, 32]))
+    """
     preds = {"integer ZNCC": match.disparity}
     for method in ("parabola", "equiangular", "gaussian"):
         preds[f"cost interp. ({method})"] = cost_interpolation(

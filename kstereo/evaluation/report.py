@@ -29,7 +29,15 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def markdown_tables(results: dict) -> list[str]:
     """The report's lines: pooled metrics, MAE on each refiner's validated pixels, the
-    generalisation figures and AUSE."""
+    generalisation figures and AUSE.
+
+    Example:
+        >>> row = {k: 0.5 for k in ("mae_validated", "density", "mae_all", "bad0.5_all", "bad1_all", "bad2_all")}
+        >>> lines = markdown_tables({"threshold": 0.05, "methods": {"refiner": row}, "on_refiner_validated": {},
+        ...                          "sparsification": {}})
+        >>> lines[4]
+        '| refiner | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 |'
+    """
     lines = [f"Validated pixels: p_out <= {results['threshold']}.", ""]
     header = ["method", "MAE validated [px]", "density", "MAE all [px]", "bad-0.5", "bad-1", "bad-2 (all)"]
     keys = ("mae_validated", "density", "mae_all", "bad0.5_all", "bad1_all", "bad2_all")

@@ -28,6 +28,12 @@ def export_onnx(refiner: torch.nn.Module, output: str | Path, opset: int = 17) -
 
     Inputs ``d_raw``, ``cost_volume``, ``support`` (and ``cues`` for a refiner that takes
     them); outputs ``disparity``, ``p_out``. The refiner's train/eval mode is left as it was.
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.models import BayesianRefiner
+        >>> export_onnx(BayesianRefiner(), Path(tempfile.mkdtemp()) / "refiner.onnx").suffix
+        '.onnx'
     """
     taps = refiner.taps
     example = (torch.full((1, 1, 64, 96), 20.0), torch.rand(1, taps, 64, 96), torch.ones(1, taps, 64, 96))

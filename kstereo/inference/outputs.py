@@ -40,6 +40,15 @@ def write_result(result, left: torch.Tensor, output: str | Path, calibration=Non
 
     Returns:
         ``density`` of the validated map, ``output`` and, with a calibration, ``points``.
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.inference import PipelineResult
+        >>> d = torch.full((1, 1, 4, 6), 2.0)
+        >>> result = PipelineResult(d, torch.zeros_like(d), d, torch.ones_like(d, dtype=torch.bool))
+        >>> info = write_result(result, torch.rand(1, 1, 4, 6), Path(tempfile.mkdtemp()) / "pair")
+        >>> info["density"], sorted(p.name for p in Path(info["output"]).iterdir())[:2]
+        (1.0, ['disparity.pfm', 'disparity.png'])
     """
     from kstereo.core.visualize import colorize, save_png
     from kstereo.data.io import write_pfm

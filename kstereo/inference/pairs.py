@@ -17,6 +17,15 @@ def load_pair(left_path: str | Path, right_path: str | Path) -> tuple[torch.Tens
     Raises:
         ValueError: the images differ in size or channels, or one is unusable (see
             :func:`kstereo.data.io.read_image`).
+
+    Example:
+        >>> import tempfile, numpy as np
+        >>> from kstereo.data.io import write_image
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> write_image(folder / "l.png", np.zeros((4, 6), np.float32))
+        >>> write_image(folder / "r.png", np.ones((4, 6), np.float32))
+        >>> [tuple(t.shape) for t in load_pair(folder / "l.png", folder / "r.png")]
+        [(1, 1, 4, 6), (1, 1, 4, 6)]
     """
     from kstereo.data.io import image_tensor, read_image
 

@@ -44,6 +44,11 @@ def load_refiner(path: str | Path) -> tuple[BayesianRefiner, dict[str, Any]]:
 
     Raises:
         CheckpointError: as :func:`load_weights`, or the weights are from another architecture.
+
+    Example:
+        >>> refiner, config = load_refiner(shipped_weights())
+        >>> refiner.training, refiner.cue_channels, config["levels"]
+        (False, 4, 3)
     """
     from kstereo.training.checkpoint import CheckpointError, load_state_dict_strict
 
@@ -86,6 +91,10 @@ def shipped_weights(outlier_branch: bool = True) -> Path:
 
     Raises:
         FileNotFoundError: the installation lacks them.
+
+    Example:
+        >>> shipped_weights().name, shipped_weights(outlier_branch=False).name
+        ('refiner.pt', 'refiner_no_outlier.pt')
     """
     path = WEIGHTS_DIR / ("refiner.pt" if outlier_branch else "refiner_no_outlier.pt")
     if not path.is_file():

@@ -97,7 +97,19 @@ def fit_p_out_calibration(
         outlier_px: an outlier is off by more than this (px).
 
     Raises:
-        ValueError: the refiner has no outlier branch, or no record has an evaluable pixel.
+        ValueError: the refiner has no outlier branch, no record has an evaluable pixel, or
+            ``p_out`` does not rank outliers (the fitted scale is not positive).
+
+    Example:
+        >>> from kstereo.data.cache import match_item
+        >>> from kstereo.data.render import render_scene, scaled_config
+        >>> from kstereo.inference.weights import load_refiner, shipped_weights
+        >>> from kstereo.matching import HierarchicalZNCCMatcher
+        >>> scene = render_scene(1_000_000, scaled_config(48, 64, supersample=1))
+        >>> record = match_item({**scene, "name": "val"}, HierarchicalZNCCMatcher(20, levels=2), cues=True)
+        >>> scale, shift = fit_p_out_calibration(load_refiner(shipped_weights())[0], [record], 20)
+        >>> scale > 0
+        True
     """
     if not refiner.has_outlier_branch:
         raise ValueError("a refiner without an outlier branch has no p_out to calibrate")
