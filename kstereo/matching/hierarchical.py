@@ -202,10 +202,6 @@ class HierarchicalZNCCMatcher(nn.Module):
         return MatchResult(best.to(volume.dtype), truncated, support), margin
 
     # -- numba path: only the candidates are evaluated -------------------------------------
-    # Kept out of Dynamo's tracing: it converts to NumPy and calls numba's dispatchers, which
-    # Dynamo cannot trace (it fails inside the dispatcher on the kernels' first call in a
-    # process). A compiled module holding the matcher runs this part eagerly, a graph break;
-    # the torch path stays traceable.
     def _numba_frame(self, pyr_l: list[torch.Tensor], pyr_r: list[torch.Tensor], b: int) -> tuple:
         """Frame ``b``'s search: ``(best, volume, support)``, the coarsest level's peak margin
         and level 0's left window statistics (mean, variance), all NumPy arrays."""
