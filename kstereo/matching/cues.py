@@ -77,10 +77,10 @@ def peak_margin(volume: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(best), margin, torch.zeros_like(margin))
 
 
-def _upsample_nearest(coarse: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Each full-resolution pixel takes its parent's value (the matcher's own upsampling)."""
-    factor_y, factor_x = -(-height // coarse.shape[-2]), -(-width // coarse.shape[-1])
-    factor = max(factor_y, factor_x)
+def _upsample_nearest(coarse: torch.Tensor, height: int, width: int, factor: int) -> torch.Tensor:
+    """Each full-resolution pixel takes its ancestor's value ``factor`` times coarser, as the
+    matcher's chain of 2x upsamplings does (the pyramid floors odd sizes, so ``factor`` cannot
+    be read off the shapes)."""
     rows = (torch.arange(height, device=coarse.device) // factor).clamp(max=coarse.shape[-2] - 1)
     cols = (torch.arange(width, device=coarse.device) // factor).clamp(max=coarse.shape[-1] - 1)
     return coarse[..., rows[:, None], cols[None, :]]
@@ -106,6 +106,7 @@ def cue_channels(
     margin: torch.Tensor,
     disparity: torch.Tensor,
     radius: int,
+    levels: int,
 ) -> torch.Tensor:
     """The four :data:`CUE_NAMES` channels from what the matcher computed anyway.
 
@@ -115,6 +116,7 @@ def cue_channels(
         margin: :func:`peak_margin` of the coarsest level's full search, :math:`(B, 1, h, w)`.
         disparity: the integer raw disparity, :math:`(B, 1, H, W)`.
         radius: the matcher's radius (scales the uniqueness cue).
+        levels: the matcher's pyramid levels (``margin`` is ``2 ** (levels - 1)`` times coarser).
 
     Returns:
         :math:`(B, 4, H, W)`, each channel of order 1.
@@ -124,7 +126,7 @@ def cue_channels(
     log_std = torch.log(std + 1e-3 * scale)
     texture = ((log_std - _frame_median(log_std)) / 2).clamp(-2, 2)
     intensity = ((grey - mean) / (std + 0.1 * scale)).clamp(-3, 3) / 3
-    up = _upsample_nearest(margin, height, width)
+    up = _upsample_nearest(margin, height, width, 2 ** (levels - 1))
     return torch.cat([texture, intensity, up, _uniqueness(disparity, radius)], 1).to(disparity.dtype)
 
 
@@ -174,7 +176,7 @@ def confidence_cues(
         coarse_l, coarse_r = F.avg_pool2d(coarse_l, 2), F.avg_pool2d(coarse_r, 2)
     d_max = math.ceil(max_disparity / 2 ** (levels - 1))
     volume, _ = _zncc_volume(coarse_l, coarse_r, d_max, window, DEFAULT_EPS)
-    return cue_channels(left.mean(1, keepdim=True), mean, std, peak_margin(volume), disparity, radius)
+    return cue_channels(left.mean(1, keepdim=True), mean, std, peak_margin(volume), disparity, radius, levels)
 
 
 class ConfidenceCues(nn.Module):

@@ -150,7 +150,7 @@ class HierarchicalZNCCMatcher(nn.Module):
             torch.Size([1, 4, 32, 48])
         """
         match, (grey, mean, std, margin) = self._match(left, right, cues=True)
-        return match, cue_channels(grey, mean, std, margin, match.disparity, self.radius)
+        return match, cue_channels(grey, mean, std, margin, match.disparity, self.radius, self.levels)
 
     def _match(self, left: torch.Tensor, right: torch.Tensor, cues: bool = False):
         """``(MatchResult, extras)``; extras (with ``cues``): the centred left grey image, its

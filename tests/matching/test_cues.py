@@ -1,8 +1,9 @@
 import pytest
 import torch
+import torch.nn.functional as F
 
 from kstereo.data.render import RenderConfig, render_scene
-from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching import HierarchicalZNCCMatcher, zncc_cost_volume
 from kstereo.matching.cues import CUE_NAMES, ConfidenceCues, confidence_cues, peak_margin, window_moments
 
 SMALL = RenderConfig(height=64, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
@@ -91,3 +92,22 @@ def test_peak_margin_ignores_unsearched_candidates():
     volume = torch.tensor([-float("inf"), 0.9, 0.5, 0.2, -float("inf")]).view(1, 5, 1, 1)  # 0.5: the flank
     assert float(peak_margin(volume)) == pytest.approx(0.7)
     assert float(peak_margin(torch.full((1, 3, 1, 1), -float("inf")))) == 0.0
+
+
+@pytest.mark.parametrize(("height", "width"), [(50, 93), (64, 96)])
+def test_peak_margin_reaches_each_pixel_from_its_matcher_parent(height, width):
+    # the pyramid floors odd sizes (93 -> 46 -> 23): the factor is 4 at every size
+    left = torch.rand(1, 1, height, width)
+    right = torch.roll(left, -3, dims=-1)
+    matcher = HierarchicalZNCCMatcher(24, levels=3, backend="torch")
+    match, cues = matcher.match_with_cues(left, right)
+    coarse_l, coarse_r = (
+        F.avg_pool2d(F.avg_pool2d(left - left.mean(), 2), 2),
+        F.avg_pool2d(F.avg_pool2d(right - right.mean(), 2), 2),
+    )
+    volume = zncc_cost_volume(coarse_l, coarse_r, 6, 7)
+    margin = peak_margin(volume)
+    rows = (torch.arange(height) // 4).clamp(max=margin.shape[-2] - 1)
+    cols = (torch.arange(width) // 4).clamp(max=margin.shape[-1] - 1)
+    expected = margin[0, 0][rows[:, None], cols[None, :]]
+    torch.testing.assert_close(cues[0, CUE_NAMES.index("peak_margin")], expected, atol=1e-5, rtol=0)
