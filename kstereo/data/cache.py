@@ -13,6 +13,7 @@ from torch.utils.data import Dataset
 from kstereo.core.checks import check_finite_number
 from kstereo.core.files import atomic_write
 from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.cues import CUE_NAMES
 
 __all__ = ["MatchedCache", "RandomCrops", "as_float", "match_item"]
 
@@ -50,7 +51,7 @@ class MatchedCache(Dataset):
     The cache key holds the matcher settings, the cues and the jitter, so changing them never
     reuses stale files. Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support``
     (2r+1,H,W), ``disparity`` (1,H,W, inf where unknown), ``valid`` (1,H,W) and, with
-    ``cues``, ``cues`` (4,H,W).
+    ``cues``, ``cues`` (6,H,W).
 
     Args:
         dataset: items with ``left``, ``right``, ``disparity`` and ``name``.
@@ -80,7 +81,7 @@ class MatchedCache(Dataset):
         >>> jittered = MatchedCache(ApStereoDataset(root, "validation"), matcher, root + "/cache", progress=False,
         ...                         cues=True, variants=2, augment=PhotometricJitter())
         >>> len(jittered), jittered[1]["cues"].shape
-        (4, torch.Size([4, 32, 48]))
+        (4, torch.Size([6, 32, 48]))
     """
 
     def __init__(
@@ -98,8 +99,8 @@ class MatchedCache(Dataset):
             raise ValueError(f"variants={variants} needs an augment module (e.g. PhotometricJitter()) to jitter with")
         self.dataset, self.matcher, self.cues, self.augment = dataset, matcher, cues, augment
         key = f"d{matcher.max_disparity}_w{matcher.window}_l{matcher.levels}_r{matcher.radius}"
-        if cues:
-            key += "_cues"
+        if cues:  # the cue count names the folder: a new cue re-matches instead of reading 4 channels
+            key += f"_cues{len(CUE_NAMES)}"
         if variants > 1:  # the jitter's settings name the folder: other settings, other records
             key += "_aug" + hashlib.sha1(repr(augment).encode()).hexdigest()[:8]
         self.cache_dir = Path(cache_dir) / key

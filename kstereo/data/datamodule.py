@@ -10,7 +10,7 @@ from pathlib import Path
 import lightning as L
 from torch.utils.data import DataLoader
 
-from kstereo.data.apstereo import ApStereoDataset
+from kstereo.data.apstereo import ApStereoDataset, holdout_names
 from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
@@ -32,8 +32,8 @@ class StereoDataModule(L.LightningDataModule):
 
     With ``root=None`` the built-in scenes are rendered once into
     ``cache_dir/rendered_<H>x<W>_<digest>`` (Active-Passive SimStereo layout, splits ``training`` and
-    ``validation``); with ``root`` set, the real dataset's ``training`` split trains and its
-    ``val_split`` validates. The matcher runs once per image and its outputs are cached.
+    ``validation``); with ``root`` set, the dataset's ``training`` split trains and ``val_split``
+    says what validates. The matcher runs once per image and its outputs are cached.
 
     Args:
         root: dataset root, or ``None`` for the built-in rendered data.
@@ -44,13 +44,19 @@ class StereoDataModule(L.LightningDataModule):
         crop: side of the random training crops.
         batch_size: crops per batch.
         samples_per_epoch: crops per training epoch.
-        val_split: split of ``root`` used for validation.
+        val_split: what validates when ``root`` is set (the built-in data always validates on its
+            rendered ``validation`` split). ``"holdout"``: whole scenes of ``root/training``,
+            at least ``val_scenes`` frames, chosen by a hash of their names
+            (:func:`~kstereo.data.apstereo.holdout_names`) and left out of training;
+            ``"test"`` or any other name: that split folder of ``root``; ``"auto"``:
+            ``root/validation`` where it exists, else ``"holdout"`` (the real Active-Passive
+            SimStereo set has ``training/`` and ``test/`` only).
         num_workers: data-loader workers.
         seed: seed of the crop sampler.
         profile: render profile of the built-in data (:data:`~kstereo.data.render.PROFILE_NAMES`;
             ``randomised`` is the domain-randomised training distribution). Validation renders
             the same profile from its own seeds.
-        cues: cache the matcher's confidence cues too (for a refiner with ``cue_channels=4``).
+        cues: cache the matcher's confidence cues too (for a refiner with ``cue_channels`` > 0).
         variants: training records per scene: the scene, then ``variants - 1`` copies jittered
             by :class:`~kstereo.data.augment.PhotometricJitter` before matching.
 
@@ -79,7 +85,7 @@ class StereoDataModule(L.LightningDataModule):
         crop: int = 96,
         batch_size: int = 8,
         samples_per_epoch: int = 512,
-        val_split: str = "validation",
+        val_split: str = "auto",
         num_workers: int = 0,
         seed: int = 0,
         profile: str = "active",
@@ -136,22 +142,48 @@ class StereoDataModule(L.LightningDataModule):
             log.info("rendering %d built-in %s scenes into %s (once; reused afterwards)", count, split, root)
             write_split(root, count, split, config=self.render_config, profile=self.profile)
 
-    def _cache(self, split: str, count: int | None, variants: int = 1) -> MatchedCache:
+    def _validation_source(self) -> tuple[str, list[str] | None]:
+        """``(split folder, frame names or None for all)`` of the validation data."""
+        if self.root is None:
+            return "validation", None
+        choice = self.val_split
+        if choice == "auto":
+            choice = "validation" if (self.root / "validation").is_dir() else "holdout"
+        if choice == "holdout":
+            names = [item[0] for item in ApStereoDataset(self.root, "training").items]
+            try:
+                held = holdout_names(names, self.val_scenes)
+            except ValueError as err:
+                raise DataError(f"data.val_split=holdout on {self.root}/training: {err}") from None
+            log.info("validating on %d frames held out of %s/training: %s", len(held), self.root, ", ".join(held))
+            return "training", held
+        if not (self.root / choice).is_dir():
+            raise DataError(
+                f"data.val_split={choice}: {self.root / choice} not found (use holdout for scenes held out of "
+                "training/, test, or a split folder of data.root)"
+            )
+        return choice, None
+
+    def _cache(
+        self, split: str, count: int | None, variants: int = 1, keep: list[str] | None = None, drop: set[str] = frozenset()
+    ) -> MatchedCache:
         dataset = ApStereoDataset(self.data_root, split)
         if count is not None and self.root is None:
             dataset.items = dataset.items[:count]
+        if keep is not None or drop:
+            dataset.items = [it for it in dataset.items if (keep is None or it[0] in keep) and it[0] not in drop]
         augment = PhotometricJitter() if variants > 1 else None
         folder = self.cache_dir / "matched" / self.data_root.name / split
         return MatchedCache(dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment)
 
     def setup(self, stage: str | None = None) -> None:
+        split, held = self._validation_source()
+        drop = set(held) if split == "training" and held else set()
         if self.train_crops is None and stage in (None, "fit"):
-            self.train_crops = RandomCrops(
-                self._cache("training", self.train_scenes, self.variants), self.crop, self.samples, self.seed
-            )
+            train = self._cache("training", self.train_scenes, self.variants, drop=drop)
+            self.train_crops = RandomCrops(train, self.crop, self.samples, self.seed)
         if self.val_cache is None and stage in (None, "fit", "validate"):
-            split = "validation" if self.root is None else self.val_split
-            self.val_cache = self._cache(split, self.val_scenes)
+            self.val_cache = self._cache(split, self.val_scenes, keep=held)
 
     def train_dataloader(self) -> DataLoader:
         if self.trainer is not None:

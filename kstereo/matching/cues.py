@@ -1,6 +1,6 @@
 """Domain-free confidence cues: what the truncated volume cannot show the refiner.
 
-The refiner sees the ZNCC volume only at ``d_raw +- r`` and never the image. Four cheap
+The refiner sees the ZNCC volume only at ``d_raw +- r`` and never the image. Six cheap
 per-pixel channels fill that gap, each invariant to the gain and offset of the images, so
 they mean the same on any sensor:
 
@@ -12,7 +12,17 @@ they mean the same on any sensor:
   (repetitive textures and ambiguous matches, beyond the +- r band);
 - ``uniqueness``: how much nearer another left pixel is that claims the same right pixel
   (occlusions and the wrong matches that violate the uniqueness constraint), a left-right
-  check from the left map alone, without matching the right view.
+  check from the left map alone, without matching the right view;
+- ``lookalike_behind`` and ``lookalike_ahead``: the share of the pixel's look-alike
+  neighbours (similar intensity, up to 6 px away) whose raw disparity lies more than about
+  1 px behind or ahead of its own. Window fattening at a depth edge gives a background pixel
+  the foreground's disparity; its look-alikes are the rest of the background, behind it.
+  Neither a left-right check nor the ZNCC peak sees this: the fattened match is consistent
+  in both views and strong.
+
+The channels come in a fixed order and new ones are only appended, so a refiner trained on
+the first ``K`` cues keeps working (:class:`~kstereo.models.BayesianRefiner` reads the first
+``cue_channels``).
 """
 
 from __future__ import annotations
@@ -26,10 +36,26 @@ from torch import nn
 from kstereo.core.checks import check_finite_number, check_odd, check_shape
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_stereo_pair
 
-__all__ = ["CUE_NAMES", "ConfidenceCues", "confidence_cues", "cue_channels", "peak_margin", "window_moments"]
+__all__ = [
+    "CUE_NAMES",
+    "ConfidenceCues",
+    "confidence_cues",
+    "cue_channels",
+    "lookalike_disagreement",
+    "peak_margin",
+    "window_moments",
+]
 
 #: The cue channels, in order.
-CUE_NAMES = ("texture", "intensity", "peak_margin", "uniqueness")
+CUE_NAMES = ("texture", "intensity", "peak_margin", "uniqueness", "lookalike_behind", "lookalike_ahead")
+
+#: Offsets of the look-alike neighbourhood: 8 directions at 2, 4 and 6 px, reaching past a
+#: 7 px window's fattening (3 px) at a cost of 24 shifts instead of a 13 x 13 window's 168.
+_LOOKALIKE_OFFSETS = tuple(
+    (dy * step, dx * step) for step in (2, 4, 6) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx
+)
+#: Intensity difference, in window standard deviations, at which a neighbour's weight is e^-2.
+_LOOKALIKE_TOLERANCE = 1.0
 
 
 def _replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
@@ -94,6 +120,46 @@ def _uniqueness(disparity: torch.Tensor, radius: int) -> torch.Tensor:
     return (torch.gather(claimed, 3, target) - disparity).clamp(0, 4 * radius) / radius
 
 
+def lookalike_disagreement(grey: torch.Tensor, std: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """Share of each pixel's look-alike neighbours whose raw disparity lies behind / ahead of it.
+
+    Neighbours (:data:`_LOOKALIKE_OFFSETS`, replicated at the border) are weighted by
+    ``exp(-2 (dI / s)^2)`` with ``dI`` their intensity difference to the pixel and ``s`` its
+    window standard deviation (floored at a tenth of the frame's median), so the weights do not
+    depend on gain or offset. A neighbour ``k`` px away disagrees when its disparity differs by
+    more than ``1 + k / 4`` px (slanted surfaces change by up to a quarter pixel per pixel).
+
+    Shape:
+        - grey, std, disparity: :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 2, H, W)` in [0, 1]: behind, ahead
+
+    Example:
+        >>> grey = torch.zeros(1, 1, 9, 20)
+        >>> grey[..., 10:] = 1.0  # an image edge at x = 10 ...
+        >>> d = torch.full((1, 1, 9, 20), 5.0)
+        >>> d[..., 7:] = 12.0  # ... and the foreground's disparity fattened 3 px past it
+        >>> cues = lookalike_disagreement(grey, torch.full_like(grey, 0.5), d)
+        >>> [round(float(c), 2) for c in cues[0, :, 4, 8]]  # fattened: its look-alikes lie behind
+        [0.6, 0.0]
+        >>> [round(float(c), 2) for c in cues[0, :, 4, 12]]  # the foreground itself is fine
+        [0.0, 0.0]
+    """
+    reach = max(max(abs(dy), abs(dx)) for dy, dx in _LOOKALIKE_OFFSETS)
+    height, width = disparity.shape[-2:]
+    inv_scale = 1.0 / (_LOOKALIKE_TOLERANCE * (std + 0.1 * _frame_median(std)).clamp_min(1e-12))
+    padded = F.pad(torch.cat([grey, disparity], 1), (reach,) * 4, mode="replicate")
+    behind, ahead, total = torch.zeros_like(grey), torch.zeros_like(grey), torch.zeros_like(grey)
+    for dy, dx in _LOOKALIKE_OFFSETS:
+        shifted = padded[..., reach + dy : reach + dy + height, reach + dx : reach + dx + width]
+        weight = torch.exp(-2.0 * ((shifted[:, :1] - grey) * inv_scale).square())
+        gap = shifted[:, 1:] - disparity
+        tolerance = 1.0 + math.hypot(dy, dx) / 4
+        behind += weight * (gap < -tolerance)
+        ahead += weight * (gap > tolerance)
+        total += weight
+    return torch.cat([behind, ahead], 1) / total
+
+
 def _frame_median(x: torch.Tensor) -> torch.Tensor:
     """Median of each frame, from every 4th row and column (cheap, and stable enough)."""
     return x[..., ::4, ::4].flatten(1).median(1).values.view(-1, 1, 1, 1)
@@ -108,7 +174,7 @@ def cue_channels(
     radius: int,
     levels: int,
 ) -> torch.Tensor:
-    """The four :data:`CUE_NAMES` channels from what the matcher computed anyway.
+    """The :data:`CUE_NAMES` channels from what the matcher computed anyway.
 
     Args:
         grey: the centred left image's channel mean, :math:`(B, 1, H, W)`.
@@ -119,7 +185,7 @@ def cue_channels(
         levels: the matcher's pyramid levels (``margin`` is ``2 ** (levels - 1)`` times coarser).
 
     Returns:
-        :math:`(B, 4, H, W)`, each channel of order 1.
+        :math:`(B, 6, H, W)`, each channel of order 1.
     """
     height, width = disparity.shape[-2:]
     scale = _frame_median(std).clamp_min(1e-12)
@@ -127,7 +193,8 @@ def cue_channels(
     texture = ((log_std - _frame_median(log_std)) / 2).clamp(-2, 2)
     intensity = ((grey - mean) / (std + 0.1 * scale)).clamp(-3, 3) / 3
     up = _upsample_nearest(margin, height, width, 2 ** (levels - 1))
-    return torch.cat([texture, intensity, up, _uniqueness(disparity, radius)], 1).to(disparity.dtype)
+    lookalikes = lookalike_disagreement(grey, std, disparity)
+    return torch.cat([texture, intensity, up, _uniqueness(disparity, radius), lookalikes], 1).to(disparity.dtype)
 
 
 def confidence_cues(
@@ -139,7 +206,7 @@ def confidence_cues(
     levels: int = 3,
     radius: int = 3,
 ) -> torch.Tensor:
-    """The four :data:`CUE_NAMES` channels of a matched pair, computed from scratch in PyTorch.
+    """The :data:`CUE_NAMES` channels of a matched pair, computed from scratch in PyTorch.
 
     :meth:`HierarchicalZNCCMatcher.match_with_cues
     <kstereo.matching.HierarchicalZNCCMatcher.match_with_cues>` gives the same channels at
@@ -153,7 +220,7 @@ def confidence_cues(
 
     Shape:
         - left, right: :math:`(B, C, H, W)`; disparity :math:`(B, 1, H, W)`
-        - Output: :math:`(B, 4, H, W)`
+        - Output: :math:`(B, 6, H, W)`
 
     Example:
         >>> left = torch.rand(1, 1, 32, 48)
@@ -161,7 +228,7 @@ def confidence_cues(
         >>> d = torch.full((1, 1, 32, 48), 4.0)
         >>> cues = confidence_cues(left, right, d, 12, levels=2)
         >>> cues.shape, bool(torch.isfinite(cues).all())
-        (torch.Size([1, 4, 32, 48]), True)
+        (torch.Size([1, 6, 32, 48]), True)
         >>> torch.allclose(cues, confidence_cues(3 * left + 1, 3 * right + 1, d, 12, levels=2), atol=1e-4)
         True
     """
@@ -187,13 +254,13 @@ class ConfidenceCues(nn.Module):
 
     Shape:
         - left, right: :math:`(B, C, H, W)`; disparity :math:`(B, 1, H, W)`
-        - Output: :math:`(B, 4, H, W)`
+        - Output: :math:`(B, 6, H, W)`
 
     Example:
         >>> cues = ConfidenceCues(12, levels=2)
         >>> left = torch.rand(2, 1, 16, 32)
         >>> cues(left, left, torch.zeros(2, 1, 16, 32)).shape
-        torch.Size([2, 4, 16, 32])
+        torch.Size([2, 6, 16, 32])
     """
 
     channels = len(CUE_NAMES)

@@ -140,14 +140,14 @@ class HierarchicalZNCCMatcher(nn.Module):
         the search computes anyway: the left window moments and the coarsest level's peak margin.
 
         Shape:
-            - Output: :class:`MatchResult` and cues :math:`(B, 4, H, W)`
+            - Output: :class:`MatchResult` and cues :math:`(B, 6, H, W)`
 
         Example:
             >>> matcher = HierarchicalZNCCMatcher(16, levels=2)
             >>> left = torch.rand(1, 1, 32, 48)
             >>> match, cues = matcher.match_with_cues(left, torch.roll(left, -4, dims=-1))
             >>> cues.shape
-            torch.Size([1, 4, 32, 48])
+            torch.Size([1, 6, 32, 48])
         """
         match, (grey, mean, std, margin) = self._match(left, right, cues=True)
         return match, cue_channels(grey, mean, std, margin, match.disparity, self.radius, self.levels)

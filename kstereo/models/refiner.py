@@ -109,14 +109,16 @@ class BayesianRefiner(nn.Module):
         variational_outlier: variational layers in the outlier branch.
         dropout: MC-dropout probability of the intermediate layers.
         prior_std: :math:`\sigma_\theta` of the Gaussian prior.
-        cue_channels: extra per-pixel inputs beside ``(d_raw, V^t, chi)``, e.g. the four
-            domain-free confidence cues of :mod:`kstereo.matching.cues`; 0 is the paper's input set.
+        cue_channels: extra per-pixel inputs beside ``(d_raw, V^t, chi)``: the first
+            ``cue_channels`` domain-free confidence cues of :mod:`kstereo.matching.cues` (6 is
+            all of them; more channels may be passed, the rest are ignored); 0 is the paper's
+            input set.
         p_out_calibration: ``(scale, shift)`` of the outlier head's Platt map on its logit
             (:class:`~kstereo.layers.SeparableOutlierHead`), fitted after training; ``(1, 0)`` is none.
 
     Shape:
         - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`;
-          cues (with ``cue_channels``): :math:`(B, K, H, W)`
+          cues (with ``cue_channels``): :math:`(B, K, H, W)`, :math:`K \ge` ``cue_channels``
         - Output: :class:`RefinerOutput` of three :math:`(B, 1, H, W)` tensors
 
     Example:
@@ -133,9 +135,9 @@ class BayesianRefiner(nn.Module):
         stem_channels: int = 24,
         context_channels: int = 8,
         context_windows: Sequence[int] = (2, 4, 8, 16),
-        regression_channels: Sequence[int] = (48, 32),
-        hardswish_channels: Sequence[int] = (32, 24),
-        outlier_channels: Sequence[int] = (40, 40, 25),
+        regression_channels: Sequence[int] = (48, 40),
+        hardswish_channels: Sequence[int] = (32, 28),
+        outlier_channels: Sequence[int] = (24, 80, 25),
         variational_regression: int = 1,
         variational_outlier: int = 2,
         dropout: float = 0.1,
@@ -217,7 +219,12 @@ class BayesianRefiner(nn.Module):
         if not self.cue_channels and cues is not None:
             raise ValueError("this refiner takes no cues (cue_channels=0): leave cues out")
         if cues is not None:
-            check_shape(cues, "cues", ["B", str(self.cue_channels), "H", "W"])
+            check_shape(cues, "cues", ["B", "K", "H", "W"])
+            if cues.shape[1] < self.cue_channels:
+                raise ValueError(
+                    f"this refiner reads the first {self.cue_channels} cue channels, got {cues.shape[1]} "
+                    f"(cues of shape {tuple(cues.shape)})"
+                )
             if cues.shape[0] != d_raw.shape[0] or cues.shape[-2:] != d_raw.shape[-2:]:
                 raise ValueError(f"cues {tuple(cues.shape)} must share B, H and W with d_raw {tuple(d_raw.shape)}")
         check_shape(d_raw, "d_raw", ["B", "1", "H", "W"])
@@ -255,7 +262,8 @@ class BayesianRefiner(nn.Module):
     ) -> tuple[torch.Tensor, ...]:
         """The network's input channels in order: V^t, chi, :meth:`structure` and the cues."""
         parts = (cost_volume, support, self.structure(d_raw))
-        return parts if cues is None else (*parts, cues)
+        # Cues are only ever appended (kstereo.matching.cues), so the first K are the ones it learnt.
+        return parts if cues is None else (*parts, cues[:, : self.cue_channels])
 
     def features(
         self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None

@@ -54,13 +54,27 @@ def test_a_refiner_with_cues_runs_fused_tiled_and_layer_by_layer(pair):
     assert (without.p_out - fused.p_out).abs().max() > 1e-3  # the cues changed the answer
 
 
+def test_a_refiner_reads_the_first_cue_channels():
+    # cues are only appended: a refiner trained on the first 4 ignores the later ones
+    refiner = BayesianRefiner(cue_channels=4).eval()
+    d, v, s = torch.rand(1, 1, 16, 16) * 9, torch.rand(1, 7, 16, 16), torch.ones(1, 7, 16, 16)
+    cues = torch.rand(1, 6, 16, 16)
+    with torch.no_grad():
+        refiner.stem[0].weight[:, -4:].mul_(50)
+        want, got = refiner(d, v, s, cues[:, :4]), refiner(d, v, s, cues)
+        other = refiner(d, v, s, torch.cat([cues[:, :4], torch.rand(1, 2, 16, 16)], 1))
+    assert torch.equal(want.p_out, got.p_out) and torch.equal(want.p_out, other.p_out)
+
+
 def test_cues_must_match_the_refiner():
     d, v, s = torch.zeros(1, 1, 16, 16), torch.zeros(1, 7, 16, 16), torch.ones(1, 7, 16, 16)
     with pytest.raises(ValueError, match="takes 4 cue channels"):
         BayesianRefiner(cue_channels=4)(d, v, s)
     with pytest.raises(ValueError, match="takes no cues"):
         BayesianRefiner()(d, v, s, torch.zeros(1, 4, 16, 16))
-    with pytest.raises(ValueError, match=r"cues must have shape \(B, 4, H, W\)"):
+    with pytest.raises(ValueError, match="reads the first 4 cue channels, got 3"):
         BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(1, 3, 16, 16))
+    with pytest.raises(ValueError, match=r"cues must have shape \(B, K, H, W\)"):
+        BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(4, 16, 16))
     with pytest.raises(ValueError, match="share B, H and W"):
         BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(1, 4, 16, 15))

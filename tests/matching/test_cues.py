@@ -4,7 +4,14 @@ import torch.nn.functional as F
 
 from kstereo.data.render import RenderConfig, render_scene
 from kstereo.matching import HierarchicalZNCCMatcher, zncc_cost_volume
-from kstereo.matching.cues import CUE_NAMES, ConfidenceCues, confidence_cues, peak_margin, window_moments
+from kstereo.matching.cues import (
+    CUE_NAMES,
+    ConfidenceCues,
+    confidence_cues,
+    lookalike_disagreement,
+    peak_margin,
+    window_moments,
+)
 
 SMALL = RenderConfig(height=64, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
 
@@ -63,6 +70,33 @@ class TestConfidenceCues:
         cues = confidence_cues(torch.rand(1, 1, 1, 10), torch.rand(1, 1, 1, 10), d, 4, window=1, levels=1, radius=2)
         unique = cues[0, CUE_NAMES.index("uniqueness"), 0]
         assert unique[3] == pytest.approx(1.0) and unique[5] == 0 and unique[[0, 1, 2, 4, 6]].abs().max() == 0
+
+    def test_lookalikes_flag_a_fattened_background_not_the_foreground(self):
+        # an image edge at x = 20 between a textured background (d = 4) and a brighter textured
+        # foreground (d = 12), whose disparity the raw map carries 3 px into the background
+        torch.manual_seed(0)
+        grey = torch.rand(1, 1, 24, 40) * 0.2
+        grey[..., 20:] += 1.0
+        d = torch.full((1, 1, 24, 40), 4.0)
+        d[..., 17:] = 12.0
+        std = window_moments(grey, 7)[1]
+        behind, ahead = lookalike_disagreement(grey, std, d)[0, :, 12]
+        assert behind[17:20].min() > 0.3  # fattened: the rest of the background lies behind
+        assert behind[22:34].max() < 0.02 and ahead[22:34].max() < 0.02  # the foreground is fine
+        assert behind[:10].max() == 0 and ahead[:10].max() == 0  # far background: all agree
+        assert ahead[11:17].max() > 0.05  # correct background beside the fattened band
+        assert ahead[11:17].max() < behind[17:20].min()
+
+    def test_lookalikes_ignore_gain_offset_and_slant(self):
+        grey = torch.rand(2, 1, 20, 30)
+        std = window_moments(grey, 7)[1]
+        slant = torch.arange(30.0).view(1, 1, 1, 30).expand(2, 1, 20, 30) * 0.24  # 0.24 px per px
+        cues = lookalike_disagreement(grey, std, slant)
+        assert cues.shape == (2, 2, 20, 30) and cues.abs().max() == 0
+        d = torch.randint(0, 9, (2, 1, 20, 30)).float()
+        torch.testing.assert_close(
+            lookalike_disagreement(grey, std, d), lookalike_disagreement(3 * grey + 7, 3 * std, d), atol=1e-5, rtol=0
+        )
 
     def test_exception(self):
         with pytest.raises(ValueError, match="disparity"):

@@ -42,8 +42,10 @@ def test_equals_in_float64_and_without_outlier_branch():
 
 
 def test_non_nested_pool_windows_pool_directly():
-    model = scrambled(context_windows=(3, 4, 6))
-    assert_same(model, FusedRefiner(model, band_rows=12), inputs(h=41, w=37))
+    # float64: with these windows the scrambled head sees inputs of ~100, whose float32
+    # rounding alone moves p_out by ~1e-5; the pooling itself must agree exactly.
+    model = scrambled(context_windows=(3, 4, 6)).double()
+    assert_same(model, FusedRefiner(model, band_rows=12), inputs(h=41, w=37, dtype=torch.float64), tol=1e-12)
 
 
 @pytest.mark.slow  # renders a scene and runs the matcher

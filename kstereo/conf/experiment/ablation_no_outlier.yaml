@@ -11,3 +11,6 @@ model:
   # saved hyper-parameters say so.
   sigma_out: 1.0
   reward_weight: 0.0
+  # The paper's plain Gaussian: no residual clip (model/refiner.yaml clips at r + 1, which
+  # makes the loss a truncated, robust one that the paper's ablation does not have).
+  max_residual: null

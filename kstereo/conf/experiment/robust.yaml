@@ -6,8 +6,9 @@
 #   vignetting, blur, noise, bit depth, thin and slanted structures), the default 120 scenes;
 # - each scene matched as rendered and once more after a per-view photometric jitter
 #   (kornia.augmentation: gain, gamma, illumination gradient, blur, noise) before matching;
-# - the refiner also reads the four domain-free confidence cues of kstereo.matching.cues
-#   (texture, normalised intensity for image edges, full-search peak margin, uniqueness).
+# - the refiner also reads the six domain-free confidence cues of kstereo.matching.cues
+#   (texture, normalised intensity for image edges, full-search peak margin, uniqueness, and
+#   the share of look-alike neighbours behind / ahead, for window fattening at depth edges).
 # The trainer default (trainer/default.yaml) gives 40 epochs.
 # Its scenes are rendered and matched at 320x240, a quarter of the cost of 640x480 (the whole
 # run, rendering included, takes about 25 minutes on 2 cores). The refiner reads disparity
@@ -23,4 +24,4 @@ data:
   variants: 2
 model:
   model:
-    cue_channels: 4
+    cue_channels: 6

@@ -10,3 +10,6 @@ model:
   sigma_in: 1.0
   sigma_out: 1.0
   reward_weight: 0.0
+  # The paper's plain Gaussian: no residual clip (model/refiner.yaml clips at r + 1, which
+  # makes the loss a truncated, robust one that the paper's ablation does not have).
+  max_residual: null

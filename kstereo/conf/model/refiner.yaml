@@ -9,15 +9,19 @@ model:
   stem_channels: 24
   context_channels: 8
   context_windows: [2, 4, 8, 16]
-  regression_channels: [48, 32]
-  hardswish_channels: [32, 24]
-  outlier_channels: [40, 40, 25]
+  # Widths that land on the paper's Table 2 (point + variational extra parameters): with the
+  # outlier branch 19,166 + 4,978 (paper 19,180 + 5,081), without 12,777 + 953 (12,824 + 941).
+  # The outlier branch narrows to 24 deterministic channels and spends its budget on two
+  # variational layers (24 -> 80 -> 25), as variational as the paper's.
+  regression_channels: [48, 40]
+  hardswish_channels: [32, 28]
+  outlier_channels: [24, 80, 25]
   variational_regression: 1
   variational_outlier: 2
   dropout: 0.1
   prior_std: 1.0
-  # Extra inputs beside (d_raw, V^t, chi): 4 for the confidence cues (data.cues: true); 0 is the
-  # paper's input set.
+  # Extra inputs beside (d_raw, V^t, chi): the first K confidence cues of kstereo.matching.cues
+  # (6 is all of them; data.cues: true); 0 is the paper's input set.
   cue_channels: 0
 # The desired accuracy: inlier errors of a few tenths of a pixel.
 sigma_in: 0.25
