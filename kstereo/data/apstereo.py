@@ -1,7 +1,10 @@
-"""Active-Passive SimStereo layout reader (also reads what :mod:`kstereo.data.render` writes)."""
+"""Active-Passive SimStereo layout reader (also reads what :mod:`kstereo.data.render` writes),
+and the held-out validation scenes of a set that ships no ``validation/`` split."""
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +13,7 @@ from torch.utils.data import Dataset
 
 from kstereo.data.io import DataError, grey_tensor, read_image, read_pfm
 
-__all__ = ["ApStereoDataset"]
+__all__ = ["ApStereoDataset", "holdout_names", "scene_of"]
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 #: Public loaders of the real set treat 0 < d < 5000 as valid ground truth.
@@ -112,3 +115,61 @@ class ApStereoDataset(Dataset):
             if path.is_file():
                 item[mask] = torch.from_numpy(read_image(path) > 0.5)[None]
         return item
+
+
+def scene_of(name: str) -> str:
+    """The scene a frame belongs to: its name without the trailing ``_<n>`` frame number.
+
+    Example:
+        >>> scene_of("kitchen_12"), scene_of("scene0000001_0"), scene_of("plain")
+        ('kitchen', 'scene0000001', 'plain')
+    """
+    head, sep, tail = name.rpartition("_")
+    return head if sep and head and tail.isdigit() else name
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha1(text.encode()).hexdigest()
+
+
+def holdout_names(names: Sequence[str], count: int) -> list[str]:
+    """The frames held out for validation: whole scenes, at least ``count`` frames.
+
+    Scenes (:func:`scene_of`) are taken in the order of a hash of their names until ``count``
+    frames are held out, so the choice depends on the names only (not on the listing order,
+    the machine or a seed) and no scene has frames on both sides. Where every frame belongs
+    to one scene, single frames are held out instead, in the same hash order.
+
+    Args:
+        names: the frame names of the training split.
+        count: how many frames to hold out at least.
+
+    Raises:
+        ValueError: ``count`` is below 1, or holding out ``count`` frames would leave no
+            frame to train on.
+
+    Example:
+        >>> names = ["a_0", "a_1", "b_0", "b_1", "c_0"]
+        >>> holdout_names(names, 1), holdout_names(names, 2)  # whole scenes: a_0 comes with a_1
+        (['c_0'], ['a_0', 'a_1', 'c_0'])
+        >>> holdout_names(names[::-1], 2) == holdout_names(names, 2)
+        True
+    """
+    if count < 1:
+        raise ValueError(f"data.val_scenes must be at least 1, got {count}")
+    groups: dict[str, list[str]] = {}
+    for name in sorted(names):
+        groups.setdefault(scene_of(name), []).append(name)
+    if len(groups) == 1:  # one scene: hold out frames
+        groups = {name: [name] for name in names}
+    held: list[str] = []
+    for scene in sorted(groups, key=_digest):
+        if len(held) >= count:
+            break
+        held += groups[scene]
+    if len(held) >= len(names):
+        raise ValueError(
+            f"holding out {count} validation frame(s) (whole scenes) leaves none of the {len(names)} training "
+            f"frames in {len(groups)} scene(s) to train on: lower data.val_scenes or set data.val_split=test"
+        )
+    return sorted(held)

@@ -165,7 +165,12 @@ class StereoDataModule(L.LightningDataModule):
         return choice, None
 
     def _cache(
-        self, split: str, count: int | None, variants: int = 1, keep: list[str] | None = None, drop: set[str] = frozenset()
+        self,
+        split: str,
+        count: int | None,
+        variants: int = 1,
+        keep: list[str] | None = None,
+        drop: set[str] = frozenset(),
     ) -> MatchedCache:
         dataset = ApStereoDataset(self.data_root, split)
         if count is not None and self.root is None:

@@ -13,7 +13,12 @@ radius: 3
 crop: 96
 batch_size: 8
 samples_per_epoch: 512
-val_split: validation
+# What validates with data.root set (the built-in data validates on its rendered validation
+# split): auto = root/validation where it exists, else holdout; holdout = whole scenes of
+# root/training (at least val_scenes frames, chosen by a hash of their names, not trained on);
+# test, or any split folder of data.root. The real Active-Passive SimStereo set has training/
+# and test/ only, so auto holds scenes of training/ out; data.val_split=test validates on test/.
+val_split: auto
 num_workers: 0
 # Render profile of the built-in data (kstereo.data.render.PROFILE_NAMES); `randomised` is the
 # domain-randomised training distribution.
