@@ -1,12 +1,13 @@
 """Zero-mean normalised cross-correlation (ZNCC) cost volumes.
 
-The left image is the reference: entry ``d`` of the volume at pixel ``(y, x)`` compares the
-left window centred at ``x`` with the right window centred at ``x - d``. All channels of a
-window form one vector, so the layer works as well on learned features as on images.
+By default the left image is the reference: entry ``d`` of the volume at pixel ``(y, x)``
+compares the left window centred at ``x`` with the right window centred at ``x - d``. All
+channels of a window form one vector (or, with ``groups``, all channels of one group), so the
+layer works as well on learned features as on images.
 
-Windows that leave either image are evaluated on the part that lies inside both images and
-flagged as not valid; windows without variance give 0 and are flagged too. The result is
-always finite and in ``[-1, 1]``.
+Windows that leave the other image are evaluated on the part that lies inside both images
+and flagged as not valid (a window wholly outside gives 0); windows without variance give 0
+and are flagged too. The result is always finite and in ``[-1, 1]``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_same_shape, check_shape
+from kstereo.matching._zncc_grouped import _box_sum, _zncc_from_sums, grouped_volume
 
 __all__ = ["ZNCCCostVolume", "zncc_cost_volume", "check_stereo_pair"]
 
@@ -26,6 +28,15 @@ DEFAULT_EPS = 1e-8
 
 def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
     """Validate a rectified pair: same ``(B, C, H, W)`` shape, floating point, finite."""
+    _check_pair_layout(left, right)
+    with torch.no_grad():  # a check, not part of any graph
+        finite = bool(torch.isfinite(left).all() and torch.isfinite(right).all())
+    if not finite:
+        raise ValueError("left and right must hold finite values; found NaN or inf pixels")
+
+
+def _check_pair_layout(left: torch.Tensor, right: torch.Tensor) -> None:
+    """The checks of :func:`check_stereo_pair` that read shapes and dtypes only."""
     check_shape(left, "left", ["B", "C", "H", "W"])
     check_shape(right, "right", ["B", "C", "H", "W"])
     check_same_shape(left, right, "left", "right")
@@ -33,8 +44,6 @@ def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
     check_float_tensor(right, "right")
     if left.shape[-1] == 0 or left.shape[-2] == 0 or left.shape[1] == 0:
         raise ValueError(f"left and right must not be empty, got shape {tuple(left.shape)}")
-    if not (torch.isfinite(left).all() and torch.isfinite(right).all()):
-        raise ValueError("left and right must hold finite values; found NaN or inf pixels")
 
 
 def _check_settings(max_disparity: int, window: int, width: int) -> None:
@@ -49,15 +58,6 @@ def _center(image: torch.Tensor) -> torch.Tensor:
     return image - image.mean(dim=(1, 2, 3), keepdim=True)
 
 
-def _box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
-    """Sum over a ``window x window`` neighbourhood with zeros outside the image."""
-    # Separable: two 1-D passes cost 2w instead of w^2 operations per output.
-    pad = window // 2
-    x = F.avg_pool2d(x, (window, 1), stride=1, padding=(pad, 0), count_include_pad=True)
-    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, pad), count_include_pad=True)
-    return x * float(window * window)
-
-
 def _shift_stack(x: torch.Tensor, ds: torch.Tensor) -> torch.Tensor:
     """Stack ``x`` shifted right by each disparity in ``ds`` (zeros enter on the left)."""
     d_max = int(ds.max())
@@ -66,25 +66,49 @@ def _shift_stack(x: torch.Tensor, ds: torch.Tensor) -> torch.Tensor:
     return torch.stack([padded[..., d_max - int(d) : d_max - int(d) + width] for d in ds], 1)
 
 
-def _zncc_from_sums(
-    count: torch.Tensor,
-    s_l: torch.Tensor,
-    s_r: torch.Tensor,
-    s_ll: torch.Tensor,
-    s_rr: torch.Tensor,
-    s_lr: torch.Tensor,
-    eps: float,
+_REFERENCES = ("left", "right")
+_LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+
+def _check_volume_settings(
+    min_disparity: int, max_disparity: int, window: int, eps: float, chunk: int, groups: int | None, reference: str
+) -> None:
+    check_finite_number(min_disparity, "min_disparity", integer=True)
+    check_finite_number(max_disparity, "max_disparity", integer=True)
+    if max_disparity < min_disparity:
+        raise ValueError(
+            f"max_disparity must be >= {min_disparity}, got {max_disparity} "
+            f"(min_disparity={min_disparity}: the volume has max_disparity - min_disparity + 1 entries)"
+        )
+    check_odd(window, "window")
+    check_finite_number(eps, "eps", minimum=0.0, strict=True)
+    check_finite_number(chunk, "chunk", minimum=1, integer=True)
+    if groups is not None:
+        check_finite_number(groups, "groups", minimum=1, integer=True)
+    if reference not in _REFERENCES:
+        raise ValueError(f'reference must be "left" or "right", got {reference!r}')
+
+
+def _group_center(x: torch.Tensor, groups: int | None) -> torch.Tensor:
+    """Centred ``(B, G, C / G, H, W)`` stack; each group loses its own mean (ZNCC is blind to it)."""
+    if groups is None:
+        return _center(x).unsqueeze(1)
+    b, c, h, w = x.shape
+    x = x.reshape(b, groups, c // groups, h, w)
+    return x - x.mean(dim=(2, 3, 4), keepdim=True)
+
+
+def _window_stacks(
+    left: torch.Tensor, right: torch.Tensor, groups: int | None, reference: str
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    n = count.clamp_min(1.0)
-    mean_l, mean_r = s_l / n, s_r / n
-    var_l = (s_ll / n - mean_l * mean_l).clamp_min(0.0)
-    var_r = (s_rr / n - mean_r * mean_r).clamp_min(0.0)
-    cov = s_lr / n - mean_l * mean_r
-    var_prod = var_l * var_r
-    textured = var_prod > eps
-    zncc = cov / var_prod.clamp_min(eps).sqrt()
-    zncc = torch.where(textured & (count > 0), zncc, torch.zeros_like(zncc))
-    return zncc.clamp(-1.0, 1.0), textured
+    """Reference first, mirrored for ``reference="right"``, centred in float32 at least."""
+    # Half precision loses the window statistics: E[x^2] - E[x]^2 cancels on features with
+    # offsets, so float16/bfloat16 are upcast before centring (returned in their own dtype).
+    dtype = torch.float32 if left.dtype in _LOW_PRECISION else left.dtype
+    if reference == "right":
+        # V_R(d, x) compares right(x) with left(x + d): the left-referenced volume of the mirrored pair
+        left, right = right.flip(-1), left.flip(-1)
+    return _group_center(left.to(dtype), groups), _group_center(right.to(dtype), groups)
 
 
 def zncc_cost_volume(
@@ -95,22 +119,41 @@ def zncc_cost_volume(
     eps: float = DEFAULT_EPS,
     return_valid: bool = False,
     chunk: int = 16,
+    *,
+    min_disparity: int = 0,
+    groups: int | None = None,
+    reference: str = "left",
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    r"""Full ZNCC cost volume of a rectified pair for disparities ``0..max_disparity``.
+    r"""ZNCC cost volume of a rectified pair for disparities ``min_disparity..max_disparity``.
 
     .. math::
         V(d, y, x) = \frac{\operatorname{cov}(W_L(y, x), W_R(y, x - d))}
                           {\sigma(W_L(y, x))\,\sigma(W_R(y, x - d))}
 
+    With ``reference="right"`` the roles swap: :math:`W_R(y, x)` against :math:`W_L(y, x + d)`.
+    With ``groups=G`` the ``C`` channels split into ``G`` consecutive groups of ``C / G``, and
+    each group's windows are correlated on their own (group-wise correlation, as in GwcNet).
+
+    The disparity range may reach or pass the width: entries whose window lies wholly outside
+    the other image are 0, partial ones are evaluated on the overlap, and both are flagged
+    invalid. Float16 and bfloat16 inputs are computed in float32 and returned in their dtype.
+    The backward recomputes one chunk of disparities at a time instead of keeping the
+    intermediate products: autograd holds the two centred inputs only.
+
     Args:
-        left: reference image or feature map.
+        left: left image or feature map.
         right: the other view, same shape.
-        max_disparity: largest disparity evaluated (inclusive); must be below the width.
+        max_disparity: largest disparity evaluated (inclusive), any integer ``>= min_disparity``.
         window: odd side of the square correlation window.
         eps: floor on the product of the window variances; below it the pair counts as
             textureless, gives 0 and is flagged.
         return_valid: also return the validity mask.
-        chunk: disparities evaluated at once (memory against speed), an integer ``>= 1``.
+        chunk: disparities evaluated at once, forward and backward (memory against speed),
+            an integer ``>= 1``.
+        min_disparity: smallest disparity evaluated (inclusive); may be negative.
+        groups: number of channel groups (must divide ``C``), or ``None`` for one window
+            vector over all channels and no group dimension in the output.
+        reference: ``"left"`` or ``"right"``: the view whose pixel grid the volume lives on.
 
     Returns:
         The volume, and with ``return_valid`` a bool mask that is ``True`` where the whole
@@ -118,7 +161,9 @@ def zncc_cost_volume(
 
     Shape:
         - left, right: :math:`(B, C, H, W)`
-        - output: :math:`(B, D, H, W)` with :math:`D = \text{max_disparity} + 1`
+        - output: :math:`(B, D, H, W)`, or :math:`(B, G, D, H, W)` with ``groups``, where
+          :math:`D = \text{max_disparity} - \text{min_disparity} + 1` and entry ``i`` is
+          disparity ``min_disparity + i``
 
     Example:
         >>> left = torch.rand(1, 1, 16, 24)
@@ -128,12 +173,27 @@ def zncc_cost_volume(
         torch.Size([1, 9, 16, 24])
         >>> int(volume[0, :, 8, 12].argmax())
         3
+        >>> features = torch.rand(2, 8, 16, 24)
+        >>> zncc_cost_volume(features, features, 30, 5, min_disparity=-2, groups=4).shape
+        torch.Size([2, 4, 33, 16, 24])
+        >>> on_right = zncc_cost_volume(left, right, 8, 5, reference="right")
+        >>> int(on_right[0, :, 8, 9].argmax())
+        3
     """
-    check_stereo_pair(left, right)
-    _check_settings(max_disparity, window, left.shape[-1])
-    check_finite_number(eps, "eps", minimum=0.0, strict=True)
-    check_finite_number(chunk, "chunk", minimum=1, integer=True)
-    volume, valid = _zncc_volume(_center(left), _center(right), max_disparity, window, eps, chunk)
+    if torch.compiler.is_compiling():
+        _check_pair_layout(left, right)  # the finiteness check would branch on tensor values
+    else:
+        check_stereo_pair(left, right)
+    _check_volume_settings(min_disparity, max_disparity, window, eps, chunk, groups, reference)
+    if groups is not None and left.shape[1] % groups:
+        raise ValueError(f"groups={groups} must divide the {left.shape[1]} channels of left and right")
+    a, b = _window_stacks(left, right, groups, reference)
+    volume, valid = grouped_volume(a, b, range(min_disparity, max_disparity + 1), window, eps, chunk)
+    if reference == "right":
+        volume, valid = volume.flip(-1), valid.flip(-1)
+    if groups is None:
+        volume, valid = volume[:, 0], valid[:, 0]
+    volume = volume.to(left.dtype)
     return (volume, valid) if return_valid else volume
 
 
@@ -175,30 +235,61 @@ class ZNCCCostVolume(nn.Module):
     Args:
         max_disparity: largest disparity evaluated (inclusive).
         window: odd side of the correlation window.
-        eps: textureless floor on the product of window variances (``> 0``, checked here,
-            not first on the first call).
+        eps: textureless floor on the product of window variances (``> 0``).
+        min_disparity: smallest disparity evaluated (inclusive).
+        groups: channel groups (group-wise correlation), or ``None``.
+        reference: ``"left"`` or ``"right"``.
+        chunk: disparities evaluated at once.
+
+    All settings are checked here, not first on the first call.
 
     Shape:
         - Input: two tensors :math:`(B, C, H, W)`
-        - Output: :math:`(B, \text{max_disparity} + 1, H, W)`
+        - Output: :math:`(B, D, H, W)`, or :math:`(B, G, D, H, W)` with ``groups``;
+          :math:`D = \text{max_disparity} - \text{min_disparity} + 1`
 
     Example:
         >>> layer = ZNCCCostVolume(max_disparity=4, window=3)
         >>> layer(torch.rand(2, 8, 10, 12), torch.rand(2, 8, 10, 12)).shape
         torch.Size([2, 5, 10, 12])
+        >>> ZNCCCostVolume(24, 3, min_disparity=1, groups=2)(torch.rand(1, 8, 6, 12), torch.rand(1, 8, 6, 12)).shape
+        torch.Size([1, 2, 24, 6, 12])
     """
 
-    def __init__(self, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS) -> None:
+    def __init__(
+        self,
+        max_disparity: int,
+        window: int = 7,
+        eps: float = DEFAULT_EPS,
+        *,
+        min_disparity: int = 0,
+        groups: int | None = None,
+        reference: str = "left",
+        chunk: int = 16,
+    ) -> None:
         super().__init__()
-        check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
-        check_odd(window, "window")
-        check_finite_number(eps, "eps", minimum=0.0, strict=True)
-        self.max_disparity = max_disparity
-        self.window = window
-        self.eps = eps
+        _check_volume_settings(min_disparity, max_disparity, window, eps, chunk, groups, reference)
+        self.max_disparity, self.min_disparity = max_disparity, min_disparity
+        self.window, self.eps, self.chunk = window, eps, chunk
+        self.groups, self.reference = groups, reference
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        return zncc_cost_volume(left, right, self.max_disparity, self.window, self.eps)
+        return zncc_cost_volume(
+            left,
+            right,
+            self.max_disparity,
+            self.window,
+            self.eps,
+            chunk=self.chunk,
+            min_disparity=self.min_disparity,
+            groups=self.groups,
+            reference=self.reference,
+        )
 
     def extra_repr(self) -> str:
-        return f"max_disparity={self.max_disparity}, window={self.window}"
+        extra = f"max_disparity={self.max_disparity}, window={self.window}"
+        if self.min_disparity:
+            extra += f", min_disparity={self.min_disparity}"
+        if self.groups is not None:
+            extra += f", groups={self.groups}"
+        return extra + (f", reference={self.reference!r}" if self.reference != "left" else "")
