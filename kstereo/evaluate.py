@@ -5,6 +5,8 @@ Examples::
     python -m kstereo.evaluate --dataset rendered --profile passive --count 10 --output eval/passive
     python -m kstereo.evaluate --dataset motorcycle --max-disparity 80 --output eval/motorcycle
     python -m kstereo.evaluate --dataset domains --output docs/results   # every profile + Motorcycle
+    python -m kstereo.evaluate --dataset apss --root /data/simstereo --split test --modality nir
+    python -m kstereo.evaluate --dataset middlebury --root /data/MiddEval3 --resolution Q  # ndisp per scene
 """
 
 from __future__ import annotations
@@ -21,14 +23,25 @@ def _parser() -> argparse.ArgumentParser:
         description=__doc__.splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--dataset", choices=("rendered", "motorcycle", "middlebury", "domains"), default="rendered")
+    parser.add_argument(
+        "--dataset", choices=("rendered", "motorcycle", "middlebury", "apss", "domains"), default="rendered"
+    )
     parser.add_argument("--profile", choices=PROFILE_NAMES, default="active", help="render profile (rendered)")
-    parser.add_argument("--root", default=None, help="Middlebury 2014 (MiddEval3) folder for --dataset middlebury")
-    parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"))
+    parser.add_argument(
+        "--root", default=None, help="dataset folder: Active-Passive SimStereo (apss) or Middlebury 2014 (middlebury)"
+    )
+    parser.add_argument("--split", default=None, help="apss: split folder (default test); rendered: test (default)")
+    parser.add_argument("--modality", choices=("nir", "rgb"), default="nir", help="apss: active NIR or passive RGB")
+    parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"), help="middlebury")
     parser.add_argument("--count", type=int, default=10, help="rendered test scenes (per profile for domains)")
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--max-disparity", type=int, default=None, help="default: 160, Motorcycle 80")
+    parser.add_argument(
+        "--max-disparity",
+        type=int,
+        default=None,
+        help="search range; default: 160, Motorcycle 80, Middlebury each scene's ndisp from calib.txt",
+    )
     parser.add_argument("--threshold", type=float, default=0.05)
     parser.add_argument(
         "--checkpoint",
@@ -54,18 +67,37 @@ def _refiners(specs: list[str]) -> dict:
 
 def _pairs(args, parser):
     """(pairs, title, max disparity) of a single dataset."""
-    from kstereo.evaluation import middlebury_pairs, motorcycle_pairs, rendered_pairs
+    from kstereo.evaluation import apss_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs
 
+    if args.dataset in ("middlebury", "apss") and not args.root:
+        parser.error(f"--dataset {args.dataset} needs --root")
+    d_max = args.max_disparity
     if args.dataset == "rendered":
-        title = f"Rendered test split, profile {args.profile} ({args.count} scenes, {args.width}x{args.height})"
-        return rendered_pairs(args.count, args.height, args.width, args.profile), title, args.max_disparity or 160
+        split = args.split or "test"
+        title = f"Rendered {split} split, profile {args.profile} ({args.count} scenes, {args.width}x{args.height})"
+        return rendered_pairs(args.count, args.height, args.width, args.profile, split), title, d_max or 160
+    if args.dataset == "apss":
+        split, frames = args.split or "test", "active NIR" if args.modality == "nir" else "passive RGB"
+        title = f"Active-Passive SimStereo, {split} split, {frames} frames ({args.root})"
+        return apss_pairs(args.root, split, args.modality), title, d_max or 160
     if args.dataset == "middlebury":
-        if not args.root:
-            parser.error("--dataset middlebury needs --root")
-        title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution)"
-        return list(middlebury_pairs(args.root, args.resolution)), title, args.max_disparity or 160
+        ranges = f"max disparity {d_max}" if d_max else "each scene's ndisp from calib.txt"
+        title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution; {ranges})"
+        return middlebury_pairs(args.root, args.resolution, d_max), title, d_max or 160
     title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"
-    return motorcycle_pairs(), title, args.max_disparity or 80
+    return motorcycle_pairs(), title, d_max or 80
+
+
+def _evaluate(args, parser, refiners):
+    """One dataset's report; Middlebury scenes get the paper's Table 5 beside them."""
+    from kstereo.evaluation import evaluate_pairs, write_report
+    from kstereo.evaluation.per_image import table5_rows
+
+    pairs, title, d_max = _pairs(args, parser)
+    run = evaluate_pairs(pairs, refiners, d_max, args.threshold)
+    if args.dataset in ("middlebury", "motorcycle"):
+        run.results["table5"] = table5_rows(run.results)
+    return write_report(run, args.output, title)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,17 +112,20 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as err:
         print(f"kstereo.evaluate: {err}", file=sys.stderr)
         return 2
-    from kstereo.evaluation import evaluate_pairs, write_report
+    from kstereo.data.io import DataError
     from kstereo.evaluation.domains import domain_matrix
 
-    if args.dataset == "domains":
-        d_max = args.max_disparity or 160
-        path = domain_matrix(
-            refiners, args.output, args.count, args.height, args.width, d_max, threshold=args.threshold
-        )
-    else:
-        pairs, title, d_max = _pairs(args, parser)
-        path = write_report(evaluate_pairs(pairs, refiners, d_max, args.threshold), args.output, title)
+    try:
+        if args.dataset == "domains":
+            d_max = args.max_disparity or 160
+            path = domain_matrix(
+                refiners, args.output, args.count, args.height, args.width, d_max, threshold=args.threshold
+            )
+        else:
+            path = _evaluate(args, parser, refiners)
+    except (DataError, ValueError) as err:  # a bad folder, file or setting: named in one line
+        print(f"kstereo.evaluate: {err}", file=sys.stderr)
+        return 2
     print(path.read_text())
     return 0
 

@@ -2,13 +2,14 @@
 the runner that pools them and the report that writes tables and figures."""
 
 from kstereo.evaluation.baselines import opencv_sgbm, to_uint8
-from kstereo.evaluation.datasets import middlebury_pairs, motorcycle_pairs, rendered_pairs
+from kstereo.evaluation.datasets import apss_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.evaluation.report import write_report
 from kstereo.evaluation.runner import Evaluation, evaluate_pairs
 
 __all__ = [
     "Evaluation",
+    "apss_pairs",
     "ause",
     "calibration",
     "disparity_metrics",

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from kstereo.evaluation.per_image import per_image_figures, per_image_lines, table5_lines
 from kstereo.evaluation.runner import Evaluation
 
 __all__ = ["file_name", "markdown_tables", "write_report"]
@@ -29,7 +30,9 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def markdown_tables(results: dict) -> list[str]:
     """The report's lines: pooled metrics, MAE on each refiner's validated pixels, the
-    generalisation figures and AUSE.
+    generalisation figures, AUSE, the per-scene comparison with the paper's Table 5 where
+    ``results`` has one (``table5``, from :func:`~kstereo.evaluation.per_image.table5_rows`)
+    and the per-image rows.
 
     Example:
         >>> row = {k: 0.5 for k in ("mae_validated", "density", "mae_all", "bad0.5_all", "bad1_all", "bad2_all")}
@@ -60,12 +63,15 @@ def markdown_tables(results: dict) -> list[str]:
         lines += _table(
             ["confidence", "AUSE [px]"], [[k, f"{v['ause']:.3f}"] for k, v in curves.items() if "ause" in v]
         )
-    return lines
+    if results.get("table5"):
+        lines += ["", "## Per scene, beside the paper's Table 5", "", *table5_lines(results["table5"])]
+    return lines + per_image_lines(results)
 
 
 def write_report(evaluation: Evaluation, output: str | Path, title: str) -> Path:
     """Markdown + JSON tables and PNG figures (error maps, p_out, sparsification, reliability
-    diagram, per-image figures) in ``output``; the evaluation is left as it was.
+    diagram, the paper's per-image Figs. 9 and 10: ``per_image_<refiner>.png`` and
+    ``inlier_proportion_<refiner>.png``) in ``output``; the evaluation is left as it was.
 
     Returns:
         The path of the Markdown report (``output/results.md``).
@@ -95,7 +101,7 @@ def write_report(evaluation: Evaluation, output: str | Path, title: str) -> Path
         return path
     _sparsification_figures(results, output)
     _reliability_figures(results, output)
-    _per_image_figures(results, output)
+    per_image_figures(results, output)
     for entry in evaluation.maps:
         _maps_figure(entry, output)
     return path
@@ -134,24 +140,6 @@ def _reliability_figures(results: dict, output: Path) -> None:
         hist.set(xlabel="p_out", ylabel="pixels")
         fig.tight_layout()
         fig.savefig(output / f"reliability_{file_name(ref)}.png", dpi=110)
-        plt.close(fig)
-
-
-def _per_image_figures(results: dict, output: Path) -> None:
-    """The paper's Fig. 9 (histogram of per-image inlier proportion) and Fig. 10 (per-image MAE)."""
-    import matplotlib.pyplot as plt
-
-    for ref, rows in results.get("per_image", {}).items():
-        if not rows:
-            continue
-        fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.5))
-        left.hist([r["inlier_proportion"] for r in rows], bins=20, range=(0, 1), color="C0", edgecolor="k")
-        left.set(xlabel="inlier proportion (p_out <= threshold)", ylabel="images", title=f"{ref}: per image")
-        mae = [r["mae_validated"] for r in rows]
-        right.bar(range(len(rows)), mae, color="C1")
-        right.set(xlabel="image", ylabel="MAE validated [px]", title=f"{ref}: per-image MAE")
-        fig.tight_layout()
-        fig.savefig(output / f"per_image_{file_name(ref)}.png", dpi=110)
         plt.close(fig)
 
 

@@ -11,6 +11,7 @@ import torch
 from kstereo.core.checks import check_probability
 from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
+from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.models import BayesianRefiner, FusedRefiner
 
@@ -28,7 +29,9 @@ class Evaluation:
         results: JSON-ready tables: ``methods`` (pooled metrics per method),
             ``on_refiner_validated`` (every method's MAE on each refiner's validated pixels),
             ``generalisation`` (gross shares, sub-pixel gain, ECE per refiner),
-            ``calibration`` (reliability bins), ``sparsification``, ``per_image`` and ``threshold``.
+            ``calibration`` (reliability bins), ``sparsification``, ``per_image`` (a row per
+            refiner and image), ``per_image_methods`` (every method's MAE per image) and
+            ``threshold``.
         maps: the first pairs' maps (left image, ground truth, predictions, p_out) for figures.
     """
 
@@ -79,19 +82,6 @@ def _ground_truth(pair: dict, index: int, max_disparity: int) -> tuple[torch.Ten
     return torch.where(known, gt, torch.full_like(gt, math.inf)), known
 
 
-def _pair_row(name: str, error: torch.Tensor, p_out: torch.Tensor, known: torch.Tensor, scale: float, t: float) -> dict:
-    """One image's figures for one refiner (the paper's per-image Figs. 9 and 10)."""
-    validated = known & (p_out <= t)
-    n_val = int(validated.sum())
-    return {
-        "name": name,
-        "mae_validated": float(error[validated].mean() * scale) if n_val else float("nan"),
-        "density": n_val / max(int(known.sum()), 1),
-        "gross1_validated": float((error[validated] > 1).float().mean()) if n_val else float("nan"),
-        "inlier_proportion": float((p_out <= t).float().mean()),
-    }
-
-
 def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tensor, p: torch.Tensor | None, t: float):
     scaled = torch.where(known, err * scale, torch.full_like(err, math.inf))
     metrics = disparity_metrics(scaled, torch.zeros_like(err), p, t, known & torch.isfinite(err))
@@ -131,7 +121,7 @@ def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
     }
 
 
-def _summarise(pooled: _Pooled, per_image: dict, t: float) -> dict:
+def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> dict:
     if not pooled.known:
         raise ValueError("no pairs to evaluate: the dataset is empty")
     tables = pooled.cat()
@@ -145,7 +135,47 @@ def _summarise(pooled: _Pooled, per_image: dict, t: float) -> dict:
         for section, value in _summarise_refiner(name, tables, t).items():
             results[section][name] = value
     results["per_image"] = per_image
+    results["per_image_methods"] = per_method
     return results
+
+
+class _Tools:
+    """The matcher and SGBM of each maximum disparity the pairs ask for, built once each."""
+
+    def __init__(self, window: int, levels: int, radius: int) -> None:
+        self.window, self.levels, self.radius = window, levels, radius
+        self.built: dict[int, tuple] = {}
+
+    def __call__(self, max_disparity: int) -> tuple[HierarchicalZNCCMatcher, object]:
+        if max_disparity not in self.built:
+            matcher = HierarchicalZNCCMatcher(max_disparity, self.window, self.levels, self.radius)
+            self.built[max_disparity] = (matcher, opencv_sgbm(max_disparity))
+        return self.built[max_disparity]
+
+
+def _predict(pair: dict, refiners: dict, tools: _Tools, d_max: int, need_cues: bool):
+    """``(match, predictions, p_outs, right-view check)`` of one pair: every method's disparity."""
+    left, right = pair["left"][None], pair["right"][None]
+    matcher, sgbm = tools(d_max)
+    match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
+    preds = baseline_predictions(match, left, right, tools.window, d_max, sgbm)
+    p_outs = {}
+    for ref_name, refiner in refiners.items():
+        # the single-pass prediction; on a CPU the fused path gives it ~5x faster
+        predict = FusedRefiner(refiner) if left.device.type == "cpu" else refiner.predict
+        out = predict(*match, cues if refiner.cue_channels else None)
+        preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
+    return match, preds, p_outs, left_right_difference(matcher, left, right, match.disparity)
+
+
+def _pair_maps(name: str, left: torch.Tensor, gt: torch.Tensor, preds: dict, p_outs: dict) -> dict:
+    return {
+        "name": name,
+        "left": left,
+        "gt": gt[0, 0],
+        "preds": {k: v[0, 0] for k, v in preds.items()},
+        "p_out": {k: v[0, 0] for k, v in p_outs.items()},
+    }
 
 
 def evaluate_pairs(
@@ -164,13 +194,17 @@ def evaluate_pairs(
     resolution; MAE figures are multiplied by each pair's ``scale`` (full-resolution
     Middlebury figures), while gross shares (``|error| > 1, 2 px``), the sub-pixel gain and
     the calibration of ``p_out`` (outlier := ``|error| > 1 px``) use the input's resolution
-    (DESIGN, "Judging generalisation").
+    (DESIGN, "Judging generalisation"). Per image (:mod:`kstereo.evaluation.per_image`):
+    ``per_image`` holds a row per refiner and image, ``per_image_methods`` every method's MAE
+    on each image's evaluable pixels.
 
     Args:
         pairs: dicts with ``left``, ``right`` (C, H, W) and ``disparity`` (1, H, W, inf where
-            unknown); optional ``mask`` (pixels to score), ``scale`` (default 1) and ``name``.
+            unknown); optional ``mask`` (pixels to score), ``scale`` (default 1), ``name`` and
+            ``max_disparity`` (this pair's search range, e.g. a Middlebury scene's ``ndisp``).
         refiners: trained refiners by the name they get in the tables.
-        max_disparity, window, levels: matcher settings.
+        max_disparity: the search range of pairs that do not give their own.
+        window, levels: matcher settings.
         threshold: p_out threshold of the validated pixels.
         progress: show a progress bar.
 
@@ -186,43 +220,29 @@ def evaluate_pairs(
     """
     check_probability(threshold, "threshold")
     radius = next(iter(refiners.values())).radius if refiners else 3
-    matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
-    sgbm = opencv_sgbm(max_disparity)
+    tools = _Tools(window, levels, radius)
     need_cues = any(refiner.cue_channels for refiner in refiners.values())
-    pooled, per_image, maps = _Pooled(), {name: [] for name in refiners}, []
+    pooled, per_image, per_method, maps = _Pooled(), {name: [] for name in refiners}, {}, []
     if progress:
         from tqdm import tqdm
 
         pairs = tqdm(list(pairs), desc="evaluating", unit="pair", disable=None)  # off when not on a terminal
     for index, pair in enumerate(pairs):
-        gt, known = _ground_truth(pair, index, max_disparity)
-        left, right = pair["left"][None], pair["right"][None]
+        d_max = int(pair.get("max_disparity") or max_disparity)
+        gt, known = _ground_truth(pair, index, d_max)
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
-        match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
-        preds = baseline_predictions(match, left, right, window, max_disparity, sgbm)
-        p_outs = {}
-        for ref_name, refiner in refiners.items():
-            # the single-pass prediction; on a CPU the fused path gives it ~5x faster
-            predict = FusedRefiner(refiner) if left.device.type == "cpu" else refiner.predict
-            out = predict(*match, cues if refiner.cue_channels else None)
-            preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
-            per_image[ref_name].append(_pair_row(name, (out.disparity - gt).abs(), out.p_out, known, scale, threshold))
-        for method, pred in preds.items():
-            pooled.add(pooled.errors, method, (pred - gt).abs())
+        match, preds, p_outs, lr_check = _predict(pair, refiners, tools, d_max, need_cues)
+        errors = {method: (pred - gt).abs() for method, pred in preds.items()}
+        for method, error in errors.items():
+            pooled.add(pooled.errors, method, error)
+            per_method.setdefault(method, []).append(method_row(name, error, known, scale))
         for ref_name, p in p_outs.items():
             pooled.add(pooled.p_out, ref_name, p)
+            per_image[ref_name].append(image_row(name, errors, ref_name, p, known, scale, threshold))
         pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, radius])
-        pooled.add(pooled.confidence, "left-right check", left_right_difference(matcher, left, right, match.disparity))
+        pooled.add(pooled.confidence, "left-right check", lr_check)
         pooled.known.append(known.flatten())
         pooled.scale.append(torch.full((known.numel(),), scale))
         if len(maps) < MAPS_KEPT:
-            maps.append(
-                {
-                    "name": name,
-                    "left": left[0, 0],
-                    "gt": gt[0, 0],
-                    "preds": {k: v[0, 0] for k, v in preds.items()},
-                    "p_out": {k: v[0, 0] for k, v in p_outs.items()},
-                }
-            )
-    return Evaluation(_summarise(pooled, per_image, threshold), maps)
+            maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
+    return Evaluation(_summarise(pooled, per_image, per_method, threshold), maps)

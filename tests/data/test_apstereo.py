@@ -161,6 +161,7 @@ def test_train_cli_on_the_real_layout(real_root, tmp_path):
     assert "held out of" in log and "epoch 0/0" in log
 
 
+@pytest.mark.slow  # three evaluation runs in subprocesses, about 20 s
 def test_evaluate_cli_on_the_real_layout(real_root, tmp_path):
     from kstereo.models import BayesianRefiner
 
