@@ -195,8 +195,8 @@ def evaluate_pairs(
     Middlebury figures), while gross shares (``|error| > 1, 2 px``), the sub-pixel gain and
     the calibration of ``p_out`` (outlier := ``|error| > 1 px``) use the input's resolution
     (DESIGN, "Judging generalisation"). Per image (:mod:`kstereo.evaluation.per_image`):
-    ``per_image`` holds a row per refiner and image, ``per_image_methods`` every method's MAE
-    on each image's evaluable pixels.
+    ``per_image`` holds a row per refiner and image (with the search range it had),
+    ``per_image_methods`` every method's MAE on each image's evaluable pixels.
 
     Args:
         pairs: dicts with ``left``, ``right`` (C, H, W) and ``disparity`` (1, H, W, inf where
@@ -238,7 +238,8 @@ def evaluate_pairs(
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
         for ref_name, p in p_outs.items():
             pooled.add(pooled.p_out, ref_name, p)
-            per_image[ref_name].append(image_row(name, errors, ref_name, p, known, scale, threshold))
+            row = image_row(name, errors, ref_name, p, known, scale, threshold)
+            per_image[ref_name].append({**row, "max_disparity": d_max})
         pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, radius])
         pooled.add(pooled.confidence, "left-right check", lr_check)
         pooled.known.append(known.flatten())

@@ -42,7 +42,9 @@ def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path, weights):
     assert 0 <= generalisation["ece"] <= 1 and generalisation["gross2_validated"] <= generalisation["gross1_validated"]
     assert sum(b[2] for b in results["calibration"]["refiner"]["bins"]) == methods["refiner"]["pixels"]
     assert [row["name"] for row in results["per_image"]["refiner"]] == ["active_2000000"]
-    for figure in ("reliability_refiner.png", "per_image_refiner.png", "maps_active_2000000.png"):
+    assert results["per_image_methods"]["integer ZNCC"][0]["mae_all"] == methods["integer ZNCC"]["mae_all"]
+    figures = ("reliability_refiner.png", "per_image_refiner.png", "inlier_proportion_refiner.png")
+    for figure in (*figures, "maps_active_2000000.png"):
         assert (tmp_path / "e" / figure).is_file(), figure
 
 

@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 from kstereo.evaluation import evaluate_pairs
 from kstereo.models import BayesianRefiner
@@ -14,3 +15,66 @@ def test_a_pair_without_ground_truth_is_named():
 
     with pytest.raises(ValueError, match="pair 0 lacks disparity"):
         evaluate_pairs([{"left": torch.rand(1, 8, 24), "right": torch.rand(1, 8, 24)}], {}, 8, progress=False)
+
+
+def _pairs(*max_disparities):
+    from kstereo.data.render import RenderConfig, render_scene
+
+    tiny = RenderConfig(height=40, width=64, min_disparity=3, max_disparity=10, supersample=1)
+    pairs = []
+    for seed, d_max in enumerate(max_disparities, 1):
+        pair = {**render_scene(seed, tiny), "name": f"p{seed}", "scale": 2.0}
+        pairs.append(pair if d_max is None else {**pair, "max_disparity": d_max})
+    return pairs
+
+
+@pytest.fixture(scope="module")
+def run():
+    torch.manual_seed(0)
+    refiners = {"refiner": BayesianRefiner().eval(), "other": BayesianRefiner().eval()}
+    return evaluate_pairs(_pairs(None, 20), refiners, 12, levels=2, progress=False)
+
+
+def test_each_pair_is_searched_to_its_own_max_disparity(run):
+    rows = run.results["per_image"]["refiner"]
+    assert [(r["name"], r["max_disparity"]) for r in rows] == [("p1", 12), ("p2", 20)]
+    # the pixels whose search range leaves the frame (x < max_disparity) are not scored
+    assert rows[0]["pixels"] <= 40 * (64 - 12) and rows[1]["pixels"] <= 40 * (64 - 20)
+    assert rows[1]["pixels"] > 40 * (64 - 20) * 0.7
+
+
+def test_per_image_rows_add_up_to_the_pooled_figures(run):
+    results = run.results
+    for method, pooled in results["methods"].items():
+        images = results["per_image_methods"][method]
+        weights = [r["density"] * p["pixels"] for r, p in zip(images, results["per_image"]["refiner"], strict=True)]
+        mean = sum(w * r["mae_all"] for w, r in zip(weights, images, strict=True)) / sum(weights)
+        assert mean == pytest.approx(pooled["mae_all"], rel=1e-4), method
+    for ref in ("refiner", "other"):
+        rows = results["per_image"][ref]
+        n_val = sum(r["validated_pixels"] for r in rows)
+        assert n_val / sum(r["pixels"] for r in rows) == pytest.approx(results["generalisation"][ref]["density"])
+        for method, mae in results["on_refiner_validated"][ref].items():
+            if method == "OpenCV SGBM":  # its own invalid pixels are left out per image
+                continue
+            per_image = sum(r["on_validated"][method] * r["validated_pixels"] for r in rows) / n_val
+            assert per_image == pytest.approx(mae, rel=1e-4), (ref, method)
+        assert all(r["on_validated"][ref] == r["mae_validated"] for r in rows)
+        assert all(0 <= r["inlier_proportion"] <= 1 and r["mae_all"] > 0 for r in rows)
+
+
+def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path):
+    from kstereo.evaluation import write_report
+    from kstereo.evaluation.per_image import table5_rows
+
+    results = {**run.results, "table5": table5_rows(run.results)}
+    path = write_report(type(run)(results, run.maps), tmp_path, "tiny")
+    text = path.read_text()
+    row = results["per_image"]["refiner"][1]
+    assert f"| p2 | {row['inlier_proportion']:.3f} | {row['density']:.3f} | {row['mae_validated']:.3f} |" in text
+    assert "Per image, **other** (2 images)" in text
+    table5 = text[text.index("## Per scene, beside the paper's Table 5") : text.index("Per image, ")]
+    assert "| p1 | " in table5 and "| p2 | " in table5 and "mean of" not in table5  # no Table 5 scene here
+    for name in ("refiner", "other"):
+        assert (tmp_path / f"per_image_{name}.png").stat().st_size > 1000
+        assert (tmp_path / f"inlier_proportion_{name}.png").stat().st_size > 1000
