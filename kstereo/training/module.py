@@ -9,7 +9,7 @@ import lightning as L
 import torch
 
 from kstereo.core.checks import check_finite_number, check_probability
-from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
+from kstereo.losses import AdaptiveMixtureLoss, InlierReward, MixtureSigmaNLL, SigmaSchedule
 from kstereo.models import BayesianRefiner
 
 __all__ = ["RefinerModule", "pixels_per_epoch_of"]
@@ -95,11 +95,35 @@ class RefinerModule(L.LightningModule):
             check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
         check_probability(threshold, "threshold")
         self.model = BayesianRefiner(**(model or {}))
-        self.nll = MixtureSigmaNLL(sigma_in, sigma_out, max_residual)
-        self.schedule_in = SigmaSchedule(sigma_0, sigma_in, e_t, e_f)
-        self.schedule_out = SigmaSchedule(sigma_0, sigma_out, e_t, e_f)
-        self.reward = InlierReward(reward_weight, e_t, e_f, fading=reward_fading)
+        # the schedule, the NLL and the reward, as any training loop can use them
+        self.objective = AdaptiveMixtureLoss(
+            sigma_in,
+            sigma_out,
+            sigma_0,
+            e_t,
+            e_f,
+            reward_weight,
+            reward_fading,
+            max_residual,
+            outlier_branch=self.model.has_outlier_branch,
+        )
         self.bad_steps = 0
+
+    @property
+    def nll(self) -> MixtureSigmaNLL:
+        return self.objective.nll
+
+    @property
+    def schedule_in(self) -> SigmaSchedule:
+        return self.objective.schedule_in
+
+    @property
+    def schedule_out(self) -> SigmaSchedule:
+        return self.objective.schedule_out
+
+    @property
+    def reward(self) -> InlierReward:
+        return self.objective.reward
 
     def setup(self, stage: str) -> None:
         """Take ``pixels_per_epoch`` from the data module when it was left ``None``."""
@@ -137,20 +161,15 @@ class RefinerModule(L.LightningModule):
 
     def sigmas(self, epoch: float) -> tuple[float, float]:
         """(sigma_in, sigma_out) at ``epoch``; without the outlier branch both are sigma_in-scheduled."""
-        if not self.model.has_outlier_branch:
-            return self.schedule_in(epoch), self.schedule_in(epoch)
-        return self.schedule_in(epoch), self.schedule_out(epoch)
+        return self.objective.sigmas(epoch)
 
     def loss_terms(self, batch: dict[str, torch.Tensor], epoch: float) -> dict[str, torch.Tensor]:
         out = self.model(*self._inputs(batch))
-        sigma_in, sigma_out = self.sigmas(epoch)
-        nll = self.nll(out.disparity, out.p_out, batch["disparity"], batch["valid"], sigma_in, sigma_out)
+        terms = self.objective(out.disparity, out.p_out, batch["disparity"], epoch, batch["valid"])
+        nll, reward = terms["nll"], terms["reward"]
         n = self.pixels_per_epoch
         kl = self.model.kl().to(nll) / n
         prior = self.model.prior_l2().to(nll) / n
-        reward = (
-            self.reward(out.p_out, epoch, batch["valid"].to(out.p_out)) if self.model.has_outlier_branch else nll * 0
-        )
         return {
             "loss": nll + kl + prior + reward,
             "nll": nll,

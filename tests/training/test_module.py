@@ -80,3 +80,38 @@ def test_pixels_per_epoch_of_stereo_datamodule(tmp_path):
     dm = StereoDataModule(cache_dir=str(tmp_path), crop=32, samples_per_epoch=10)
     assert pixels_per_epoch_of(dm) == 10 * 32**2
     assert not any(tmp_path.iterdir())  # nothing rendered on construction
+
+
+@pytest.mark.parametrize("outlier_branch", [True, False])
+def test_loss_terms_bit_identical_to_the_inline_objective(outlier_branch):
+    """The objective moved to kstereo.losses.AdaptiveMixtureLoss: the module's loss and its
+    gradients are those of the code it replaced (NLL, schedules and reward built here)."""
+    from kstereo.losses import InlierReward, MixtureSigmaNLL, SigmaSchedule
+
+    module = RefinerModule(model={"radius": 3, "outlier_branch": outlier_branch}, pixels_per_epoch=N)
+    g = torch.Generator().manual_seed(3)
+    batch = {
+        "d_raw": torch.randint(0, 30, (2, 1, 24, 24), generator=g).float(),
+        "cost_volume": torch.rand(2, 7, 24, 24, generator=g) * 2 - 1,
+        "support": (torch.rand(2, 7, 24, 24, generator=g) > 0.1).float(),
+        "valid": torch.rand(2, 1, 24, 24, generator=g) > 0.2,
+    }
+    batch["disparity"] = batch["d_raw"] + torch.randn(2, 1, 24, 24, generator=g)
+    nll_fn, reward_fn = MixtureSigmaNLL(0.25, 8.0, 4.0), InlierReward(2.0, 3, 15)
+    sched_in, sched_out = SigmaSchedule(1.0, 0.25, 3, 15), SigmaSchedule(1.0, 8.0, 3, 15)
+    for epoch in (0, 4, 9, 20):
+        torch.manual_seed(epoch)  # the same dropout and weight samples in both passes
+        out = module.model(batch["d_raw"], batch["cost_volume"], batch["support"])
+        sigma_in = sched_in(epoch)
+        sigma_out = sched_out(epoch) if outlier_branch else sigma_in
+        nll = nll_fn(out.disparity, out.p_out, batch["disparity"], batch["valid"], sigma_in, sigma_out)
+        kl, prior = module.model.kl().to(nll) / N, module.model.prior_l2().to(nll) / N
+        reward = reward_fn(out.p_out, epoch, batch["valid"].to(out.p_out)) if outlier_branch else nll * 0
+        want = nll + kl + prior + reward
+        want_grads = torch.autograd.grad(want, list(module.model.parameters()), allow_unused=True)
+        torch.manual_seed(epoch)
+        got = module.loss_terms(batch, epoch)["loss"]
+        got_grads = torch.autograd.grad(got, list(module.model.parameters()), allow_unused=True)
+        assert torch.equal(got, want), epoch
+        for a, b in zip(got_grads, want_grads, strict=True):
+            assert (a is None and b is None) or torch.equal(a, b)
