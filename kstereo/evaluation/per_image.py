@@ -15,10 +15,19 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["TABLE5", "image_row", "method_row", "per_image_lines", "table5_lines", "table5_rows"]
+__all__ = [
+    "SCENES",
+    "TABLE5",
+    "image_row",
+    "method_row",
+    "per_image_figures",
+    "per_image_lines",
+    "scene_key",
+    "table5_lines",
+    "table5_rows",
+]
 
-#: The paper's Table 5 (Middlebury 2014 training scenes, MAE [px] on each method's own
-#: validated pixels at full-resolution scale): its own row and DCNN's, the best other entry.
+#: The scenes of the paper's Table 5 (Middlebury 2014 training scenes).
 SCENES = (
     "Adirondack",
     "Jadeplant",
@@ -31,6 +40,8 @@ SCENES = (
     "Shelves",
     "Vintage",
 )
+#: The paper's Table 5, MAE [px] on each method's own validated pixels at full-resolution
+#: scale: its own row and that of DCNN, the table's first and strongest other method.
 TABLE5 = {
     "paper (ours)": dict(zip(SCENES, (0.21, 0.22, 0.66, 0.46, 0.22, 0.48, 0.33, 0.44, 0.45, 0.72), strict=True)),
     "DCNN": dict(zip(SCENES, (0.33, 0.31, 0.33, 0.40, 0.30, 0.49, 0.25, 0.37, 0.43, 0.39), strict=True)),
