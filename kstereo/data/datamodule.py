@@ -14,6 +14,7 @@ from kstereo.data.apstereo import ApStereoDataset, holdout_names
 from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
+from kstereo.data.online import OnlineJitterCrops
 from kstereo.data.render import scaled_config, split_digest, write_split
 from kstereo.matching import HierarchicalZNCCMatcher
 
@@ -59,6 +60,10 @@ class StereoDataModule(L.LightningDataModule):
         cues: cache the matcher's confidence cues too (for a refiner with ``cue_channels`` > 0).
         variants: training records per scene: the scene, then ``variants - 1`` copies jittered
             by :class:`~kstereo.data.augment.PhotometricJitter` before matching.
+        jitter: ``"cached"``: those ``variants`` records are matched once and cached;
+            ``"online"``: every training crop is matched on the fly from its strip of the pair,
+            a fresh jitter on ``(variants - 1) / variants`` of them
+            (:class:`~kstereo.data.online.OnlineJitterCrops`).
 
     Example:
         >>> import tempfile
@@ -91,6 +96,7 @@ class StereoDataModule(L.LightningDataModule):
         profile: str = "active",
         cues: bool = False,
         variants: int = 1,
+        jitter: str = "cached",
     ) -> None:
         super().__init__()
         from kstereo.data.render import get_profile
@@ -107,6 +113,12 @@ class StereoDataModule(L.LightningDataModule):
         ):
             if value < 1:
                 raise ValueError(f"data.{name} must be at least 1, got {value}")
+        if jitter not in ("cached", "online"):
+            raise ValueError(f"data.jitter must be 'cached' or 'online', got {jitter!r}")
+        if jitter == "online" and variants < 2:
+            raise ValueError(
+                "data.jitter=online jitters (variants - 1) / variants of the crops: set data.variants >= 2"
+            )
         self.root = Path(root).expanduser() if root else None
         if self.root is not None and not self.root.is_dir():
             raise DataError(
@@ -122,8 +134,8 @@ class StereoDataModule(L.LightningDataModule):
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, radius)
         self.crop, self.batch_size, self.samples = crop, batch_size, samples_per_epoch
         self.val_split, self.num_workers, self.seed = val_split, num_workers, seed
-        self.profile, self.cues, self.variants = profile, cues, variants
-        self.train_crops: RandomCrops | None = None
+        self.profile, self.cues, self.variants, self.jitter = profile, cues, variants, jitter
+        self.train_crops: RandomCrops | OnlineJitterCrops | None = None
         self.val_cache: MatchedCache | None = None
 
     @property
@@ -164,6 +176,16 @@ class StereoDataModule(L.LightningDataModule):
             )
         return choice, None
 
+    def _dataset(
+        self, split: str, count: int | None, keep: list[str] | None = None, drop: set[str] = frozenset()
+    ) -> ApStereoDataset:
+        dataset = ApStereoDataset(self.data_root, split)
+        if count is not None and self.root is None:
+            dataset.items = dataset.items[:count]
+        if keep is not None or drop:
+            dataset.items = [it for it in dataset.items if (keep is None or it[0] in keep) and it[0] not in drop]
+        return dataset
+
     def _cache(
         self,
         split: str,
@@ -172,11 +194,7 @@ class StereoDataModule(L.LightningDataModule):
         keep: list[str] | None = None,
         drop: set[str] = frozenset(),
     ) -> MatchedCache:
-        dataset = ApStereoDataset(self.data_root, split)
-        if count is not None and self.root is None:
-            dataset.items = dataset.items[:count]
-        if keep is not None or drop:
-            dataset.items = [it for it in dataset.items if (keep is None or it[0] in keep) and it[0] not in drop]
+        dataset = self._dataset(split, count, keep, drop)
         augment = PhotometricJitter() if variants > 1 else None
         folder = self.cache_dir / "matched" / self.data_root.name / split
         return MatchedCache(dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment)
@@ -184,6 +202,12 @@ class StereoDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         split, held = self._validation_source()
         drop = set(held) if split == "training" and held else set()
+        if self.train_crops is None and stage in (None, "fit") and self.jitter == "online":
+            dataset = self._dataset("training", self.train_scenes, drop=drop)
+            share = (self.variants - 1) / self.variants
+            self.train_crops = OnlineJitterCrops(
+                dataset, self.matcher, PhotometricJitter(), self.crop, self.samples, share, self.cues, self.seed
+            )
         if self.train_crops is None and stage in (None, "fit"):
             train = self._cache("training", self.train_scenes, self.variants, drop=drop)
             self.train_crops = RandomCrops(train, self.crop, self.samples, self.seed)

@@ -27,4 +27,7 @@ profile: active
 cues: false
 # Training records per scene: as rendered, then variants - 1 photometrically jittered copies.
 variants: 1
+# cached: those records are matched once; online: each crop is matched on the fly from its strip,
+# a fresh jitter on (variants - 1) / variants of them (kstereo.data.online).
+jitter: cached
 seed: ${seed}

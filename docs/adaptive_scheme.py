@@ -1,0 +1,124 @@
+"""The adaptive scheme's experiments (the paper's supplementary figure), on the shipped recipe.
+
+Trains the four variants at one reduced budget, then writes their learning curves and a
+results table (validation scenes, and the rendered ``active`` / ``passive`` test splits and
+Motorcycle, which no training touches) to ``docs/results/adaptive_scheme/``:
+
+    python docs/adaptive_scheme.py --runs runs/adaptive --epochs 20 --samples 256
+
+- ``robust``: the schedule as shipped (burn-in with a common sigma_0, transition from e_t to
+  e_f, the fading reward);
+- ``adaptive_fixed_sigma``: sigma_in and sigma_out at their final values from the start;
+- ``adaptive_printed_reward``: the reward factor as printed, ramp(e), growing;
+- ``adaptive_no_reward``: no reward.
+
+A run that is interrupted resumes from its ``last.ckpt``; a finished one is not retrained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+VARIANTS = ("robust", "adaptive_fixed_sigma", "adaptive_printed_reward", "adaptive_no_reward")
+CURVES = (("val/mae_validated", "validated MAE [px]"), ("val/density", "density"), ("train/loss", "train loss"))
+
+
+def _history(run: Path) -> list[dict[str, float]]:
+    """One row per epoch: the epoch's last logged value of each metric."""
+    rows: dict[int, dict[str, float]] = {}
+    for row in csv.DictReader(open(run / "logs" / "metrics.csv")):
+        epoch = rows.setdefault(int(row["epoch"]), {})
+        epoch.update({k: float(v) for k, v in row.items() if v not in ("", None) and k != "epoch"})
+    return [rows[e] for e in sorted(rows)]
+
+
+def train(variant: str, run: Path, epochs: int, samples: int) -> None:
+    history = _history(run) if (run / "logs" / "metrics.csv").is_file() else []
+    if len(history) >= epochs and (run / "checkpoints" / "last.ckpt").is_file():
+        return
+    command = [sys.executable, "-m", "kstereo.train", f"+experiment={variant}", f"hydra.run.dir={run}"]
+    command += [f"trainer.max_epochs={epochs}", f"data.samples_per_epoch={samples}"]
+    if (run / "checkpoints" / "last.ckpt").is_file():
+        command.append(f"ckpt_path={run / 'checkpoints' / 'last.ckpt'}")
+    subprocess.run(command, check=True)
+
+
+def plot(histories: dict[str, list[dict[str, float]]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(CURVES), figsize=(5 * len(CURVES), 3.6))
+    for axis, (key, label) in zip(axes, CURVES, strict=True):
+        for variant, history in histories.items():
+            points = [(i, row[key]) for i, row in enumerate(history) if key in row]
+            if points:
+                axis.plot(*zip(*points, strict=True), label=variant)
+        axis.set_xlabel("epoch")
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+
+
+def table(histories: dict[str, list[dict[str, float]]], rows: dict[str, dict[str, dict]]) -> list[str]:
+    datasets = list(rows)
+    head = "| variant | val MAE [px] | val density | " + " | ".join(f"{d} MAE / density / > 1 px" for d in datasets)
+    lines = [head + " |", "|" + "---|" * (3 + len(datasets))]
+    for variant, history in histories.items():
+        last = history[-1]
+        cells = [f"{last['val/mae_validated']:.3f}", f"{last['val/density']:.3f}"]
+        for dataset in datasets:
+            r = rows[dataset][variant]
+            cells.append(f"{r['mae_validated']:.3f} / {r['density']:.3f} / {r['gross1_validated']:.3f}")
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", default="runs/adaptive", help="one hydra run folder per variant")
+    parser.add_argument("--output", default="docs/results/adaptive_scheme")
+    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--samples", type=int, default=256, help="random crops per epoch")
+    parser.add_argument("--count", type=int, default=5, help="test scenes per rendered profile")
+    args = parser.parse_args()
+    runs, output = Path(args.runs), Path(args.output)
+    for variant in VARIANTS:
+        train(variant, runs / variant, args.epochs, args.samples)
+    histories = {v: _history(runs / v) for v in VARIANTS}
+
+    from kstereo.evaluation.domains import domain_matrix
+    from kstereo.inference.weights import load_refiner
+
+    refiners = {v: load_refiner(runs / v / "checkpoints" / "last.ckpt")[0] for v in VARIANTS}
+    output.mkdir(parents=True, exist_ok=True)
+    domain_matrix(refiners, output / "evaluation", count=args.count, profiles=("active", "passive"))
+    rows = json.loads((output / "evaluation" / "domains.json").read_text())
+    plot(histories, output / "learning_curves.png")
+    lines = [
+        "# The adaptive scheme",
+        "",
+        f"Each variant of `+experiment=robust` trained {args.epochs} epochs of {args.samples} crops "
+        f"(`python docs/adaptive_scheme.py --epochs {args.epochs} --samples {args.samples}`), last epoch, "
+        f"uncalibrated p_out. Validation: the run's own validation scenes; then {args.count} test scenes per "
+        "rendered profile at 640x480 and Motorcycle (MAE x4, full resolution). Validated: p_out <= 0.05.",
+        "",
+        *table(histories, rows),
+        "",
+        "![learning curves](learning_curves.png)",
+    ]
+    (output / "adaptive_scheme.md").write_text("\n".join(lines) + "\n")
+    print(output / "adaptive_scheme.md")
+
+
+if __name__ == "__main__":
+    main()
