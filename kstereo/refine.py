@@ -10,6 +10,8 @@ Many pairs: give two folders (files of the same name are a pair) or ``--pairs LI
 text file, one ``LEFT RIGHT [NAME]`` per line, paths relative to the list); each pair's
 results go to ``DIR/NAME``. A pair that fails is reported in one line and the others go
 on; the exit code is then 2.
+
+RealSense cameras: ``--realsense [SERIAL]`` or ``--recording FILE`` (see :mod:`kstereo.sources.cli`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kstereo.sources.cli import add_camera_arguments, dispatch
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -29,7 +33,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("left", nargs="?", help="left image, or a folder of left images")
     parser.add_argument("right", nargs="?", help="right image, or a folder of right images")
     parser.add_argument("--pairs", default=None, help="text file of 'LEFT RIGHT [NAME]' lines")
-    parser.add_argument("--max-disparity", type=int, required=True, help="matcher range in px (below the width)")
+    parser.add_argument("--max-disparity", type=int, default=None, help="matcher range in px (below the width)")
     parser.add_argument("--output", required=True, help="result folder (one sub-folder per pair in batch mode)")
     parser.add_argument("--threshold", type=float, default=0.05, help="validated where p_out <= this (0.05)")
     parser.add_argument("--checkpoint", default=None, help="weights or Lightning checkpoint (default: shipped weights)")
@@ -38,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )
+    add_camera_arguments(parser)  # --realsense, --recording, --min-depth, --frames, --view, ...
     return parser
 
 
@@ -79,7 +84,11 @@ def _run_batch(pipeline, pairs, output: Path, calibration) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    camera = dispatch(args, parser)  # the camera mode's exit code, or None for files
+    if camera is not None:
+        return camera
 
     def fail(message: str) -> int:
         print(f"kstereo.refine: {message}", file=sys.stderr)
