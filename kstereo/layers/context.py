@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
+from kstereo.layers.padding import replicate_pad2d
 
 __all__ = ["FastContextAggregation", "min_max_avg_pool", "upsample_level"]
 
@@ -68,7 +69,9 @@ class FastContextAggregation(nn.Module):
         in_channels: input channels :math:`C`.
         level_channels: output channels of each level's convolution.
         windows: pool window of each level.
-        kernel_size: odd size of each level's convolution (on the pooled grid).
+        kernel_size: odd size of each level's convolution (on the pooled grid), with the
+            pooled grid's edge replicated (:func:`~kstereo.layers.replicate_pad2d`: the same
+            values as ``padding_mode="replicate"``, and a backward that compiles).
 
     Shape:
         - Input: :math:`(B, C, H, W)`
@@ -98,10 +101,8 @@ class FastContextAggregation(nn.Module):
             check_finite_number(w, "each pool window", minimum=1, integer=True)
         self.in_channels = in_channels
         self.windows = windows
-        self.level_convs = nn.ModuleList(
-            nn.Conv2d(3 * in_channels, level_channels, kernel_size, padding=kernel_size // 2, padding_mode="replicate")
-            for _ in windows
-        )
+        self.padding = kernel_size // 2
+        self.level_convs = nn.ModuleList(nn.Conv2d(3 * in_channels, level_channels, kernel_size) for _ in windows)
         self.out_channels = in_channels + len(windows) * level_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -110,7 +111,10 @@ class FastContextAggregation(nn.Module):
         height, width = x.shape[-2:]
         levels = [x]
         for window, conv in zip(self.windows, self.level_convs, strict=True):
-            levels.append(upsample_level(conv(min_max_avg_pool(x, window)), window)[..., :height, :width])
+            pooled = min_max_avg_pool(x, window)
+            if self.padding:
+                pooled = replicate_pad2d(pooled, self.padding)
+            levels.append(upsample_level(conv(pooled), window)[..., :height, :width])
         return torch.cat(levels, 1)
 
     @property

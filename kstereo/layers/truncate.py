@@ -46,7 +46,8 @@ def cost_volume_truncate(
     check_finite_number(radius, "radius", minimum=0, integer=True)
     if volume.shape[0] != disparity.shape[0] or volume.shape[-2:] != disparity.shape[-2:]:
         raise ValueError(f"volume {tuple(volume.shape)} and disparity {tuple(disparity.shape)} must share B, H and W")
-    if torch.is_floating_point(disparity) and not torch.isfinite(disparity).all():
+    # a data-dependent branch: skipped while compiling (fullgraph), checked in eager mode
+    if torch.is_floating_point(disparity) and not torch.compiler.is_compiling() and not torch.isfinite(disparity).all():
         raise ValueError("disparity must be finite; mark missing values with a separate mask")
     num = volume.shape[1]
     offsets = torch.arange(-radius, radius + 1, device=volume.device).view(1, -1, 1, 1)

@@ -132,3 +132,26 @@ class TestFastContextAggregation:
         compiled = torch_optimizer(layer, fullgraph=True)
         x = torch.rand(2, 2, 9, 11, device=device, dtype=dtype)
         torch.testing.assert_close(compiled(x), layer(x))
+
+    @pytest.mark.parametrize("kernel_size", [1, 3, 5])
+    def test_bit_identical_to_replicate_padded_convolutions(self, kernel_size, dtype):
+        # the level convolutions were nn.Conv2d(padding_mode="replicate"); the explicit edge
+        # padding gives the same outputs (the shipped refiner uses kernel_size=1)
+        layer = FastContextAggregation(3, 4, windows=(2, 4, 8), kernel_size=kernel_size).to(dtype)
+        x = torch.rand(2, 3, 19, 27, dtype=dtype)
+        levels = [x]
+        for window, conv in zip(layer.windows, layer.level_convs, strict=True):
+            old = torch.nn.Conv2d(9, 4, kernel_size, padding=kernel_size // 2, padding_mode="replicate").to(dtype)
+            old.load_state_dict(conv.state_dict())
+            levels.append(upsample_level(old(min_max_avg_pool(x, window)), window)[..., :19, :27])
+        assert torch.equal(layer(x), torch.cat(levels, 1))
+
+    def test_dynamo_training_step(self, torch_optimizer):
+        layer = FastContextAggregation(2, 2, windows=(2, 4), kernel_size=3)
+        compiled = torch_optimizer(layer, fullgraph=True)
+        x = torch.rand(2, 2, 9, 11, requires_grad=True)
+        compiled(x).square().sum().backward()
+        got = [x.grad] + [p.grad for p in layer.parameters()]
+        want = torch.autograd.grad(layer(x).square().sum(), [x, *layer.parameters()])
+        for g, w in zip(got, want, strict=True):
+            torch.testing.assert_close(g, w)

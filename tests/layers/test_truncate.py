@@ -105,9 +105,12 @@ class TestCostVolumeTruncate:
         torch.testing.assert_close(got[1], want[1])
 
     def test_dynamo(self, device, dtype, torch_optimizer):
-        # not fullgraph: the finiteness check of d_raw is a data-dependent branch
+        # fullgraph: the finiteness check of d_raw (a data-dependent branch) is skipped while compiling
         layer = CostVolumeTruncate(2)
-        compiled = torch_optimizer(layer)
+        compiled = torch_optimizer(layer, fullgraph=True)
         volume, d_raw = volume_and_disparity(1, 6, 3, 4, device, dtype, low=-2, high=8)
         for got, want in zip(compiled(volume, d_raw), layer(volume, d_raw), strict=True):
             torch.testing.assert_close(got, want)
+        volume.requires_grad_(True)
+        compiled(volume, d_raw)[0].square().sum().backward()
+        torch.testing.assert_close(volume.grad, torch.autograd.grad(layer(volume, d_raw)[0].square().sum(), volume)[0])
