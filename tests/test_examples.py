@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -42,3 +43,13 @@ def test_point_cloud(tmp_path):
     out = load("point_cloud").main(["--output", str(tmp_path / "cloud"), "--size", "120", "160"])
     assert (tmp_path / "cloud" / "points.ply").is_file() and out["points"] > 1000
     assert out["median_relative_depth_error"] < 0.02  # measured 0.48% at this size, 0.11% at 640x480
+
+
+def test_stereonet_gwc():
+    example = load("stereonet_gwc")
+    net = example.StereoNetGwc(max_disparity=24, channels=16, groups=4)
+    left = torch.rand(1, 1, 32, 48)
+    assert net.volume(net.tower(left), net.tower(left)).shape == (1, 4, 7, 8, 12)  # group-wise (B, G, D, h, w)
+    out = example.main(["--steps", "12", "--size", "48", "64", "--scenes", "1"])
+    assert math.isfinite(out["loss"]) and 0 <= out["p_out"] <= 1
+    assert out["epe"] < 0.8 * out["first_epe"]  # measured 6.79 -> 4.58 px in 12 steps
