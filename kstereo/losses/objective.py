@@ -25,7 +25,9 @@ class AdaptiveMixtureLoss(nn.Module):
     Args:
         sigma_in: final inlier standard error (px): the accuracy the network should reach.
         sigma_out: final outlier standard error (px): the size of a typical gross error.
-        sigma_0: common starting value of both (px): the network's error scale at the start.
+        sigma_0: common starting value of both (px): the network's error scale at the start;
+            ``None`` holds each at its final value from the first step (no burn-in; the
+            reward keeps its schedule).
         e_t: first epoch of the transition.
         e_f: first epoch after it.
         reward_weight: :math:`\lambda` of the inlier reward.
@@ -46,6 +48,8 @@ class AdaptiveMixtureLoss(nn.Module):
         >>> objective = AdaptiveMixtureLoss(0.25, 8.0, sigma_0=1.0, e_t=1, e_f=3, reward_weight=2.0)
         >>> objective.sigmas(0), objective.sigmas(2), objective.sigmas(3)
         ((1.0, 1.0), (0.625, 4.5), (0.25, 8.0))
+        >>> AdaptiveMixtureLoss(0.25, 8.0, sigma_0=None, e_t=1, e_f=3, reward_weight=2.0).sigmas(0)
+        (0.25, 8.0)
         >>> x = torch.zeros(1, 1, 4, 4)
         >>> terms = objective(x, torch.full_like(x, 0.5), x, epoch=0)
         >>> round(float(terms["reward"]), 3), round(float(terms["loss"] - terms["nll"]), 3)
@@ -56,7 +60,7 @@ class AdaptiveMixtureLoss(nn.Module):
         self,
         sigma_in: float,
         sigma_out: float,
-        sigma_0: float,
+        sigma_0: float | None,
         e_t: float,
         e_f: float,
         reward_weight: float,
@@ -70,8 +74,8 @@ class AdaptiveMixtureLoss(nn.Module):
         self.nll = MixtureSigmaNLL(
             sigma_in, sigma_out, max_residual, from_logits=from_logits, residual_tail=residual_tail
         )
-        self.schedule_in = SigmaSchedule(sigma_0, sigma_in, e_t, e_f)
-        self.schedule_out = SigmaSchedule(sigma_0, sigma_out, e_t, e_f)
+        self.schedule_in = SigmaSchedule(sigma_in if sigma_0 is None else sigma_0, sigma_in, e_t, e_f)
+        self.schedule_out = SigmaSchedule(sigma_out if sigma_0 is None else sigma_0, sigma_out, e_t, e_f)
         self.reward = InlierReward(reward_weight, e_t, e_f, fading=reward_fading)
         self.outlier_branch = bool(outlier_branch)
 

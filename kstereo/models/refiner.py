@@ -30,7 +30,14 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 from kstereo.core.modes import eval_mode
-from kstereo.layers import FastContextAggregation, LeakyHardswish, MCDropout, SeparableOutlierHead, VariationalConv1x1
+from kstereo.layers import (
+    FastContextAggregation,
+    LeakyHardswish,
+    MCDropout,
+    SeparableOutlierHead,
+    VariationalConv1x1,
+    replicate_pad2d,
+)
 
 __all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]
 
@@ -45,6 +52,19 @@ class RefinerOutput(NamedTuple):
 
 def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 1)
+
+
+class _ReplicateConv2d(nn.Conv2d):
+    """``nn.Conv2d(padding_mode="replicate")`` whose padding is :func:`~kstereo.layers.replicate_pad2d`:
+    the same output and state dict, and a compiled backward that does not crash in
+    ``replication_pad2d_backward``."""
+
+    def __init__(self, cin: int, cout: int, kernel_size: int) -> None:
+        super().__init__(cin, cout, kernel_size, padding=kernel_size // 2, padding_mode="replicate")
+
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        x = replicate_pad2d(x, self._reversed_padding_repeated_twice)
+        return F.conv2d(x, weight, bias, self.stride, 0, self.dilation, self.groups)
 
 
 @contextlib.contextmanager
@@ -166,9 +186,7 @@ class BayesianRefiner(nn.Module):
         self.prior_std = float(prior_std)
         self.cue_channels = cue_channels
         in_channels = 2 * self.taps + 2 + cue_channels
-        self.stem = nn.Sequential(
-            nn.Conv2d(in_channels, stem_channels, 3, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.3)
-        )
+        self.stem = nn.Sequential(_ReplicateConv2d(in_channels, stem_channels, 3), nn.LeakyReLU(0.3))
         self.context = FastContextAggregation(stem_channels, context_channels, context_windows, kernel_size=1)
         ctx = self.context.out_channels
 

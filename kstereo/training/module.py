@@ -52,7 +52,8 @@ class RefinerModule(L.LightningModule):
     Args:
         model: keyword arguments of :class:`BayesianRefiner`.
         sigma_in, sigma_out: final standard errors (px).
-        sigma_0: their common starting value (px).
+        sigma_0: their common starting value (px); ``None`` holds each at its final value from
+            the start (the adaptive scheme ablated: ``+experiment=adaptive_fixed_sigma``).
         max_residual: clip of the NLL residual (px): gross mismatches of the matcher (the
             band at the left border without a match, wrong coarse levels) then train
             ``p_out`` but no longer drag the regression; ``None`` for eq. 6 as printed.
@@ -67,7 +68,7 @@ class RefinerModule(L.LightningModule):
     Example:
         >>> module = RefinerModule(model={"radius": 3}, e_t=3, e_f=15, pixels_per_epoch=512 * 96 * 96)
         >>> sum(module.model.parameter_counts().values())
-        21736
+        24144
     """
 
     def __init__(
@@ -75,7 +76,7 @@ class RefinerModule(L.LightningModule):
         model: dict[str, Any] | None = None,
         sigma_in: float = 0.25,
         sigma_out: float = 8.0,
-        sigma_0: float = 1.0,
+        sigma_0: float | None = 1.0,
         max_residual: float | None = 4.0,
         e_t: float = 3,
         e_f: float = 15,

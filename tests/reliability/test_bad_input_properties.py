@@ -15,7 +15,7 @@ from kstereo.layers import (
     VariationalConv1x1,
 )
 from kstereo.losses import MixtureSigmaNLL
-from kstereo.matching import HierarchicalZNCCMatcher, ZNCCCostVolume
+from kstereo.matching import HierarchicalZNCCMatcher, ZNCCCostVolume, zncc_cost_volume
 from kstereo.models import BayesianRefiner
 
 SIZES = st.integers(1, 12)
@@ -131,11 +131,16 @@ def test_non_finite_pixels_rejected():
 
 
 def test_max_disparity_at_and_beyond_width():
+    # a range reaching past the width is fine for the layer (e.g. 192 px at 1/8 of 128 px):
+    # candidates whose window leaves the other image are 0 and flagged invalid
     pair = torch.rand(1, 1, 8, 12), torch.rand(1, 1, 8, 12)
-    assert ZNCCCostVolume(11, 3)(*pair).shape[1] == 12  # at width - 1: fine
+    assert ZNCCCostVolume(11, 3)(*pair).shape[1] == 12
     for d in (12, 40):
-        with pytest.raises(ValueError, match="smaller than the image width"):
-            ZNCCCostVolume(d, 3)(*pair)
+        volume, valid = zncc_cost_volume(*pair, d, 3, return_valid=True)
+        assert volume.shape[1] == d + 1 and torch.isfinite(volume).all()
+        assert (volume[:, 13:] == 0).all() and not valid[:, 13:].any()
+    with pytest.raises(ValueError, match="smaller than the image width"):  # the matcher still needs a match
+        HierarchicalZNCCMatcher(12, levels=1)(*pair)
 
 
 def test_refiner_names_a_dtype_mismatch_and_runs_in_bfloat16():
