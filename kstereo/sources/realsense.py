@@ -48,31 +48,46 @@ class _PipelineSource(PairSource):
         self.size = (0, 0)  # (width, height) of the IR streams, once started
 
     def _start(self, config) -> None:
-        """Start the pipeline on ``config``, check the IR pair and read its calibration."""
+        """Check the IR pair and read its calibration from the resolved streams, then start."""
         self.pipeline = self.rs.pipeline()
+        try:
+            resolved = config.resolve(self.rs.pipeline_wrapper(self.pipeline))
+        except RuntimeError as err:
+            self.pipeline = None
+            raise SourceError(f"{self.origin}: {self.start_failure} ({err})") from err
+        try:  # nothing streams yet: refusing here never stops a pipeline mid-start
+            self._check(resolved.get_streams())
+        except SourceError:
+            self.pipeline = None
+            raise
+        self._prepare(resolved)
         try:
             profile = self.pipeline.start(config)
         except RuntimeError as err:
             self.pipeline = None
-            raise SourceError(f"{self.origin}: {self.start_failure} ({err})") from err
-        streams = {(p.stream_type(), p.stream_index()): p for p in profile.get_streams()}
+            raise SourceError(f"{self.origin}: cannot start streaming ({err})") from err
+        self._started(profile)
+
+    def _check(self, profiles) -> None:
+        """Set :attr:`calibration` and :attr:`size` from the IR 1 and IR 2 profiles, or refuse them."""
+        streams = {(p.stream_type(), p.stream_index()): p for p in profiles}
         missing = [i for i in (1, 2) if (self.rs.stream.infrared, i) not in streams]
         if missing:
-            self.close()
             names = " and ".join(f"IR {i}" for i in missing)
             raise SourceError(f"{self.origin}: no {names} stream (has {_describe(streams.values())})")
         ir1, ir2 = streams[self.rs.stream.infrared, 1], streams[self.rs.stream.infrared, 2]
         try:
             self.calibration = stream_calibration(ir1, ir2)
         except SourceError as err:
-            self.close()
             raise SourceError(f"{self.origin}: {err}") from err
         intrinsics = ir1.as_video_stream_profile().get_intrinsics()
         self.size = (intrinsics.width, intrinsics.height)
-        self._started(profile)
+
+    def _prepare(self, resolved) -> None:
+        """Hook between the checks and the start (the playback mode)."""
 
     def _started(self, profile) -> None:
-        """Hook after a successful start (device options, playback mode)."""
+        """Hook after a successful start (device options)."""
 
     def _finished(self) -> bool:
         """Whether the stream has ended (a recording played to its end); a live one never does."""
@@ -149,8 +164,10 @@ class RealSenseRecording(_PipelineSource):
             raise SourceError(f"{path}: cannot be read as a RealSense recording ({err})") from err
         self._start(config)
 
-    def _started(self, profile) -> None:
-        self.playback = profile.get_device().as_playback()
+    def _prepare(self, resolved) -> None:
+        # Non-real-time before the start: set after it, the first frames can already be
+        # overwritten in the pipeline's queue (measured: 2 of 3 lost in 2 of 30 plays).
+        self.playback = resolved.get_device().as_playback()
         self.playback.set_real_time(False)  # as fast as read, no frame dropped
 
     def _finished(self) -> bool:
@@ -198,8 +215,7 @@ class RealSenseCamera(_PipelineSource):
         config.enable_device(self.serial)
         for index in (1, 2):
             config.enable_stream(rs.stream.infrared, index, width, height, rs.format.y8, fps)
-        if not config.can_resolve(rs.pipeline_wrapper(rs.pipeline())):
-            raise SourceError(f"{self.origin}: does not stream IR 1 and 2 at {width}x{height} Y8 {fps} fps")
+        self.start_failure = f"does not stream IR 1 and 2 at {width}x{height} Y8 {fps} fps"
         self._start(config)
 
     def _started(self, profile) -> None:

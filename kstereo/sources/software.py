@@ -32,7 +32,8 @@ def to_sensor_pixels(image: torch.Tensor | np.ndarray, fmt: str = "y8") -> np.nd
         array([[65535, 65535]], dtype=uint16)
     """
     array = image.detach().cpu().numpy() if torch.is_tensor(image) else np.asarray(image)
-    array = np.squeeze(array)
+    while array.ndim > 2 and array.shape[0] == 1:
+        array = array[0]
     if array.ndim != 2:
         raise ValueError(f"an infrared frame must be one grey image, got shape {np.shape(image)}")
     if fmt not in ("y8", "y16"):
