@@ -124,5 +124,6 @@ class RerunView:
         return int(points.shape[0])
 
     def close(self) -> None:
-        """Flush everything to the sinks."""
+        """Flush everything to the sinks and close them (a ``.rrd`` file is complete after this)."""
         self.stream.flush()
+        self.stream.disconnect()

@@ -6,6 +6,8 @@ fx 430 px, a 50 mm baseline, disparities 12-60 px (depths 0.36-1.8 m).
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
 import torch
 
@@ -83,3 +85,15 @@ def broken_recordings(rs, small_frames, tmp_path_factory):
     (folder / "garbage.db3").write_text("not a database")
     (folder / "garbage.bag").write_text("not a bag")
     return folder
+
+
+@pytest.fixture(scope="session")
+def rendered_run(rendered_recording, tmp_path_factory):
+    """The CLI on the rendered recording: 2 of its 3 frames, range from 0.3 m, and the Rerun file if it can."""
+    from kstereo.refine import main as refine_main
+
+    output = tmp_path_factory.mktemp("cli")
+    args = ["--recording", str(rendered_recording), "--min-depth", "0.3", "--frames", "2", "--output", str(output)]
+    rrd = output / "view.rrd" if importlib.util.find_spec("rerun") else None
+    assert refine_main(args + (["--rerun-save", str(rrd)] if rrd else [])) == 0
+    return output, rrd
