@@ -5,6 +5,7 @@ the candidates only: the coarse-to-fine matcher needs ``O(radius)`` candidates p
 instead of the whole range, which no dense tensor formulation exploits on a CPU. Windows
 inside both images take a fast path with precomputed window statistics (one multiply-add
 per window element); the others are summed over the overlap as the PyTorch reference does.
+The band search itself, vectorised along rows, is in :mod:`kstereo.matching._zncc_band`.
 """
 
 from __future__ import annotations
@@ -50,21 +51,21 @@ def window_stats(image: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
 @njit(cache=True, inline="always")
 def _zncc_overlap(left, right, y, x, d, half, eps):
     channels, height, width = left.shape
-    cnt = 0
+    # the rows and columns inside both images form one rectangle of the window: loop over it
+    i0, i1 = max(-half, -y), min(half, height - 1 - y)
+    j0, j1 = max(-half, -x, d - x), min(half, width - 1 - x, width - 1 - x + d)
+    cnt = max(0, i1 - i0 + 1) * max(0, j1 - j0 + 1)
+    if cnt == 0:
+        return 0.0, False
     s_l = 0.0
     s_r = 0.0
     s_ll = 0.0
     s_rr = 0.0
     s_lr = 0.0
-    for i in range(-half, half + 1):
+    for i in range(i0, i1 + 1):
         yy = y + i
-        if yy < 0 or yy >= height:
-            continue
-        for j in range(-half, half + 1):
+        for j in range(j0, j1 + 1):
             xx = x + j
-            if xx < 0 or xx >= width or xx - d < 0 or xx - d >= width:
-                continue
-            cnt += 1
             for c in range(channels):
                 a = left[c, yy, xx]
                 b = right[c, yy, xx - d]
@@ -73,8 +74,6 @@ def _zncc_overlap(left, right, y, x, d, half, eps):
                 s_ll += a * a
                 s_rr += b * b
                 s_lr += a * b
-    if cnt == 0:
-        return 0.0, False
     n = cnt * channels
     m_l = s_l / n
     m_r = s_r / n
@@ -137,69 +136,6 @@ def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, c
         z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
         return min(max(z, -1.0), 1.0), True
     return _zncc_overlap(left, right, y, x, d, half, eps)
-
-
-@njit(cache=True, parallel=True)
-def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, n_chunks):
-    """Best disparity in ``center +- radius`` (clipped to ``[0, d_max]``) at every pixel.
-
-    With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
-    (0 outside ``[0, d_max]``) and the support mask, reusing the search's evaluations.
-    ``margin`` is the best score minus the best one more than 1 px from it among the
-    candidates (2 where there is none): at a full search, the distinctiveness of the match.
-    Rows are split into ``n_chunks`` parallel chunks, each with its own column cache.
-    """
-    _, height, width = left.shape
-    taps = 2 * radius + 1
-    best = np.zeros((height, width), np.int64)
-    margin = np.zeros((height, width), np.float32)
-    volume = np.zeros((taps if truncate else 0, height, width), np.float32)
-    support = np.zeros((taps if truncate else 0, height, width), np.bool_)
-    n_chunks = max(1, min(height, n_chunks))
-    for chunk in prange(n_chunks):
-        cols = np.empty((d_max + 1, width), np.float64)
-        stamp = np.full((d_max + 1, width), -1, np.int64)
-        run = np.full((d_max + 1, 3), -1.0, np.float64)
-        cache = np.empty(4 * radius + 1, np.float64)
-        for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
-            for x in range(width):
-                c = center[y, x]
-                cache[:] = np.nan
-                best_d = -1
-                best_z = -np.inf
-                for k in range(-radius, radius + 1):
-                    d = c + k
-                    if d < 0 or d > d_max:
-                        continue
-                    z, _ = _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp, run)
-                    cache[k + 2 * radius] = z
-                    if z > best_z:
-                        best_z = z
-                        best_d = d
-                if best_d < 0:  # empty band (centre far outside the range): fall back to 0
-                    best_d = 0
-                best[y, x] = best_d
-                rival = -np.inf
-                for k in range(-radius, radius + 1):
-                    z = cache[k + 2 * radius]
-                    if abs(c + k - best_d) > 1 and not np.isnan(z) and z > rival:
-                        rival = z
-                margin[y, x] = min(best_z - rival, 2.0) if best_z > -np.inf else 0.0
-                if truncate:
-                    for k in range(-radius, radius + 1):
-                        d = best_d + k
-                        if d < 0 or d > d_max:
-                            continue
-                        slot = d - c + 2 * radius
-                        if 0 <= slot < 4 * radius + 1 and not np.isnan(cache[slot]):
-                            z = cache[slot]
-                        else:
-                            z, _ = _zncc_pixel(
-                                left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, cols, stamp, run
-                            )
-                        volume[k + radius, y, x] = z
-                        support[k + radius, y, x] = True
-    return best, volume, support, margin
 
 
 @njit(cache=True, parallel=True)

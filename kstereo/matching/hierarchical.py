@@ -207,6 +207,7 @@ class HierarchicalZNCCMatcher(nn.Module):
         and level 0's left window statistics (mean, variance), all NumPy arrays."""
         import numba
 
+        from kstereo.matching import _zncc_band as band
         from kstereo.matching import _zncc_kernel as kernel
 
         half = self.window // 2
@@ -220,9 +221,9 @@ class HierarchicalZNCCMatcher(nn.Module):
                 center = np.full(left.shape[1:], d_max // 2, np.int64)
                 radius = d_max - d_max // 2
             else:
-                center = _upsample_center(torch.from_numpy(best), *left.shape[1:]).numpy()
+                center = band.upsample_center(best, *left.shape[1:])
                 radius = self.radius
-            best, volume, support, margin = kernel.band_search(
+            best, volume, support, margin = band.band_search(
                 left,
                 right,
                 np.ascontiguousarray(center),

@@ -85,6 +85,34 @@ class TestHierarchicalZNCCMatcher:
         assert torch.equal(both.disparity[1:], second.disparity) and torch.equal(both.support[1:], second.support)
         torch.testing.assert_close(both.cost_volume[1:], second.cost_volume, atol=1e-6, rtol=0)
 
+    @pytest.mark.parametrize(("channels", "disparities"), [(1, (12, 30)), (3, (3, 38))])
+    def test_band_search_equals_candidate_kernel(self, channels, disparities):
+        """The vectorised band search scores every candidate exactly as the per-candidate
+        kernel does, at the image borders, the right image's left edge and a depth edge."""
+        import numpy as np
+
+        from kstereo.matching._zncc_band import band_search
+        from kstereo.matching._zncc_kernel import window_stats, zncc_at_candidates
+
+        left_a, right_a = shifted_pair(height=40, width=96, disparity=disparities[0], channels=channels)
+        left_b, right_b = shifted_pair(height=40, width=96, disparity=disparities[1], seed=5, channels=channels)
+        left = torch.cat([left_a[..., :48], left_b[..., 48:]], -1)[0].numpy()
+        right = torch.cat([right_a[..., :40], right_b[..., 40:]], -1)[0].numpy()
+        stats = (*window_stats(left, 2), *window_stats(right, 2))
+        rng = np.random.default_rng(0)
+        center = np.where(np.arange(96) < 48, disparities[0], disparities[1]) + rng.integers(-3, 4, (40, 96))
+        best, volume, support, margin = band_search(left, right, center, 2, 40, 2, 1e-8, *stats, True, 3)
+        band = center[None] + np.arange(-2, 3)[:, None, None]
+        scores, _ = zncc_at_candidates(left, right, np.ascontiguousarray(band.clip(0, 40)), 2, 1e-8, *stats, 1)
+        scores = np.where((band >= 0) & (band <= 40), scores, -np.inf)
+        pick = scores.argmax(0)
+        np.testing.assert_array_equal(best, np.take_along_axis(band, pick[None], 0)[0])
+        taps = best[None] + np.arange(-2, 3)[:, None, None]
+        want, _ = zncc_at_candidates(left, right, np.ascontiguousarray(taps.clip(0, 40)), 2, 1e-8, *stats, 1)
+        np.testing.assert_array_equal(support, (taps >= 0) & (taps <= 40))
+        np.testing.assert_allclose(volume, np.where(support, want, 0), atol=1e-6, rtol=0)
+        assert (margin >= 0).all() and (margin <= 2).all()
+
     def test_agrees_with_full_search(self):
         left, right = two_plane_pair(seed=3)
         result = HierarchicalZNCCMatcher(40, window=5, levels=3, radius=2)(left, right)

@@ -1,0 +1,290 @@
+"""The coarse-to-fine band search (numba), vectorised across the candidate disparities.
+
+For one row, every column's products ``sum_rows left(., xc) * right(., xc - d)`` are computed
+once for a run of consecutive disparities ``d`` starting at the lowest candidate of the pixels
+whose windows hold that column: with the right image stored column-reversed, the run is
+contiguous in memory, so the products vectorise across disparities (SIMD lanes) and every
+column is shared by the ``2 * half + 1`` pixels whose windows hold it. A pixel's window sum is
+then ``2 * half + 1`` lane-wise additions, and its ZNCC the same float64 formula as
+:func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path, lane by lane.
+
+Candidates outside that fast path (windows that leave either image, a neighbour's centre too
+far away for the shared run) take :func:`_zncc_direct`: the same numbers, one at a time.
+Each product is rounded to float32 and summed in float64 in the same order (rows, then
+columns) as the reference's, so the window sums and scores are the reference's numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange, uintp
+
+from kstereo.matching._zncc_kernel import _column_product, _zncc_overlap
+
+#: Pixels of a row segment: with a 7 px window's halo, 64 columns of products per disparity.
+SEGMENT = 58
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):
+    """ZNCC at one pixel and disparity, computed on its own (the reference's numbers)."""
+    channels, height, width = left.shape
+    if d < 0 or d > x + half:
+        return 0.0
+    if y >= half and y < height - half and x >= half and x < width - half and x - d - half >= 0:
+        prod = var_l[y, x] * var_r[y, x - d]
+        if prod <= eps:
+            return 0.0
+        s_lr = 0.0
+        for j in range(-half, half + 1):
+            s_lr += _column_product(left, right, y, x + j, d, half)
+        n = channels * (2 * half + 1) ** 2
+        z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
+        return min(max(z, -1.0), 1.0)
+    return _zncc_overlap(left, right, y, x, d, half, eps)[0]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _segment_end(lo, top, x0, width, cap):
+    """End of the segment from ``x0``: at most :data:`SEGMENT` pixels whose fast lanes
+    ``lo..top`` together span at most ``cap`` disparities; and that span ``(dlo, dhi)``."""
+    dlo, dhi = lo[x0], top[x0]
+    x1 = x0 + 1
+    while x1 < min(width, x0 + SEGMENT):
+        if top[x1] >= lo[x1]:
+            a, b = min(dlo, lo[x1]), max(dhi, top[x1])
+            if dhi >= dlo and b - a + 1 > cap:
+                break
+            dlo, dhi = (a, b) if dhi >= dlo else (lo[x1], top[x1])
+        x1 += 1
+    return x1, dlo, dhi
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, var_l, mean_r, var_r, prods, scores):
+    """``scores[d - dlo, x - x0]``: the fast-path ZNCC of pixels ``x0..x1`` at ``dlo..dhi``
+    where ``x - d - half >= 0`` (other entries are left as they are).
+
+    Loops run along the row with unsigned indices (no negative-index wraparound): they vectorise.
+    """
+    channels = left.shape[0]
+    a0 = uintp(x0 - half)
+    for d in range(dlo, dhi + 1):
+        k = uintp(d - dlo)
+        ud = uintp(d)
+        first = uintp(max(x0 - half, d))  # right(xc - d) inside the image
+        end = uintp(x1 + half)
+        for xc in range(first, end):
+            prods[k, xc - a0] = 0.0
+        for c in range(channels):
+            for i in range(-half, half + 1):
+                row = uintp(y + i)
+                for xc in range(first, end):  # float32 products, summed as the reference sums them
+                    prods[k, xc - a0] += left[uintp(c), row, xc] * right[uintp(c), row, xc - ud]
+        start = uintp(max(x0, d + half))  # the window inside the right image
+        for x in range(start, uintp(x1)):
+            scores[k, x - uintp(x0)] = 0.0
+        for j in range(2 * half + 1):
+            for x in range(start, uintp(x1)):
+                scores[k, x - uintp(x0)] += prods[k, x - a0 + uintp(j) - uintp(half)]
+        row = uintp(y)
+        for x in range(start, uintp(x1)):
+            prod = var_l[row, x] * var_r[row, x - ud]
+            v = (scores[k, x - uintp(x0)] / n_win - mean_l[row, x] * mean_r[row, x - ud]) / np.sqrt(prod)
+            scores[k, x - uintp(x0)] = min(max(v, -1.0), 1.0) if prod > eps else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps):
+    """The ZNCC at ``d``: from ``zbuf`` (band from ``lo``) once computed, else computed now."""
+    k = d - lo
+    if 0 <= k < zbuf.shape[0]:
+        if np.isnan(zbuf[k]):
+            zbuf[k] = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
+        return zbuf[k]
+    return _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _search(c, radius, d_max, lo, zbuf, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps):
+    """``(best, margin)`` of the band ``c +- radius`` clipped to ``[0, d_max]``: the first best
+    score (0 for an empty band), and the best score minus the best one more than 1 px from it
+    (2 where there is none)."""
+    best_d = -1
+    best_z = -np.inf
+    for k in range(-radius, radius + 1):
+        d = c + k
+        if 0 <= d <= d_max:
+            z = _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps)
+            if z > best_z:
+                best_z = z
+                best_d = d
+    if best_d < 0:  # empty band (centre far outside the range): fall back to 0
+        return 0, 0.0
+    rival = -np.inf
+    for k in range(-radius, radius + 1):
+        d = c + k
+        if 0 <= d <= d_max and abs(d - best_d) > 1:
+            rival = max(rival, _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps))
+    return best_d, min(best_z - rival, 2.0)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support):
+    """:func:`_search` and the volume taps of a pixel whose candidates are all fast lanes,
+    read straight from its segment's scores."""
+    col = x - x0
+    first, last = max(c - radius, 0), min(c + radius, d_max)
+    best_d = first
+    best_z = scores[first - dlo, col]
+    for d in range(first + 1, last + 1):
+        z = scores[d - dlo, col]
+        if z > best_z:
+            best_z = z
+            best_d = d
+    rival = -np.inf
+    for d in range(first, last + 1):
+        if abs(d - best_d) > 1:
+            rival = max(rival, scores[d - dlo, col])
+    best[y, x] = best_d
+    margin[y, x] = min(best_z - rival, 2.0)
+    if truncate:
+        for k in range(-radius, radius + 1):
+            d = best_d + k
+            if 0 <= d <= d_max:
+                volume[k + radius, y, x] = scores[d - dlo, col]
+                support[k + radius, y, x] = True
+
+
+@njit(cache=True, error_model="numpy")
+def _slow_pixel(
+    y,
+    x,
+    c,
+    radius,
+    d_max,
+    low,
+    top,
+    dlo,
+    x0,
+    scores,
+    zbuf,
+    truncate,
+    left,
+    right,
+    mean_l,
+    var_l,
+    mean_r,
+    var_r,
+    half,
+    eps,
+    best,
+    margin,
+    volume,
+    support,
+):
+    """One pixel's search, margin and volume taps from its segment's scores (fast lanes
+    ``low..top``) and, for the other candidates, :func:`_zncc_direct` (each computed once)."""
+    for k in range(zbuf.shape[0]):
+        d = low + k
+        zbuf[k] = scores[d - dlo, x - x0] if d <= top else np.nan  # nan: computed on demand
+    best_d, margin[y, x] = _search(
+        c, radius, d_max, low, zbuf, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps
+    )
+    best[y, x] = best_d
+    if truncate:
+        for k in range(-radius, radius + 1):
+            d = best_d + k
+            if 0 <= d <= d_max:
+                z = _score(zbuf, low, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps)
+                volume[k + radius, y, x] = z
+                support[k + radius, y, x] = True
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, n_chunks):
+    """Best disparity in ``center +- radius`` (clipped to ``[0, d_max]``) at every pixel.
+
+    With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
+    (0 outside ``[0, d_max]``) and the support mask, reusing the search's evaluations.
+    ``margin`` is the best score minus the best one more than 1 px from it among the
+    candidates (2 where there is none): at a full search, the distinctiveness of the match.
+    Rows are split into ``n_chunks`` parallel chunks, each with its own buffers.
+    """
+    channels, height, width = left.shape
+    taps = 2 * radius + 1
+    reach = 2 * radius if truncate else radius  # the volume's taps lie within 2 r of the centre
+    lanes = 2 * reach + 1
+    cap = 2 * lanes + 8  # widest disparity span of a segment (neighbours' centres differ)
+    n_win = channels * (2 * half + 1) ** 2
+    best = np.zeros((height, width), np.int64)
+    margin = np.zeros((height, width), np.float32)
+    volume = np.zeros((taps if truncate else 0, height, width), np.float32)
+    support = np.zeros((taps if truncate else 0, height, width), np.bool_)
+    n_chunks = max(1, min(height, n_chunks))
+    for chunk in prange(n_chunks):
+        prods = np.empty((cap, SEGMENT + 2 * half), np.float64)
+        scores = np.empty((cap, SEGMENT), np.float64)
+        lo = np.empty(width, np.int64)
+        top = np.empty(width, np.int64)
+        zbuf = np.empty(lanes, np.float64)
+        for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+            inner_row = half <= y < height - half
+            for x in range(width):
+                c = center[y, x]
+                lo[x] = min(max(c - reach, 0), d_max)
+                # fast lanes: the window inside both images (others are computed one by one)
+                inner = inner_row and half <= x < width - half
+                top[x] = min(c + reach, d_max, x - half) if inner else -1
+            x0 = 0
+            while x0 < width:
+                x1, dlo, dhi = _segment_end(lo, top, x0, width, cap)
+                if dhi >= dlo:
+                    _segment_scores(
+                        left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, var_l, mean_r, var_r, prods, scores
+                    )
+                for x in range(x0, x1):
+                    c = center[y, x]
+                    if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
+                        _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support)
+                    else:
+                        _slow_pixel(
+                            y,
+                            x,
+                            c,
+                            radius,
+                            d_max,
+                            lo[x],
+                            top[x],
+                            dlo,
+                            x0,
+                            scores,
+                            zbuf,
+                            truncate,
+                            left,
+                            right,
+                            mean_l,
+                            var_l,
+                            mean_r,
+                            var_r,
+                            half,
+                            eps,
+                            best,
+                            margin,
+                            volume,
+                            support,
+                        )
+                x0 = x1
+    return best, volume, support, margin
+
+
+@njit(cache=True, parallel=True)
+def upsample_center(coarse: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Centre of the finer search: twice the disparity of each pixel's parent (``y // 2, x // 2``,
+    clamped to the coarse grid, whose floored size may drop the last row or column)."""
+    out = np.empty((height, width), np.int64)
+    for y in prange(height):
+        row = min(y // 2, coarse.shape[0] - 1)
+        for x in range(width):
+            out[y, x] = 2 * coarse[row, min(x // 2, coarse.shape[1] - 1)]
+    return out
