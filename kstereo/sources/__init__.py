@@ -11,7 +11,7 @@ Example:
 """
 
 from kstereo.sources.base import FilePairs, FramePair, PairSource, SourceError
-from kstereo.sources.realsense import RECORDING_SUFFIXES, RealSenseCamera, RealSenseRecording
+from kstereo.sources.realsense import RECORDING_SUFFIXES, RealSenseCamera, RealSenseRecording, configure_depth_sensor
 from kstereo.sources.sdk import import_realsense, rectified_calibration, select_device, stream_calibration
 from kstereo.sources.software import to_sensor_pixels, write_recording
 
@@ -23,6 +23,7 @@ __all__ = [
     "RealSenseCamera",
     "RealSenseRecording",
     "SourceError",
+    "configure_depth_sensor",
     "import_realsense",
     "rectified_calibration",
     "select_device",

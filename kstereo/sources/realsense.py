@@ -15,7 +15,7 @@ import torch
 from kstereo.sources.base import FramePair, PairSource, SourceError
 from kstereo.sources.sdk import import_realsense, select_device, stream_calibration
 
-__all__ = ["RECORDING_SUFFIXES", "RealSenseCamera", "RealSenseRecording"]
+__all__ = ["RECORDING_SUFFIXES", "RealSenseCamera", "RealSenseRecording", "configure_depth_sensor"]
 
 RECORDING_SUFFIXES = (".db3", ".bag")
 
@@ -220,19 +220,40 @@ class RealSenseCamera(_PipelineSource):
 
     def _started(self, profile) -> None:
         sensor = profile.get_device().first_depth_sensor()
-        settings = [(self.rs.option.emitter_enabled, 1.0 if self.emitter else 0.0)]
-        if self.laser_power is not None:
-            settings.append((self.rs.option.laser_power, float(self.laser_power)))
-        if self.exposure is None:
-            settings.append((self.rs.option.enable_auto_exposure, 1.0))
-        else:
-            settings += [(self.rs.option.enable_auto_exposure, 0.0), (self.rs.option.exposure, float(self.exposure))]
-        for option, value in settings:
-            if not sensor.supports(option):
-                self.close()
-                raise SourceError(f"{self.origin}: the depth sensor has no {option} option")
-            try:
-                sensor.set_option(option, value)
-            except RuntimeError as err:
-                self.close()
-                raise SourceError(f"{self.origin}: cannot set {option} to {value:g} ({err})") from err
+        try:
+            configure_depth_sensor(self.rs, sensor, self.emitter, self.exposure, self.laser_power)
+        except SourceError as err:
+            self.close()
+            raise SourceError(f"{self.origin}: {err}") from err
+
+
+def configure_depth_sensor(
+    rs, sensor, emitter: bool = True, exposure: float | None = None, laser_power: float | None = None
+) -> None:
+    """Set the projector and exposure options of a D4xx depth (stereo) sensor.
+
+    Args:
+        rs: the ``pyrealsense2`` module.
+        sensor: the device's depth sensor (``device.first_depth_sensor()``).
+        emitter: projector on (``emitter_enabled`` 1) or off.
+        exposure: manual exposure in microseconds; ``None``: auto exposure.
+        laser_power: projector power in mW; ``None``: left as it is.
+
+    Raises:
+        SourceError: the sensor lacks an option or refuses a value (out of its range).
+    """
+    settings = [(rs.option.emitter_enabled, 1.0 if emitter else 0.0)]
+    if laser_power is not None:
+        settings.append((rs.option.laser_power, float(laser_power)))
+    if exposure is None:
+        settings.append((rs.option.enable_auto_exposure, 1.0))
+    else:
+        settings += [(rs.option.enable_auto_exposure, 0.0), (rs.option.exposure, float(exposure))]
+    for option, value in settings:
+        name = option.name
+        if not sensor.supports(option):
+            raise SourceError(f"the depth sensor has no {name} option")
+        try:
+            sensor.set_option(option, value)
+        except RuntimeError as err:
+            raise SourceError(f"cannot set {name} to {value:g} ({err})") from err

@@ -1,7 +1,9 @@
+import itertools
+
 import pytest
 import torch
 
-from kstereo.sources import RealSenseCamera, RealSenseRecording, SourceError
+from kstereo.sources import RealSenseCamera, RealSenseRecording, SourceError, configure_depth_sensor
 
 
 def test_recording_yields_every_pair_with_its_calibration(small_recording, small_frames, small_calibration):
@@ -67,3 +69,43 @@ def test_rendered_recording_round_trip(rendered, rendered_recording):
         # the renderer's 8-bit frames are the sensor's Y8 pixels: the truth applies unchanged
         torch.testing.assert_close(left[0], scene["left"], rtol=0, atol=1e-6)
         torch.testing.assert_close(right[0], scene["right"], rtol=0, atol=1e-6)
+
+
+def depth_sensor(rs, options):
+    """A software sensor with the D4xx's options: ``{option: (min, max)}``."""
+    device = rs.software_device()
+    sensor = device.add_sensor("Stereo Module")
+    for option, (low, high) in options.items():
+        sensor.add_option(option, rs.option_range(low, high, 1, low), True)
+    return device, sensor
+
+
+def test_configure_depth_sensor(rs):
+    options = {
+        rs.option.emitter_enabled: (0, 1),
+        rs.option.laser_power: (0, 360),
+        rs.option.enable_auto_exposure: (0, 1),
+        rs.option.exposure: (1, 165000),
+    }
+    _device, sensor = depth_sensor(rs, options)
+    configure_depth_sensor(rs, sensor, emitter=True, exposure=8500, laser_power=150)
+    assert [sensor.get_option(o) for o in options] == [1.0, 150.0, 0.0, 8500.0]
+    configure_depth_sensor(rs, sensor, emitter=False)
+    assert (
+        sensor.get_option(rs.option.emitter_enabled) == 0.0 and sensor.get_option(rs.option.enable_auto_exposure) == 1
+    )
+    with pytest.raises(SourceError, match=r"cannot set exposure to 1e\+06 \(out of range"):
+        configure_depth_sensor(rs, sensor, exposure=1e6)
+    _device, bare = depth_sensor(rs, {rs.option.emitter_enabled: (0, 1)})
+    with pytest.raises(SourceError, match="the depth sensor has no enable_auto_exposure option"):
+        configure_depth_sensor(rs, bare)
+
+
+def test_a_stalled_stream_is_an_error(rs, small_recording):
+    source = RealSenseRecording(small_recording)
+    source.timeout = 0.5
+    source._finished = lambda: False  # as a live stream: it never ends by itself
+    assert len(list(itertools.islice(source, 3))) == 3
+    with pytest.raises(SourceError, match="no frames for 0 s"):
+        next(iter(source))
+    source.close()
