@@ -65,17 +65,18 @@ def _pairs(args) -> tuple[list[tuple[Path, Path, str]] | None, str | None]:
 def _run_batch(pipeline, pairs, output: Path, calibration) -> int:
     from tqdm import tqdm
 
-    from kstereo.inference.outputs import refine_pair
+    from kstereo.inference.outputs import refine_pairs
 
     failed = 0
     densities = []
-    bar = tqdm(pairs, desc="refining", unit="pair")
-    for left, right, name in bar:
-        try:
-            densities.append(refine_pair(pipeline, left, right, output / name, calibration)["density"])
-        except (ValueError, TypeError, OSError) as err:
+    # the next pair is read and matched while this one is refined (StereoPipeline.stream)
+    bar = tqdm(refine_pairs(pipeline, pairs, output, calibration), total=len(pairs), desc="refining", unit="pair")
+    for name, info in bar:
+        if isinstance(info, BaseException):
             failed += 1
-            bar.write(f"kstereo.refine: {name}: {err}", file=sys.stderr)
+            bar.write(f"kstereo.refine: {name}: {info}", file=sys.stderr)
+        else:
+            densities.append(info["density"])
     mean = f", mean validated density {100 * np.mean(densities):.1f}%" if densities else ""
     print(f"wrote {len(pairs) - failed} of {len(pairs)} pairs into {output}{mean}")
     if failed:

@@ -10,7 +10,7 @@ import torch
 from kstereo.core.files import atomic_write
 from kstereo.inference.pairs import load_pair
 
-__all__ = ["refine_pair", "write_result"]
+__all__ = ["refine_pair", "refine_pairs", "write_result"]
 
 
 def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:
@@ -88,3 +88,44 @@ def refine_pair(pipeline, left_path, right_path, output: str | Path, calibration
     device = next(pipeline.refiner.parameters()).device
     result = pipeline(left.to(device), right.to(device))
     return write_result(result, left, output, calibration)
+
+
+def refine_pairs(pipeline, pairs, output: str | Path, calibration=None):
+    """Run the pipeline on many pairs of files through :meth:`StereoPipeline.stream
+    <kstereo.inference.pipeline.StereoPipeline.stream>` (the next pair is read and matched
+    while this one is refined) and write each result into ``output / name``.
+
+    Args:
+        pipeline: a :class:`~kstereo.inference.pipeline.StereoPipeline`.
+        pairs: ``(left_path, right_path, name)`` triples.
+        output: the parent folder.
+        calibration: as for :func:`refine_pair`.
+
+    Yields:
+        ``(name, info)`` per pair in order: ``info`` as :func:`write_result`, or the error
+        (``ValueError``, ``TypeError``, ``OSError``) that stopped this pair; the others go on.
+    """
+    device = next(pipeline.refiner.parameters()).device
+    lefts: list = []
+
+    def loaded():
+        for left_path, right_path, _ in pairs:
+            try:
+                left, right = load_pair(left_path, right_path)
+            except (ValueError, TypeError, OSError) as err:
+                lefts.append(None)
+                yield err
+                continue
+            lefts.append(left)
+            yield left.to(device), right.to(device)
+
+    results = pipeline.stream(loaded(), return_exceptions=True)
+    for (_, _, name), result in zip(pairs, results, strict=True):
+        left = lefts.pop(0)
+        if isinstance(result, BaseException):
+            yield name, result
+            continue
+        try:
+            yield name, write_result(result, left, Path(output) / name, calibration)
+        except (ValueError, TypeError, OSError) as err:
+            yield name, err

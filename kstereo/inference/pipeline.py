@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -39,6 +41,8 @@ class StereoPipeline(nn.Module):
             ~5x faster and ~10x less memory on a CPU); ``None``: fused on CPU tensors only,
             the layer-by-layer forward elsewhere (a GPU has the memory and runs whole-frame
             convolutions fast).
+        backend: the matcher's back end (``"auto"``: the numba kernel for CPU tensors, the
+            PyTorch path on any other device; ``"torch"`` runs the device-agnostic path on a CPU).
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -62,11 +66,12 @@ class StereoPipeline(nn.Module):
         levels: int = 3,
         tile: int | None = None,
         fused: bool | None = None,
+        backend: str = "auto",
     ) -> None:
         super().__init__()
         check_probability(threshold, "threshold")
         self.refiner = refiner.eval()
-        self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius)
+        self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius, backend=backend)
         self.threshold = float(threshold)
         if tile is not None:
             tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
@@ -111,21 +116,84 @@ class StereoPipeline(nn.Module):
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
+        return self._refine(self._match(left, right))
+
+    @torch.no_grad()
+    def _match(self, left: torch.Tensor, right: torch.Tensor) -> tuple:
+        """The matcher's part: the refiner's inputs (in its dtype), the cues and ``d_raw``."""
         # the matcher checks the pair (shape, dtype, finite) itself
         if self.refiner.cue_channels:
             match, cues = self.matcher.match_with_cues(left, right)
         else:
             match, cues = self.matcher(left, right), None
-        fused = left.device.type == "cpu" if self.fused is None else self.fused
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
-        cues = None if cues is None else cues.to(dtype)
+        return inputs, None if cues is None else cues.to(dtype), match.disparity
+
+    @torch.no_grad()
+    def _refine(self, matched: tuple) -> PipelineResult:
+        """The refiner's part, from :meth:`_match`'s output."""
+        inputs, cues, raw = matched
+        fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
             disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
         else:
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        return PipelineResult(disparity, p_out, match.disparity, p_out <= self.threshold)
+        return PipelineResult(disparity, p_out, raw, p_out <= self.threshold)
+
+    def stream(
+        self, pairs: Iterable[tuple[torch.Tensor, torch.Tensor] | BaseException], return_exceptions: bool = False
+    ) -> Iterator[PipelineResult | BaseException]:
+        """Results of a sequence of pairs, in order, matching frame ``k + 1`` in a worker thread
+        while frame ``k`` is refined (numba kernels and torch operations release the GIL).
+
+        Each result equals ``self(left, right)``. At most two frames are in flight, so memory
+        stays that of two frames whatever the length of ``pairs`` (any iterable: a generator
+        that reads files or a camera is consumed one pair ahead).
+
+        Args:
+            pairs: ``(left, right)`` tensors as for :meth:`forward`.
+            return_exceptions: yield a frame's error (``ValueError``, ``TypeError``, ``OSError``)
+                in place of its result and go on; an exception given in ``pairs`` (a pair that
+                could not be read) is passed through the same way. Otherwise the first error is raised.
+
+        Example:
+            >>> pipe = StereoPipeline(BayesianRefiner(radius=2), max_disparity=16, levels=2)
+            >>> pairs = [(f, torch.roll(f, -4, dims=-1)) for f in torch.rand(3, 1, 1, 32, 48)]
+            >>> results = list(pipe.stream(pairs))
+            >>> len(results), torch.equal(results[2].disparity, pipe(*pairs[2]).disparity)
+            (3, True)
+        """
+        errors = (ValueError, TypeError, OSError) if return_exceptions else ()
+
+        def match(item) -> tuple:
+            if isinstance(item, BaseException):
+                return item
+            try:
+                return self._match(*item)
+            except errors as err:
+                return err
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kstereo-match") as worker:
+            pending: Future | None = None
+            for item in pairs:
+                nxt = worker.submit(match, item)
+                if pending is not None:
+                    yield self._finish(pending.result(), errors)
+                pending = nxt
+            if pending is not None:
+                yield self._finish(pending.result(), errors)
+
+    def _finish(self, matched, errors: tuple) -> PipelineResult | BaseException:
+        if isinstance(matched, BaseException):
+            if isinstance(matched, errors):
+                return matched
+            raise matched
+        try:
+            return self._refine(matched)
+        except errors as err:
+            return err
 
 
 def pretrained(outlier_branch: bool = True) -> BayesianRefiner:

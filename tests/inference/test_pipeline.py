@@ -78,3 +78,87 @@ def test_cues_must_match_the_refiner():
         BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(4, 16, 16))
     with pytest.raises(ValueError, match="share B, H and W"):
         BayesianRefiner(cue_channels=4)(d, v, s, torch.zeros(1, 4, 16, 15))
+
+
+def _cue_pipeline(**options):
+    refiner = BayesianRefiner(radius=3, cue_channels=4).eval()
+    with torch.no_grad():  # make the cue and outlier paths count
+        refiner.stem[0].weight[:, -4:].mul_(50)
+    return StereoPipeline(refiner, 24, levels=2, **options)
+
+
+def _frames(scene, n=4):
+    left, right = scene["left"][None], scene["right"][None]
+    return [(left * (1 - 0.1 * k) + 0.05 * k, torch.roll(right, k, dims=-2)) for k in range(n)]
+
+
+def test_stream_equals_frame_by_frame(pair):
+    _, scene = pair
+    pipe = _cue_pipeline()
+    frames = _frames(scene)
+    streamed = list(pipe.stream(iter(frames)))  # any iterable, consumed one pair ahead
+    assert len(streamed) == len(frames)
+    for (left, right), got in zip(frames, streamed, strict=True):
+        want = pipe(left, right)
+        for a, b in zip(want, got, strict=True):
+            assert torch.equal(a, b)
+
+
+def test_stream_matches_the_next_frame_while_refining(pair):
+    import threading
+    import time
+
+    _, scene = pair
+    pipe = _cue_pipeline()
+    events = []
+    match, refine = pipe._match, pipe._refine
+
+    def logged(name, fn):
+        def run(*args):
+            events.append((name, "start", threading.get_ident()))
+            time.sleep(0.05)  # long enough for the other thread to start its stage
+            out = fn(*args)
+            events.append((name, "end", threading.get_ident()))
+            return out
+
+        return run
+
+    pipe._match, pipe._refine = logged("match", match), logged("refine", refine)
+    list(pipe.stream(_frames(scene, 3)))
+    assert {t for name, _, t in events if name == "match"} != {t for name, _, t in events if name == "refine"}
+    # frame 1's matching starts before frame 0's refinement ends
+    starts = [i for i, e in enumerate(events) if e[:2] == ("match", "start")]
+    first_refine_end = events.index(next(e for e in events if e[:2] == ("refine", "end")))
+    assert starts[1] < first_refine_end, events
+
+
+def test_stream_errors(pair):
+    _, scene = pair
+    pipe = _cue_pipeline()
+    good = _frames(scene, 2)
+    bad = (torch.rand(1, 1, 30, 20), torch.rand(1, 1, 30, 20))  # narrower than the range
+    out = list(pipe.stream([good[0], bad, OSError("unreadable"), good[1]], return_exceptions=True))
+    assert isinstance(out[1], ValueError) and "smaller than the image width" in str(out[1])
+    assert isinstance(out[2], OSError) and str(out[2]) == "unreadable"
+    assert torch.equal(out[3].disparity, pipe(*good[1]).disparity)
+    with pytest.raises(ValueError, match="smaller than the image width"):
+        list(pipe.stream([good[0], bad]))
+
+
+def test_device_agnostic_path_on_cpu(pair, device):
+    """The path a GPU runs (PyTorch matcher, layer-by-layer refiner) equals the CPU fast path."""
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    fast = _cue_pipeline()
+    portable = StereoPipeline(fast.refiner, 24, levels=2, fused=False, backend="torch").to(device)
+    assert portable.matcher.backend == "torch"
+    a = fast(left, right)
+    b = portable(left.to(device), right.to(device))
+    assert all(t.device.type == device.type for t in b)
+    b = [t.cpu() for t in b]
+    same = a.raw_disparity == b[2]
+    assert same.float().mean() > 0.999  # float32 cumulative sums against float64 kernels: near-ties may flip
+    # a changed raw pixel changes its neighbours' context: compare away from those
+    near = torch.nn.functional.max_pool2d((~same).float(), 33, 1, 16) > 0
+    torch.testing.assert_close(a.disparity[~near], b[0][~near], atol=1e-3, rtol=0)
+    torch.testing.assert_close(a.p_out[~near], b[1][~near], atol=1e-3, rtol=0)
