@@ -1,8 +1,9 @@
-"""``python -m kstereo.benchmark matching|refiner``: timings beside OpenCV in the same run.
+"""``python -m kstereo.benchmark matching|refiner|pipeline``: timings beside OpenCV in the same run.
 
 Matcher at 640x480, 160 disparities, 2 threads, median of repeated runs, on a rendered
 active-stereo pair, with OpenCV StereoSGBM (3-way) and StereoBM as peers. Also prints the
-share of pixels where the coarse-to-fine result equals a full search.
+share of pixels where the coarse-to-fine result equals a full search. ``pipeline``: every
+stage beside its arithmetic bound on this CPU, and frames/s of ``StereoPipeline.stream``.
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ import sys
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("matching", "refiner"))
+    parser.add_argument("what", choices=("matching", "refiner", "pipeline"))
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile on a CPU)")
     args = parser.parse_args(argv)
     from kstereo.benchmarks import bench_matching, bench_refiner
 
+    if args.what == "pipeline":
+        _print_pipeline(args.repeats, args.threads)
+        return 0
     if args.what == "refiner":
         out = bench_refiner(args.repeats, args.threads, args.compile)
         peer = out["ms"].get("OpenCV StereoSGBM 3-way")
@@ -45,6 +49,23 @@ def main(argv: list[str] | None = None) -> int:
         f"ground truth (visible, lit): {100 * out['agreement_where_full_search_correct']:.1f}%"
     )
     return 0
+
+
+def _print_pipeline(repeats: int, threads: int) -> None:
+    from kstereo.benchmarks.pipeline import bench_pipeline
+
+    out = bench_pipeline(repeats, threads)
+    peer = out["ms"].get("OpenCV StereoSGBM 3-way")
+    bounds = out["bounds"]
+    print(f"| stage (640x480, 160 disparities, {threads} threads) | median ms | ratio to SGBM-3way | bound ms |")
+    print("|---|---|---|---|")
+    for name, value in out["ms"].items():
+        key = "matcher" if name.startswith("matcher") else "refiner" if name.startswith("refiner") else None
+        bound = f"{bounds[key][1]:.1f} ({bounds[key][0]})" if key else ""
+        print(f"| {name} | {value:.1f} | {f'{value / peer:.2f}' if peer else 'n/a'} | {bound} |")
+    print(f"\npeak: {out['peak']['how']} = {out['peak']['float32_macs_per_s'] / 1e9:.1f} GMAC/s float32")
+    for name, fps in out["fps"].items():
+        print(f"{name}: {fps:.2f} frames/s over {out['frames']} frames")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ def set_threads(threads: int) -> None:
     try:
         import numba
 
-        numba.set_num_threads(threads)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # NUMBA_NUM_THREADS caps it
     except ImportError:
         pass
 

@@ -28,3 +28,29 @@ def test_refiner_benchmark_prints_every_row(capsys):
     ):
         assert name in rows, name
     assert all(math.isfinite(float(v)) and float(v) > 0 for v in rows.values()), rows
+
+
+def test_pipeline_benchmark_small():
+    from kstereo.benchmarks import bench_pipeline, cpu_peak
+
+    out = bench_pipeline(repeats=1, height=96, width=128, max_disparity=40, frames=3)
+    assert "OpenCV StereoSGBM 3-way" in out["ms"] and "StereoPipeline, end to end" in out["ms"]
+    assert all(math.isfinite(v) and v > 0 for v in out["ms"].values()), out["ms"]
+    assert set(out["fps"]) == {"frame by frame", "StereoPipeline.stream"} and all(v > 0 for v in out["fps"].values())
+    refiner_macs, refiner_ms = out["bounds"]["refiner"]
+    # the shipped refiner: ~16.7k multiply-adds a pixel; the bound is that work at the CPU's peak
+    assert refiner_macs.startswith("167") and refiner_ms > 0
+    assert cpu_peak(1)["float32_macs_per_s"] >= 4 * 1e8  # at least 4 lanes at 100 MHz
+
+
+def test_roofline_counts():
+    from kstereo.benchmarks.roofline import matcher_ops_per_pixel, refiner_macs_per_pixel
+    from kstereo.matching import HierarchicalZNCCMatcher
+    from kstereo.models import BayesianRefiner
+
+    tiny = BayesianRefiner(radius=1, outlier_branch=False, stem_channels=2, context_channels=1, context_windows=(2,),
+                           regression_channels=(2, 2), hardswish_channels=(2,), variational_regression=1)  # fmt: skip
+    # stem 3x3 from 2*3+2 inputs to 2; context 6 -> 1 at 1/4 the pixels; 3 -> 2 -> 2; 2 -> 2 -> 1
+    assert refiner_macs_per_pixel(tiny) == 8 * 9 * 2 + 6 / 4 + 3 * 2 + 2 * 2 + 2 * 2 + 2
+    # one level, full search of 9 lanes: 2 x 5 operations per lane
+    assert matcher_ops_per_pixel(HierarchicalZNCCMatcher(8, window=5, levels=1)) == 9 * 10

@@ -1,0 +1,72 @@
+"""The pipeline at 640x480, 160 disparities, stage by stage, each beside its arithmetic bound,
+with OpenCV SGBM-3way in the same run and the streamed throughput."""
+
+from __future__ import annotations
+
+import time
+
+from kstereo.benchmarks.roofline import cpu_peak, matcher_ops_per_pixel, refiner_macs_per_pixel
+from kstereo.benchmarks.timing import median_ms, opencv_rows, set_threads
+
+__all__ = ["bench_pipeline"]
+
+
+def _stream_fps(pipe, frames: list, overlap: bool) -> float:
+    start = time.perf_counter()
+    if overlap:
+        for _ in pipe.stream(frames):
+            pass
+    else:
+        for left, right in frames:
+            pipe(left, right)
+    return len(frames) / (time.perf_counter() - start)
+
+
+def bench_pipeline(
+    repeats: int = 7, threads: int = 2, height: int = 480, width: int = 640, max_disparity: int = 160, frames: int = 20
+) -> dict:
+    """Per-stage medians (ms), each stage's bound (ms), SGBM-3way and frames/s over ``frames`` pairs."""
+    import torch
+
+    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.inference import StereoPipeline
+    from kstereo.matching.cues import cue_channels
+    from kstereo.models import FusedRefiner
+
+    set_threads(threads)
+    scene = render_scene(
+        2_500_000, RenderConfig(height=height, width=width, max_disparity=min(150.0, max_disparity - 10.0))
+    )
+    left, right = scene["left"][None], scene["right"][None]
+    pipe = StereoPipeline.from_pretrained(max_disparity)
+    matcher, refiner = pipe.matcher, pipe.refiner
+    pixels = height * width
+    with torch.no_grad():
+        match, extras = matcher._match(left, right, cues=True)
+        cues = cue_channels(*extras, match.disparity, matcher.radius, matcher.levels)
+        inputs = (*match, cues) if refiner.cue_channels else tuple(match)
+        fused = FusedRefiner(refiner)
+        ms = {
+            "matcher (coarse-to-fine search, V^t, chi, window moments)": median_ms(
+                lambda: matcher._match(left, right, cues=True), repeats
+            ),
+            f"confidence cues (all 6; the refiner reads the first {refiner.cue_channels})": median_ms(
+                lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
+            ),
+            "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
+            "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
+        }
+        ms.update(opencv_rows(left, right, threads, repeats, max_disparity))
+        pairs = [(left, torch.roll(right, k % 3 - 1, dims=-2)) for k in range(frames)]
+        fps = {
+            "frame by frame": _stream_fps(pipe, pairs, False),
+            "StereoPipeline.stream": _stream_fps(pipe, pairs, True),
+        }
+    peak = cpu_peak(threads)
+    matcher_ops = matcher_ops_per_pixel(matcher)
+    refiner_macs = refiner_macs_per_pixel(refiner)
+    bounds = {
+        "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / peak["float64_macs_per_s"]),
+        "refiner": (f"{refiner_macs:.0f} float32 MACs/px", 1000 * refiner_macs * pixels / peak["float32_macs_per_s"]),
+    }
+    return {"ms": ms, "bounds": bounds, "peak": peak, "fps": fps, "frames": frames}
