@@ -10,17 +10,19 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from kstereo.core.checks import check_probability
+from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.discontinuities import near_discontinuity
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
 
 
 class PipelineResult(NamedTuple):
-    """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask."""
+    """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask
+    (``p_out <= threshold`` and away from the raw map's discontinuities)."""
 
     disparity: torch.Tensor
     p_out: torch.Tensor
@@ -43,6 +45,10 @@ class StereoPipeline(nn.Module):
             convolutions fast).
         backend: the matcher's back end (``"auto"``: the numba kernel for CPU tensors, the
             PyTorch path on any other device; ``"torch"`` runs the device-agnostic path on a CPU).
+        discontinuity_margin: pixels within this many px of a step of the raw disparity are
+            not validated, whatever their ``p_out`` (window fattening,
+            :mod:`kstereo.matching.discontinuities`); ``None``: ``window // 2``, how far a
+            window's fattening reaches; 0: ``p_out`` alone decides.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -67,9 +73,13 @@ class StereoPipeline(nn.Module):
         tile: int | None = None,
         fused: bool | None = None,
         backend: str = "auto",
+        discontinuity_margin: int | None = None,
     ) -> None:
         super().__init__()
         check_probability(threshold, "threshold")
+        margin = window // 2 if discontinuity_margin is None else discontinuity_margin
+        check_finite_number(margin, "discontinuity_margin", minimum=0, integer=True)
+        self.discontinuity_margin = margin
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius, backend=backend)
         self.threshold = float(threshold)
@@ -140,7 +150,10 @@ class StereoPipeline(nn.Module):
         else:
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        return PipelineResult(disparity, p_out, raw, p_out <= self.threshold)
+        validated = p_out <= self.threshold
+        if self.discontinuity_margin:
+            validated = validated & ~near_discontinuity(raw, self.discontinuity_margin)
+        return PipelineResult(disparity, p_out, raw, validated)
 
     def stream(
         self, pairs: Iterable[tuple[torch.Tensor, torch.Tensor] | BaseException], return_exceptions: bool = False

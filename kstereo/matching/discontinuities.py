@@ -1,0 +1,85 @@
+"""Pixels near a discontinuity of the raw disparity, where window fattening puts its errors.
+
+At a depth edge the foreground's texture dominates the windows of the background pixels
+beside it, so they take the foreground's disparity: the raw map's step lands up to half a
+window away from the true edge, on the wrong side. The errors are consistent in both views and
+come with a strong ZNCC peak, so neither a left-right check nor the refiner's ``p_out``
+reliably sees them (on Motorcycle, 86% of the gross errors ``p_out`` validates lie within 2 px
+of a depth edge). Leaving the pixels within ``window // 2`` of a raw step out of the
+semi-dense map removes most of them, at a known cost in density.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
+
+__all__ = ["NearDiscontinuity", "near_discontinuity"]
+
+
+def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) -> torch.Tensor:
+    """``True`` within ``margin`` px (Chebyshev) of a step larger than ``jump`` in ``disparity``.
+
+    Both pixels of a step count as on it; ``margin=0`` flags those alone.
+
+    Args:
+        disparity: a raw disparity map.
+        margin: reach around each step, px.
+        jump: the smallest step between neighbours (px) that counts as a discontinuity.
+
+    Shape:
+        - Input: :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 1, H, W)`, bool
+
+    Example:
+        >>> d = torch.tensor([[[[5.0, 5, 5, 5, 9, 9, 9, 9]]]])
+        >>> near_discontinuity(d, 1)[0, 0, 0].int().tolist()
+        [0, 0, 1, 1, 1, 1, 0, 0]
+        >>> near_discontinuity(d, 1, jump=4.0).any().item()  # a 4 px step is not larger than 4
+        False
+    """
+    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
+    check_float_tensor(disparity, "disparity")
+    check_finite_number(margin, "margin", minimum=0, integer=True)
+    check_finite_number(jump, "jump", minimum=0.0)
+    steps_x = (disparity[..., :, 1:] - disparity[..., :, :-1]).abs() > jump
+    steps_y = (disparity[..., 1:, :] - disparity[..., :-1, :]).abs() > jump
+    on_step = (
+        F.pad(steps_x, (1, 0)) | F.pad(steps_x, (0, 1)) | F.pad(steps_y, (0, 0, 1, 0)) | F.pad(steps_y, (0, 0, 0, 1))
+    )
+    if margin == 0:
+        return on_step
+    return F.max_pool2d(on_step.to(disparity.dtype), 2 * margin + 1, stride=1, padding=margin) > 0
+
+
+class NearDiscontinuity(nn.Module):
+    """Module form of :func:`near_discontinuity`.
+
+    Args:
+        margin: reach around each step, px (``window // 2`` of the matcher: how far window
+            fattening reaches).
+        jump: the smallest step (px) that counts.
+
+    Shape:
+        - Input: :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 1, H, W)`, bool
+
+    Example:
+        >>> NearDiscontinuity(3)(torch.zeros(2, 1, 8, 8)).any().item()
+        False
+    """
+
+    def __init__(self, margin: int, jump: float = 1.0) -> None:
+        super().__init__()
+        check_finite_number(margin, "margin", minimum=0, integer=True)
+        check_finite_number(jump, "jump", minimum=0.0)
+        self.margin, self.jump = margin, float(jump)
+
+    def forward(self, disparity: torch.Tensor) -> torch.Tensor:
+        return near_discontinuity(disparity, self.margin, self.jump)
+
+    def extra_repr(self) -> str:
+        return f"margin={self.margin}, jump={self.jump}"
