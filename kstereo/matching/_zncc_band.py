@@ -95,44 +95,11 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, 
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps):
-    """The ZNCC at ``d``: from ``zbuf`` (band from ``lo``) once computed, else computed now."""
-    k = d - lo
-    if 0 <= k < zbuf.shape[0]:
-        if np.isnan(zbuf[k]):
-            zbuf[k] = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
-        return zbuf[k]
-    return _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _search(c, radius, d_max, lo, zbuf, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps):
-    """``(best, margin)`` of the band ``c +- radius`` clipped to ``[0, d_max]``: the first best
-    score (0 for an empty band), and the best score minus the best one more than 1 px from it
-    (2 where there is none)."""
-    best_d = -1
-    best_z = -np.inf
-    for k in range(-radius, radius + 1):
-        d = c + k
-        if 0 <= d <= d_max:
-            z = _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps)
-            if z > best_z:
-                best_z = z
-                best_d = d
-    if best_d < 0:  # empty band (centre far outside the range): fall back to 0
-        return 0, 0.0
-    rival = -np.inf
-    for k in range(-radius, radius + 1):
-        d = c + k
-        if 0 <= d <= d_max and abs(d - best_d) > 1:
-            rival = max(rival, _score(zbuf, lo, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps))
-    return best_d, min(best_z - rival, 2.0)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support):
-    """:func:`_search` and the volume taps of a pixel whose candidates are all fast lanes,
-    read straight from its segment's scores."""
+    """Search, margin and volume taps of a pixel whose candidates are all in ``scores`` (rows
+    from disparity ``dlo``, columns from pixel ``x0``): the band ``c +- radius`` clipped to
+    ``[0, d_max]``, its first best score, and the best score minus the best one more than
+    1 px from it (2 where there is none)."""
     col = x - x0
     first, last = max(c - radius, 0), min(c + radius, d_max)
     best_d = first
@@ -158,47 +125,30 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
 
 @njit(cache=True, error_model="numpy")
 def _slow_pixel(
-    y,
-    x,
-    c,
-    radius,
-    d_max,
-    low,
-    top,
-    dlo,
-    x0,
-    scores,
-    zbuf,
-    truncate,
-    left,
-    right,
-    mean_l,
-    var_l,
-    mean_r,
-    var_r,
-    half,
-    eps,
-    best,
-    margin,
-    volume,
-    support,
+    y, x, c, radius, reach, d_max, low, top, dlo, x0, scores, zcol, truncate, images, stats, half, eps, out
 ):
-    """One pixel's search, margin and volume taps from its segment's scores (fast lanes
-    ``low..top``) and, for the other candidates, :func:`_zncc_direct` (each computed once)."""
-    for k in range(zbuf.shape[0]):
-        d = low + k
-        zbuf[k] = scores[d - dlo, x - x0] if d <= top else np.nan  # nan: computed on demand
-    best_d, margin[y, x] = _search(
-        c, radius, d_max, low, zbuf, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps
-    )
-    best[y, x] = best_d
-    if truncate:
-        for k in range(-radius, radius + 1):
-            d = best_d + k
-            if 0 <= d <= d_max:
-                z = _score(zbuf, low, d, left, right, mean_l, var_l, mean_r, var_r, y, x, half, eps)
-                volume[k + radius, y, x] = z
-                support[k + radius, y, x] = True
+    """A pixel with candidates outside the fast lanes ``low..top``: its band's scores gathered
+    into ``zcol`` (the others from :func:`_zncc_direct`, 0 where the window leaves the right
+    image), then searched as :func:`_fast_pixel` does."""
+    left, right = images
+    mean_l, var_l, mean_r, var_r = stats
+    best, margin, volume, support = out
+    if c - radius > d_max or c + radius < 0:  # empty band (centre far outside the range): d = 0
+        best[y, x] = 0
+        margin[y, x] = 0.0
+        for k in range(min(radius, d_max) + 1 if truncate else 0):
+            volume[k + radius, y, x] = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, k, half, eps)
+            support[k + radius, y, x] = True
+        return
+    for d in range(low, min(c + reach, d_max) + 1):
+        if d <= top:
+            z = scores[d - dlo, x - x0]
+        elif d > x + half:
+            z = 0.0
+        else:
+            z = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
+        zcol[d - low, 0] = z
+    _fast_pixel(y, x, c, radius, d_max, low, x, zcol, truncate, best, margin, volume, support)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -222,12 +172,14 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
     support = np.zeros((taps if truncate else 0, height, width), np.bool_)
     n_chunks = max(1, min(height, n_chunks))
+    stats = (mean_l, var_l, mean_r, var_r)
+    out = (best, margin, volume, support)
     for chunk in prange(n_chunks):
         prods = np.empty((cap, SEGMENT + 2 * half), np.float64)
         scores = np.empty((cap, SEGMENT), np.float64)
         lo = np.empty(width, np.int64)
         top = np.empty(width, np.int64)
-        zbuf = np.empty(lanes, np.float64)
+        zcol = np.empty((lanes, 1), np.float64)
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
             inner_row = half <= y < height - half
             for x in range(width):
@@ -253,26 +205,20 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                             x,
                             c,
                             radius,
+                            reach,
                             d_max,
                             lo[x],
                             top[x],
                             dlo,
                             x0,
                             scores,
-                            zbuf,
+                            zcol,
                             truncate,
-                            left,
-                            right,
-                            mean_l,
-                            var_l,
-                            mean_r,
-                            var_r,
+                            (left, right),
+                            stats,
                             half,
                             eps,
-                            best,
-                            margin,
-                            volume,
-                            support,
+                            out,
                         )
                 x0 = x1
     return best, volume, support, margin
