@@ -44,6 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--threshold", type=float, default=0.05)
     parser.add_argument(
+        "--discontinuity-margin",
+        type=int,
+        default=3,
+        help="never validate pixels this close (px) to a step of the raw disparity (window fattening; "
+        "default 3, half the matcher's window); 0: p_out alone",
+    )
+    parser.add_argument(
         "--checkpoint",
         action="append",
         default=[],
@@ -94,7 +101,7 @@ def _evaluate(args, parser, refiners):
     from kstereo.evaluation.per_image import table5_rows
 
     pairs, title, d_max = _pairs(args, parser)
-    run = evaluate_pairs(pairs, refiners, d_max, args.threshold)
+    run = evaluate_pairs(pairs, refiners, d_max, args.threshold, discontinuity_margin=args.discontinuity_margin)
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
     return write_report(run, args.output, title)
@@ -105,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not 0.0 <= args.threshold <= 1.0:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
+    if args.discontinuity_margin < 0:
+        parser.error(f"--discontinuity-margin must be >= 0, got {args.discontinuity_margin}")
     if args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
     try:
@@ -119,7 +128,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.dataset == "domains":
             d_max = args.max_disparity or 160
             path = domain_matrix(
-                refiners, args.output, args.count, args.height, args.width, d_max, threshold=args.threshold
+                refiners,
+                args.output,
+                args.count,
+                args.height,
+                args.width,
+                d_max,
+                threshold=args.threshold,
+                discontinuity_margin=args.discontinuity_margin,
             )
         else:
             path = _evaluate(args, parser, refiners)

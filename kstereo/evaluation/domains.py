@@ -60,20 +60,23 @@ def domain_matrix(
     profiles: tuple[str, ...] = DOMAIN_PROFILES,
     threshold: float = 0.05,
     progress: bool = True,
+    discontinuity_margin: int | None = None,
 ) -> Path:
     """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
+    ``discontinuity_margin`` goes to :func:`~kstereo.evaluation.evaluate_pairs`.
     """
     import json
 
     output = Path(output)
+    margin = 3 if discontinuity_margin is None else discontinuity_margin  # the default matcher's window // 2
     rows: dict[str, dict[str, dict]] = {}
     datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
     datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
     for name, pairs, d_max in datasets:
-        run = evaluate_pairs(pairs, refiners, d_max, threshold, progress=progress)
+        run = evaluate_pairs(pairs, refiners, d_max, threshold, progress=progress, discontinuity_margin=margin)
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
     (output / "domains.json").write_text(json.dumps(rows, indent=2))
@@ -85,7 +88,7 @@ def domain_matrix(
         f"{motorcycle_max_disparity}, MAE at full resolution (x4). Gross shares, the sub-pixel gain and the "
         "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
         "not occluded (rendered), the whole search range inside the frame. Validated: p_out <= "
-        f"{threshold}.",
+        f"{threshold}" + (f" and more than {margin} px from a step of the raw disparity." if margin else "."),
         "",
         *domain_table(rows),
     ]

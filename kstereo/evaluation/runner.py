@@ -8,11 +8,12 @@ from dataclasses import dataclass, field
 
 import torch
 
-from kstereo.core.checks import check_probability
+from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.discontinuities import near_discontinuity
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
@@ -45,6 +46,8 @@ class _Pooled:
 
     errors: dict[str, list[torch.Tensor]] = field(default_factory=dict)
     p_out: dict[str, list[torch.Tensor]] = field(default_factory=dict)
+    # p_out where a pixel may be validated, inf near the raw map's discontinuities
+    p_screened: dict[str, list[torch.Tensor]] = field(default_factory=dict)
     scale: list[torch.Tensor] = field(default_factory=list)
     known: list[torch.Tensor] = field(default_factory=list)
     confidence: dict[str, list[torch.Tensor]] = field(default_factory=dict)
@@ -52,7 +55,7 @@ class _Pooled:
     def add(self, table: dict[str, list[torch.Tensor]], name: str, value: torch.Tensor) -> None:
         table.setdefault(name, []).append(value.flatten())
 
-    def cat(self) -> tuple[dict, dict, torch.Tensor, torch.Tensor, dict]:
+    def cat(self) -> tuple[dict, dict, torch.Tensor, torch.Tensor, dict, dict]:
         def joined(table: dict) -> dict:
             return {k: torch.cat(v) for k, v in table.items()}
 
@@ -62,6 +65,7 @@ class _Pooled:
             torch.cat(self.scale),
             torch.cat(self.known),
             joined(self.confidence),
+            joined(self.p_screened),
         )
 
 
@@ -91,10 +95,11 @@ def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tenso
 
 
 def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
-    """The generalisation figures, calibration and sparsification of one refiner."""
-    errors, p_outs, scale, known, confidence = pooled
+    """The generalisation figures, calibration and sparsification of one refiner (validated:
+    ``p_out <= t`` away from discontinuities; calibration and sparsification: ``p_out`` itself)."""
+    errors, p_outs, scale, known, confidence, screened = pooled
     err, p = errors[name], p_outs[name]
-    validated = known & (p <= t)
+    validated = known & (screened[name] <= t)
     share = validated.sum().clamp_min(1)
     outlier = err[known] > 1.0
     curves = {"p_out": p[known], **{k: v[known] for k, v in confidence.items()}}
@@ -125,13 +130,13 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> 
     if not pooled.known:
         raise ValueError("no pairs to evaluate: the dataset is empty")
     tables = pooled.cat()
-    errors, p_outs, scale, known, _ = tables
+    errors, _, scale, known, _, screened = tables
     results: dict = {"threshold": t, "methods": {}}
     for name, err in errors.items():
-        results["methods"][name] = _summarise_method(err, scale, known, p_outs.get(name), t)
+        results["methods"][name] = _summarise_method(err, scale, known, screened.get(name), t)
     for section in ("on_refiner_validated", "generalisation", "calibration", "sparsification"):
         results[section] = {}
-    for name in p_outs:
+    for name in screened:
         for section, value in _summarise_refiner(name, tables, t).items():
             results[section][name] = value
     results["per_image"] = per_image
@@ -186,6 +191,7 @@ def evaluate_pairs(
     window: int = 7,
     levels: int = 3,
     progress: bool = True,
+    discontinuity_margin: int | None = None,
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
@@ -207,6 +213,9 @@ def evaluate_pairs(
         window, levels: matcher settings.
         threshold: p_out threshold of the validated pixels.
         progress: show a progress bar.
+        discontinuity_margin: pixels this close to a step of the raw disparity are never
+            validated (:class:`~kstereo.inference.StereoPipeline`'s rule); ``None``:
+            ``window // 2``; 0: ``p_out`` alone. ECE, reliability and AUSE rate ``p_out`` itself.
 
     Example:
         >>> from kstereo.data.render import RenderConfig, render_scene
@@ -219,6 +228,8 @@ def evaluate_pairs(
         (2, ['ause', 'density', 'ece'])
     """
     check_probability(threshold, "threshold")
+    margin = window // 2 if discontinuity_margin is None else discontinuity_margin
+    check_finite_number(margin, "discontinuity_margin", minimum=0, integer=True)
     radius = next(iter(refiners.values())).radius if refiners else 3
     tools = _Tools(window, levels, radius)
     need_cues = any(refiner.cue_channels for refiner in refiners.values())
@@ -236,9 +247,12 @@ def evaluate_pairs(
         for method, error in errors.items():
             pooled.add(pooled.errors, method, error)
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
+        near = near_discontinuity(match.disparity, margin) if margin else torch.zeros_like(known)
         for ref_name, p in p_outs.items():
+            screened = torch.where(near, torch.full_like(p, math.inf), p)
             pooled.add(pooled.p_out, ref_name, p)
-            row = image_row(name, errors, ref_name, p, known, scale, threshold)
+            pooled.add(pooled.p_screened, ref_name, screened)
+            row = image_row(name, errors, ref_name, screened, known, scale, threshold)
             per_image[ref_name].append({**row, "max_disparity": d_max})
         pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, radius])
         pooled.add(pooled.confidence, "left-right check", lr_check)
@@ -246,4 +260,5 @@ def evaluate_pairs(
         pooled.scale.append(torch.full((known.numel(),), scale))
         if len(maps) < MAPS_KEPT:
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
-    return Evaluation(_summarise(pooled, per_image, per_method, threshold), maps)
+    results = _summarise(pooled, per_image, per_method, threshold)
+    return Evaluation({**results, "discontinuity_margin": margin}, maps)

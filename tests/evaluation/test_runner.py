@@ -78,3 +78,25 @@ def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path)
     for name in ("refiner", "other"):
         assert (tmp_path / f"per_image_{name}.png").stat().st_size > 1000
         assert (tmp_path / f"inlier_proportion_{name}.png").stat().st_size > 1000
+
+
+def test_the_discontinuity_margin_narrows_the_validated_pixels_not_the_calibration():
+    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.evaluation import evaluate_pairs
+    from kstereo.models import BayesianRefiner
+
+    tiny = RenderConfig(height=48, width=64, min_disparity=2, max_disparity=12, supersample=1)
+    pairs = [render_scene(seed, tiny) for seed in (3, 4)]
+    refiner = BayesianRefiner().eval()
+    runs = {
+        m: evaluate_pairs(pairs, {"r": refiner}, 16, levels=2, progress=False, discontinuity_margin=m) for m in (0, 3)
+    }
+    plain, guarded = (runs[m].results for m in (0, 3))
+    assert guarded["discontinuity_margin"] == 3 and plain["discontinuity_margin"] == 0
+    assert guarded["generalisation"]["r"]["density"] < plain["generalisation"]["r"]["density"]
+    assert guarded["generalisation"]["r"]["ece"] == plain["generalisation"]["r"]["ece"]
+    assert guarded["generalisation"]["r"]["ause"] == plain["generalisation"]["r"]["ause"]
+    inliers = [row["inlier_proportion"] for row in guarded["per_image"]["r"]]
+    assert all(
+        a <= b for a, b in zip(inliers, [row["inlier_proportion"] for row in plain["per_image"]["r"]], strict=True)
+    )

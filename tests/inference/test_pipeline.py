@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from kstereo.inference import StereoPipeline
+from kstereo.matching.discontinuities import near_discontinuity
 from kstereo.models import BayesianRefiner
 
 
@@ -162,3 +163,19 @@ def test_device_agnostic_path_on_cpu(pair, device):
     near = torch.nn.functional.max_pool2d((~same).float(), 33, 1, 16) > 0
     torch.testing.assert_close(a.disparity[~near], b[0][~near], atol=1e-3, rtol=0)
     torch.testing.assert_close(a.p_out[~near], b[1][~near], atol=1e-3, rtol=0)
+
+
+def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():
+        refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
+    plain = StereoPipeline(refiner, 24, levels=2, discontinuity_margin=0)(left, right)
+    guarded = StereoPipeline(refiner, 24, levels=2)(left, right)  # window // 2 = 3
+    assert torch.equal(plain.validated, plain.p_out <= 0.05)
+    near = near_discontinuity(plain.raw_disparity, 3)
+    assert near.any() and torch.equal(guarded.validated, plain.validated & ~near)
+    assert torch.equal(guarded.p_out, plain.p_out) and torch.equal(guarded.disparity, plain.disparity)
+    with pytest.raises(ValueError, match="discontinuity_margin"):
+        StereoPipeline(refiner, 24, discontinuity_margin=-1)

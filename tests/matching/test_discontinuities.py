@@ -1,0 +1,53 @@
+import pytest
+import torch
+
+from kstereo.matching.discontinuities import NearDiscontinuity, near_discontinuity
+
+
+def step(height=6, width=20, at=10, low=5.0, high=9.0):
+    d = torch.full((1, 1, height, width), low)
+    d[..., at:] = high
+    return d
+
+
+class TestNearDiscontinuity:
+    def test_smoke_and_shape(self, device, dtype):
+        out = near_discontinuity(torch.rand(2, 1, 9, 11, device=device, dtype=dtype) * 20, 2)
+        assert out.shape == (2, 1, 9, 11) and out.dtype == torch.bool and out.device.type == device.type
+
+    @pytest.mark.parametrize("margin", [0, 1, 3])
+    def test_a_step_flags_a_band_of_two_plus_twice_the_margin(self, margin):
+        out = near_discontinuity(step(), margin)[0, 0]
+        columns = out.any(0).nonzero().flatten().tolist()
+        assert columns == list(range(9 - margin, 11 + margin))
+        assert out[:, columns].all()
+
+    def test_small_steps_slopes_and_flat_maps_are_left_alone(self):
+        assert not near_discontinuity(step(high=6.0), 3).any()  # 1 px is not larger than jump=1
+        slope = torch.arange(20.0).view(1, 1, 1, 20).expand(1, 1, 5, 20).contiguous()
+        assert not near_discontinuity(slope, 3).any()
+        assert near_discontinuity(slope * 2, 0).all()  # 2 px per px: every pixel is on a step
+
+    def test_vertical_steps_count(self):
+        d = step().transpose(-1, -2).contiguous()
+        assert near_discontinuity(d, 1)[0, 0, 8:12].all() and not near_discontinuity(d, 1)[0, 0, :8].any()
+
+    def test_exceptions(self):
+        with pytest.raises(ValueError, match="disparity must have shape"):
+            near_discontinuity(torch.zeros(1, 2, 4, 4), 1)
+        with pytest.raises(TypeError, match="disparity"):
+            near_discontinuity(torch.zeros(1, 1, 4, 4, dtype=torch.long), 1)
+        with pytest.raises(ValueError, match="margin"):
+            near_discontinuity(torch.zeros(1, 1, 4, 4), -1)
+        with pytest.raises(TypeError, match="margin must be an integer"):
+            NearDiscontinuity(1.5)
+
+    def test_module_equals_function(self):
+        d = torch.randint(0, 6, (2, 1, 12, 13)).float()
+        assert torch.equal(NearDiscontinuity(2, jump=2.0)(d), near_discontinuity(d, 2, 2.0))
+        assert "margin=2" in repr(NearDiscontinuity(2, jump=2.0))
+
+    def test_dynamo(self):
+        d = torch.randint(0, 6, (1, 1, 12, 13)).float()
+        compiled = torch.compile(NearDiscontinuity(2), backend="eager")
+        assert torch.equal(compiled(d), near_discontinuity(d, 2))
