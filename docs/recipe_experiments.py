@@ -1,16 +1,19 @@
-"""The adaptive scheme's experiments (the paper's supplementary figure), on the shipped recipe.
+"""Variants of the shipped recipe at one reduced budget: the adaptive scheme (the paper's
+supplementary figure), cached against online jitter, and the refiner's widths.
 
-Trains the four variants at one reduced budget, then writes their learning curves and a
-results table (validation scenes, and the rendered ``active`` / ``passive`` test splits and
-Motorcycle, which no training touches) to ``docs/results/adaptive_scheme/``:
+Trains each variant, then writes their learning curves and a results table (validation
+scenes, and the rendered ``active`` / ``passive`` test splits and Motorcycle, which no
+training touches) to ``docs/results/recipe_experiments/``:
 
-    python docs/adaptive_scheme.py --runs runs/adaptive --epochs 20 --samples 256
+    python docs/recipe_experiments.py --runs runs/recipe --epochs 20 --samples 256
 
-- ``robust``: the schedule as shipped (burn-in with a common sigma_0, transition from e_t to
-  e_f, the fading reward);
+- ``robust``: the recipe as shipped (burn-in with a common sigma_0, transition from e_t to
+  e_f, the fading reward, jitter cached, the Table 2 widths);
 - ``adaptive_fixed_sigma``: sigma_in and sigma_out at their final values from the start;
 - ``adaptive_printed_reward``: the reward factor as printed, ramp(e), growing;
-- ``adaptive_no_reward``: no reward.
+- ``adaptive_no_reward``: no reward;
+- ``online_jitter``: every crop matched on the fly after a fresh jitter (``data.jitter=online``);
+- ``widths_before_table2``: the refiner's widths before they were matched to Table 2.
 
 A run that is interrupted resumes from its ``last.ckpt``; a finished one is not retrained.
 """
@@ -24,7 +27,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-VARIANTS = ("robust", "adaptive_fixed_sigma", "adaptive_printed_reward", "adaptive_no_reward")
+VARIANTS = {
+    "robust": ["+experiment=robust"],
+    "adaptive_fixed_sigma": ["+experiment=adaptive_fixed_sigma"],
+    "adaptive_printed_reward": ["+experiment=adaptive_printed_reward"],
+    "adaptive_no_reward": ["+experiment=adaptive_no_reward"],
+    "online_jitter": ["+experiment=robust", "data.jitter=online"],
+    "widths_before_table2": [
+        "+experiment=robust",
+        "model.model.regression_channels=[48,32]",
+        "model.model.hardswish_channels=[32,24]",
+        "model.model.outlier_channels=[40,40,25]",
+    ],
+}
 CURVES = (("val/mae_validated", "validated MAE [px]"), ("val/density", "density"), ("train/loss", "train loss"))
 
 
@@ -41,7 +56,7 @@ def train(variant: str, run: Path, epochs: int, samples: int) -> None:
     history = _history(run) if (run / "logs" / "metrics.csv").is_file() else []
     if len(history) >= epochs and (run / "checkpoints" / "last.ckpt").is_file():
         return
-    command = [sys.executable, "-m", "kstereo.train", f"+experiment={variant}", f"hydra.run.dir={run}"]
+    command = [sys.executable, "-m", "kstereo.train", *VARIANTS[variant], f"hydra.run.dir={run}"]
     command += [f"trainer.max_epochs={epochs}", f"data.samples_per_epoch={samples}"]
     if (run / "checkpoints" / "last.ckpt").is_file():
         command.append(f"ckpt_path={run / 'checkpoints' / 'last.ckpt'}")
@@ -85,15 +100,18 @@ def table(histories: dict[str, list[dict[str, float]]], rows: dict[str, dict[str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", default="runs/adaptive", help="one hydra run folder per variant")
-    parser.add_argument("--output", default="docs/results/adaptive_scheme")
+    parser.add_argument("--runs", default="runs/recipe", help="one hydra run folder per variant")
+    parser.add_argument("--output", default="docs/results/recipe_experiments")
+    parser.add_argument("--only", nargs="*", default=None, help="train these variants only, no report")
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--samples", type=int, default=256, help="random crops per epoch")
     parser.add_argument("--count", type=int, default=5, help="test scenes per rendered profile")
     args = parser.parse_args()
     runs, output = Path(args.runs), Path(args.output)
-    for variant in VARIANTS:
+    for variant in args.only if args.only is not None else VARIANTS:
         train(variant, runs / variant, args.epochs, args.samples)
+    if args.only is not None:
+        return
     histories = {v: _history(runs / v) for v in VARIANTS}
 
     from kstereo.evaluation.domains import domain_matrix
@@ -105,10 +123,10 @@ def main() -> None:
     rows = json.loads((output / "evaluation" / "domains.json").read_text())
     plot(histories, output / "learning_curves.png")
     lines = [
-        "# The adaptive scheme",
+        "# Variants of the shipped recipe",
         "",
         f"Each variant of `+experiment=robust` trained {args.epochs} epochs of {args.samples} crops "
-        f"(`python docs/adaptive_scheme.py --epochs {args.epochs} --samples {args.samples}`), last epoch, "
+        f"(`python docs/recipe_experiments.py --epochs {args.epochs} --samples {args.samples}`), last epoch, "
         f"uncalibrated p_out. Validation: the run's own validation scenes; then {args.count} test scenes per "
         "rendered profile at 640x480 and Motorcycle (MAE x4, full resolution). Validated: p_out <= 0.05.",
         "",
@@ -116,8 +134,8 @@ def main() -> None:
         "",
         "![learning curves](learning_curves.png)",
     ]
-    (output / "adaptive_scheme.md").write_text("\n".join(lines) + "\n")
-    print(output / "adaptive_scheme.md")
+    (output / "recipe_experiments.md").write_text("\n".join(lines) + "\n")
+    print(output / "recipe_experiments.md")
 
 
 if __name__ == "__main__":
