@@ -41,7 +41,9 @@ def test_refine_cli_writes_outputs(weights, pair, tmp_path):
     semi = read_pfm(tmp_path / "res" / "disparity_semidense.pfm")
     p_out = read_pfm(tmp_path / "res" / "p_out.pfm")
     assert disp.shape == (60, 96) and np.isfinite(disp).all()
-    np.testing.assert_array_equal(np.isinf(semi), p_out > 0.05)
+    # validated: p_out <= threshold, and away from the raw map's steps (StereoPipeline.discontinuity_margin)
+    assert np.isinf(semi[p_out > 0.05]).all() and np.isfinite(semi).any()
+    np.testing.assert_array_equal(semi[np.isfinite(semi)], disp[np.isfinite(semi)])
 
 
 @pytest.mark.parametrize(
