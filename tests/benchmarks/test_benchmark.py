@@ -37,9 +37,14 @@ def test_pipeline_benchmark_small():
     assert "OpenCV StereoSGBM 3-way" in out["ms"] and "StereoPipeline, end to end" in out["ms"]
     assert all(math.isfinite(v) and v > 0 for v in out["ms"].values()), out["ms"]
     assert set(out["fps"]) == {"frame by frame", "StereoPipeline.stream"} and all(v > 0 for v in out["fps"].values())
-    refiner_macs, refiner_ms = out["bounds"]["refiner"]
-    # the shipped refiner: ~16.7k multiply-adds a pixel; the bound is that work at the CPU's peak
-    assert refiner_macs.startswith("167") and refiner_ms > 0
+    from kstereo.benchmarks.roofline import refiner_macs_per_pixel
+    from kstereo.inference import pretrained
+
+    label, refiner_ms = out["bounds"]["refiner"]
+    macs = refiner_macs_per_pixel(pretrained())  # the shipped refiners: 16.7k-18k multiply-adds a pixel
+    assert label == f"{macs:.0f} float32 MACs/px" and 10_000 < macs < 30_000
+    # the bound is that work over the CPU's peak
+    assert refiner_ms == pytest.approx(1000 * macs * 96 * 128 / cpu_peak(2)["float32_macs_per_s"])
     assert cpu_peak(1)["float32_macs_per_s"] >= 4 * 1e8  # at least 4 lanes at 100 MHz
 
 
