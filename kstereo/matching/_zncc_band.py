@@ -124,13 +124,11 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
 
 
 @njit(cache=True, error_model="numpy")
-def _slow_pixel(
-    y, x, c, radius, reach, d_max, low, top, dlo, x0, scores, zcol, truncate, images, stats, half, eps, out
-):
+def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats, out):
     """A pixel with candidates outside the fast lanes ``low..top``: its band's scores gathered
     into ``zcol`` (the others from :func:`_zncc_direct`, 0 where the window leaves the right
     image), then searched as :func:`_fast_pixel` does."""
-    left, right = images
+    left, right, radius, reach, d_max, half, eps = setup
     mean_l, var_l, mean_r, var_r = stats
     best, margin, volume, support = out
     if c - radius > d_max or c + radius < 0:  # empty band (centre far outside the range): d = 0
@@ -173,6 +171,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     support = np.zeros((taps if truncate else 0, height, width), np.bool_)
     n_chunks = max(1, min(height, n_chunks))
     stats = (mean_l, var_l, mean_r, var_r)
+    setup = (left, right, radius, reach, d_max, half, eps)
     out = (best, margin, volume, support)
     for chunk in prange(n_chunks):
         prods = np.empty((cap, SEGMENT + 2 * half), np.float64)
@@ -200,26 +199,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
                         _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support)
                     else:
-                        _slow_pixel(
-                            y,
-                            x,
-                            c,
-                            radius,
-                            reach,
-                            d_max,
-                            lo[x],
-                            top[x],
-                            dlo,
-                            x0,
-                            scores,
-                            zcol,
-                            truncate,
-                            (left, right),
-                            stats,
-                            half,
-                            eps,
-                            out,
-                        )
+                        _slow_pixel(y, x, c, lo[x], top[x], dlo, x0, scores, zcol, truncate, setup, stats, out)
                 x0 = x1
     return best, volume, support, margin
 
