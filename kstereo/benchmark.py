@@ -57,7 +57,7 @@ def _print_pipeline(repeats: int, threads: int) -> None:
     out = bench_pipeline(repeats, threads)
     peer = out["ms"].get("OpenCV StereoSGBM 3-way")
     bounds = out["bounds"]
-    print(f"| stage (640x480, 160 disparities, {threads} threads) | median ms | ratio to SGBM-3way | bound ms |")
+    print(f"| stage (640x480, 160 disparities, threads: {threads}) | median ms | ratio to SGBM-3way | bound ms |")
     print("|---|---|---|---|")
     for name, value in out["ms"].items():
         key = "matcher" if name.startswith("matcher") else "refiner" if name.startswith("refiner") else None

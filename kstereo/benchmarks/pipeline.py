@@ -50,7 +50,7 @@ def bench_pipeline(
             "matcher (coarse-to-fine search, V^t, chi, window moments)": median_ms(
                 lambda: matcher._match(left, right, cues=True), repeats
             ),
-            f"confidence cues (all 6; the refiner reads the first {refiner.cue_channels})": median_ms(
+            f"confidence cues (6 channels; the refiner reads {refiner.cue_channels})": median_ms(
                 lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
             ),
             "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
