@@ -104,6 +104,18 @@ def refine_pairs(pipeline, pairs, output: str | Path, calibration=None):
     Yields:
         ``(name, info)`` per pair in order: ``info`` as :func:`write_result`, or the error
         (``ValueError``, ``TypeError``, ``OSError``) that stopped this pair; the others go on.
+
+    Example:
+        >>> import tempfile
+        >>> from kstereo.data.io import write_image
+        >>> from kstereo.inference import StereoPipeline
+        >>> from kstereo.models import BayesianRefiner
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> write_image(folder / "l.png", np.random.default_rng(0).random((32, 48), np.float32))
+        >>> pairs = [(folder / "l.png", folder / "l.png", "a"), (folder / "l.png", folder / "gone.png", "b")]
+        >>> pipe = StereoPipeline(BayesianRefiner(radius=2), max_disparity=16, levels=2)
+        >>> [(name, type(info).__name__) for name, info in refine_pairs(pipe, pairs, folder / "out")]
+        [('a', 'dict'), ('b', 'DataError')]
     """
     device = next(pipeline.refiner.parameters()).device
     lefts: list = []
