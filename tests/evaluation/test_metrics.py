@@ -59,4 +59,3 @@ def test_subpixel_gain_only_counts_right_integers():
     raw = torch.tensor([0.5, 0.9, 4.0])  # the last raw integer is wrong: excluded
     assert subpixel_gain(err, parabola, raw, torch.ones(3, dtype=torch.bool)) == pytest.approx(0.5 / 0.3)
     assert math.isnan(subpixel_gain(err, parabola, raw, torch.zeros(3, dtype=torch.bool)))
-
