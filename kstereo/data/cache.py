@@ -150,6 +150,17 @@ def as_float(record: dict) -> dict:
     return out
 
 
+def draw_crop(seed: int, epoch: int, index: int, items: list[dict], key: str, crop: int):
+    """``(generator, item, y, x)``: crop ``index`` of ``epoch``, the same draw for the same
+    arguments (an item of ``items``, then the corner of a ``crop`` square inside its ``key``)."""
+    g = torch.Generator().manual_seed(seed + 1_000_003 * epoch + index)
+    item = items[int(torch.randint(len(items), (1,), generator=g))]
+    h, w = item[key].shape[-2:]
+    y = int(torch.randint(h - crop + 1, (1,), generator=g))
+    x = int(torch.randint(w - crop + 1, (1,), generator=g))
+    return g, item, y, x
+
+
 class RandomCrops(Dataset):
     """``samples`` random ``crop x crop`` windows drawn from a :class:`MatchedCache`, in RAM.
 
@@ -173,11 +184,7 @@ class RandomCrops(Dataset):
         self.epoch = epoch
 
     def __getitem__(self, index: int) -> dict:
-        g = torch.Generator().manual_seed(self.seed + 1_000_003 * self.epoch + index)
-        record = self.records[int(torch.randint(len(self.records), (1,), generator=g))]
-        h, w = record["d_raw"].shape[-2:]
-        y = int(torch.randint(h - self.crop + 1, (1,), generator=g))
-        x = int(torch.randint(w - self.crop + 1, (1,), generator=g))
+        _, record, y, x = draw_crop(self.seed, self.epoch, index, self.records, "d_raw", self.crop)
         return as_float(
             {k: v[..., y : y + self.crop, x : x + self.crop] for k, v in record.items() if torch.is_tensor(v)}
         )

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from kstereo.data.cache import as_float, match_item
+from kstereo.data.cache import as_float, draw_crop, match_item
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["OnlineJitterCrops"]
@@ -87,12 +87,8 @@ class OnlineJitterCrops(Dataset):
 
     @torch.no_grad()
     def __getitem__(self, index: int) -> dict:
-        g = torch.Generator().manual_seed(self.seed + 1_000_003 * self.epoch + index)
-        item = self.items[int(torch.randint(len(self.items), (1,), generator=g))]
-        h, w = item["left"].shape[-2:]
-        y = int(torch.randint(h - self.crop + 1, (1,), generator=g))
-        x = int(torch.randint(w - self.crop + 1, (1,), generator=g))
-        rows, cols = self._strip(h, w, y, x)
+        g, item, y, x = draw_crop(self.seed, self.epoch, index, self.items, "left", self.crop)
+        rows, cols = self._strip(*item["left"].shape[-2:], y, x)
         strip = {k: v[..., rows, cols] for k, v in item.items() if torch.is_tensor(v)}
         if float(torch.rand((), generator=g)) < self.jitter_share:
             seed = int(torch.randint(2**31 - 1, (1,), generator=g))

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from kstereo.data.augment import PhotometricJitter
-from kstereo.data.cache import RandomCrops, match_item
+from kstereo.data.cache import RandomCrops, draw_crop, match_item
 from kstereo.data.datamodule import StereoDataModule
 from kstereo.data.online import OnlineJitterCrops
 from kstereo.data.render import RenderConfig, render_scene
@@ -28,9 +28,7 @@ def test_unjittered_crops_equal_the_whole_frame_match(scenes):
     frames = [match_item(s, MATCHER) for s in scenes]
     for index in range(len(online)):
         record = online[index]
-        g = torch.Generator().manual_seed(online.seed + index)
-        frame = frames[int(torch.randint(2, (1,), generator=g))]
-        y, x = int(torch.randint(64 - 32 + 1, (1,), generator=g)), int(torch.randint(128 - 32 + 1, (1,), generator=g))
+        _, frame, y, x = draw_crop(online.seed, 0, index, frames, "d_raw", 32)
         want = frame["d_raw"][..., y : y + 32, x : x + 32].float()
         assert (record["d_raw"] == want).float().mean() > 0.99
         assert torch.equal(record["disparity"], frame["disparity"][..., y : y + 32, x : x + 32])
