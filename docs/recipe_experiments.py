@@ -47,6 +47,8 @@ def _history(run: Path) -> list[dict[str, float]]:
     """One row per epoch: the epoch's last logged value of each metric."""
     rows: dict[int, dict[str, float]] = {}
     for row in csv.DictReader(open(run / "logs" / "metrics.csv")):
+        if not row.get("epoch"):  # a row logged outside an epoch (an interrupted run's last)
+            continue
         epoch = rows.setdefault(int(row["epoch"]), {})
         epoch.update({k: float(v) for k, v in row.items() if v not in ("", None) and k != "epoch"})
     return [rows[e] for e in sorted(rows)]
