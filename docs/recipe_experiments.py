@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -43,8 +44,26 @@ VARIANTS = {
 CURVES = (("val/mae_validated", "validated MAE [px]"), ("val/density", "density"), ("train/loss", "train loss"))
 
 
+_EPOCH_LINE = re.compile(r"epoch (\d+)/\d+: train loss ([\d.]+), val MAE ([\d.inf]+) px, density ([\d.]+)%")
+
+
+def _history_from_log(run: Path) -> list[dict[str, float]]:
+    """The per-epoch lines of ``run.log`` (a resumed run's CSV logger may not have kept them)."""
+    rows: dict[int, dict[str, float]] = {}
+    for match in _EPOCH_LINE.finditer((run / "run.log").read_text()):
+        epoch, loss, mae, density = match.groups()
+        rows[int(epoch)] = {
+            "train/loss": float(loss),
+            "val/mae_validated": float(mae),
+            "val/density": float(density) / 100,
+        }
+    return [rows[e] for e in sorted(rows)]
+
+
 def _history(run: Path) -> list[dict[str, float]]:
     """One row per epoch: the epoch's last logged value of each metric."""
+    if not (run / "logs" / "metrics.csv").is_file():
+        return _history_from_log(run)
     rows: dict[int, dict[str, float]] = {}
     for row in csv.DictReader(open(run / "logs" / "metrics.csv")):
         if not row.get("epoch"):  # a row logged outside an epoch (an interrupted run's last)
@@ -55,7 +74,7 @@ def _history(run: Path) -> list[dict[str, float]]:
 
 
 def train(variant: str, run: Path, epochs: int, samples: int) -> None:
-    history = _history(run) if (run / "logs" / "metrics.csv").is_file() else []
+    history = _history(run) if (run / "run.log").is_file() else []
     if len(history) >= epochs and (run / "checkpoints" / "last.ckpt").is_file():
         return
     command = [sys.executable, "-m", "kstereo.train", *VARIANTS[variant], f"hydra.run.dir={run}"]
