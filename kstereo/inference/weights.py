@@ -48,7 +48,7 @@ def load_refiner(path: str | Path) -> tuple[BayesianRefiner, dict[str, Any]]:
     Example:
         >>> refiner, config = load_refiner(shipped_weights())
         >>> refiner.training, refiner.cue_channels, config["levels"]
-        (False, 4, 3)
+        (False, 6, 3)
     """
     from kstereo.training.checkpoint import CheckpointError, load_state_dict_strict
 
