@@ -4,7 +4,7 @@ from kstereo.layers.activations import LeakyHardswish, leaky_hardswish
 from kstereo.layers.context import FastContextAggregation, min_max_avg_pool, upsample_level
 from kstereo.layers.dropout import MCDropout, mc_dropout
 from kstereo.layers.outlier_head import SeparableOutlierHead
-from kstereo.layers.padding import ReplicatePad2d, replicate_pad2d
+from kstereo.layers.padding import ReplicateConv2d, ReplicatePad2d, replicate_pad2d
 from kstereo.layers.truncate import CostVolumeTruncate, cost_volume_truncate
 from kstereo.layers.variational import VariationalConv1x1, gaussian_kl
 
@@ -13,6 +13,7 @@ __all__ = [
     "FastContextAggregation",
     "LeakyHardswish",
     "MCDropout",
+    "ReplicateConv2d",
     "ReplicatePad2d",
     "SeparableOutlierHead",
     "VariationalConv1x1",

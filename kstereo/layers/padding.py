@@ -12,11 +12,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_shape
 
-__all__ = ["ReplicatePad2d", "replicate_pad2d"]
+__all__ = ["ReplicateConv2d", "ReplicatePad2d", "replicate_pad2d"]
 
 
 def _as_padding(padding: int | Sequence[int]) -> tuple[int, int, int, int]:
@@ -94,3 +95,33 @@ class ReplicatePad2d(nn.Module):
 
     def extra_repr(self) -> str:
         return f"padding={self.padding}"
+
+
+class ReplicateConv2d(nn.Conv2d):
+    """``nn.Conv2d(kernel_size, padding=kernel_size // 2, padding_mode="replicate")`` padded
+    by :func:`replicate_pad2d`: the same output and state dict, and a compiled backward that
+    does not go through ``replication_pad2d_backward``.
+
+    Args:
+        in_channels, out_channels: as ``nn.Conv2d``.
+        kernel_size: odd side of the square kernel ("same" output size).
+
+    Shape:
+        - Input: :math:`(B, C_{in}, H, W)`
+        - Output: :math:`(B, C_{out}, H, W)`
+
+    Example:
+        >>> conv = ReplicateConv2d(3, 4, 3)
+        >>> plain = nn.Conv2d(3, 4, 3, padding=1, padding_mode="replicate")
+        >>> _ = plain.load_state_dict(conv.state_dict())
+        >>> x = torch.rand(1, 3, 5, 6)
+        >>> torch.equal(conv(x), plain(x))
+        True
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int) -> None:
+        super().__init__(in_channels, out_channels, kernel_size, padding=kernel_size // 2, padding_mode="replicate")
+
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        x = replicate_pad2d(x, self._reversed_padding_repeated_twice)
+        return F.conv2d(x, weight, bias, self.stride, 0, self.dilation, self.groups)

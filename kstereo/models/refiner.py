@@ -20,8 +20,7 @@ Inputs ``(d_raw, V^t, chi)``; outputs the refined disparity ``d_raw + delta`` an
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
@@ -36,10 +35,11 @@ from kstereo.layers import (
     MCDropout,
     SeparableOutlierHead,
     VariationalConv1x1,
-    replicate_pad2d,
 )
+from kstereo.layers.padding import ReplicateConv2d
+from kstereo.models.sampling import _stochastic_layers, mc_mode
 
-__all__ = ["BayesianRefiner", "RefinerOutput", "mc_mode"]
+__all__ = ["BayesianRefiner", "RefinerOutput"]
 
 
 class RefinerOutput(NamedTuple):
@@ -54,61 +54,36 @@ def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 1)
 
 
-class _ReplicateConv2d(nn.Conv2d):
-    """``nn.Conv2d(padding_mode="replicate")`` whose padding is :func:`~kstereo.layers.replicate_pad2d`:
-    the same output and state dict, and a compiled backward that does not crash in
-    ``replication_pad2d_backward``."""
-
-    def __init__(self, cin: int, cout: int, kernel_size: int) -> None:
-        super().__init__(cin, cout, kernel_size, padding=kernel_size // 2, padding_mode="replicate")
-
-    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        x = replicate_pad2d(x, self._reversed_padding_repeated_twice)
-        return F.conv2d(x, weight, bias, self.stride, 0, self.dilation, self.groups)
-
-
-@contextlib.contextmanager
-def _stochastic_layers(model: nn.Module, sample: bool) -> Iterator[nn.Module]:
-    """Set every MCDropout's ``mc`` to ``sample`` and every variational layer's ``mode`` to
-    ``"sample"`` or ``"mean"`` for the block, then restore each one's own setting (also on errors)."""
-    dropouts = [m for m in model.modules() if isinstance(m, MCDropout)]
-    variationals = [m for m in model.modules() if isinstance(m, VariationalConv1x1)]
-    saved = [m.mc for m in dropouts], [m.mode for m in variationals]
-    try:
-        for m in dropouts:
-            m.mc = sample
-        for m in variationals:
-            m.mode = "sample" if sample else "mean"
-        yield model
-    finally:
-        for m, s in zip(dropouts, saved[0], strict=True):
-            m.mc = s
-        for m, s in zip(variationals, saved[1], strict=True):
-            m.mode = s
+def _check_widths(
+    regression: tuple,
+    hardswish: tuple,
+    outlier: tuple,
+    variational_regression: int,
+    variational_outlier: int,
+    branch: bool,
+) -> None:
+    if len(regression) != 2:
+        raise ValueError(f"regression_channels must name the 2 shared layers, got {regression}")
+    if not 0 <= variational_regression <= len(hardswish):
+        raise ValueError(f"variational_regression must be in [0, {len(hardswish)}], got {variational_regression}")
+    if branch and (not outlier or outlier[-1] != 25):
+        raise ValueError(f"outlier_channels must end with the head's 25 inputs, got {outlier}")
+    if branch and not 0 <= variational_outlier <= len(outlier):
+        raise ValueError(f"variational_outlier must be in [0, {len(outlier)}], got {variational_outlier}")
 
 
-@contextlib.contextmanager
-def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
-    """Keep dropout and weight sampling on in eval mode (Monte-Carlo passes), then restore.
-
-    Calls of the model in the block are stochastic; :meth:`BayesianRefiner.predict` stays the
-    deterministic single pass even here (it clears the flags for its own call).
-
-    Args:
-        model: any module; its :class:`~kstereo.layers.MCDropout` and
-            :class:`~kstereo.layers.VariationalConv1x1` layers are switched.
-
-    Example:
-        >>> model = BayesianRefiner().eval()
-        >>> d, v, s = torch.rand(1, 1, 8, 8), torch.rand(1, 7, 8, 8), torch.ones(1, 7, 8, 8)
-        >>> with mc_mode(model):
-        ...     torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
-        False
-        >>> torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
-        True
-    """
-    with _stochastic_layers(model, sample=True):
-        yield model
+def _stack(cin: int, widths: tuple, variational: int, activation, dropout: float, prior_std: float) -> list[nn.Module]:
+    """1x1 layers of ``widths``, the last ``variational`` of them variational, each followed by
+    ``activation()`` and, while deterministic, MC dropout."""
+    layers: list[nn.Module] = []
+    first_var = len(widths) - variational
+    for i, width in enumerate(widths):
+        conv = VariationalConv1x1(cin, width, prior_std=prior_std) if i >= first_var else _conv1x1(cin, width)
+        layers += [conv, activation()]
+        if i < first_var:
+            layers.append(MCDropout(dropout))
+        cin = width
+    return layers
 
 
 class BayesianRefiner(nn.Module):
@@ -170,23 +145,15 @@ class BayesianRefiner(nn.Module):
         check_finite_number(cue_channels, "cue_channels", minimum=0, integer=True)
         regression_channels, hardswish_channels = tuple(regression_channels), tuple(hardswish_channels)
         outlier_channels = tuple(outlier_channels)
-        if len(regression_channels) != 2:
-            raise ValueError(f"regression_channels must name the 2 shared layers, got {regression_channels}")
-        if not 0 <= variational_regression <= len(hardswish_channels):
-            raise ValueError(
-                f"variational_regression must be in [0, {len(hardswish_channels)}], got {variational_regression}"
-            )
-        if outlier_branch and (not outlier_channels or outlier_channels[-1] != 25):
-            raise ValueError(f"outlier_channels must end with the head's 25 inputs, got {outlier_channels}")
-        if outlier_branch and not 0 <= variational_outlier <= len(outlier_channels):
-            raise ValueError(f"variational_outlier must be in [0, {len(outlier_channels)}], got {variational_outlier}")
+        _check_widths(regression_channels, hardswish_channels, outlier_channels, variational_regression,
+                      variational_outlier, outlier_branch)  # fmt: skip
         self.radius = radius
         self.taps = 2 * radius + 1
         self.has_outlier_branch = outlier_branch
         self.prior_std = float(prior_std)
         self.cue_channels = cue_channels
         in_channels = 2 * self.taps + 2 + cue_channels
-        self.stem = nn.Sequential(_ReplicateConv2d(in_channels, stem_channels, 3), nn.LeakyReLU(0.3))
+        self.stem = nn.Sequential(ReplicateConv2d(in_channels, stem_channels, 3), nn.LeakyReLU(0.3))
         self.context = FastContextAggregation(stem_channels, context_channels, context_windows, kernel_size=1)
         ctx = self.context.out_channels
 
@@ -196,30 +163,19 @@ class BayesianRefiner(nn.Module):
             shared += [_conv1x1(cin, width), nn.LeakyReLU(0.3), MCDropout(dropout)]
             cin = width
         self.shared = nn.Sequential(*shared)
-        layers: list[nn.Module] = []
-        first_var = len(hardswish_channels) - variational_regression
-        for i, width in enumerate(hardswish_channels):
-            conv = VariationalConv1x1(cin, width, prior_std=prior_std) if i >= first_var else _conv1x1(cin, width)
-            layers += [conv, LeakyHardswish(0.1)]
-            if i < first_var:
-                layers.append(MCDropout(dropout))
-            cin = width
-        layers.append(VariationalConv1x1(cin, 1, prior_std=prior_std))
+        layers = _stack(
+            cin, hardswish_channels, variational_regression, lambda: LeakyHardswish(0.1), dropout, prior_std
+        )
+        layers.append(VariationalConv1x1(hardswish_channels[-1] if hardswish_channels else cin, 1, prior_std=prior_std))
         self.regression = nn.Sequential(*layers)
         with torch.no_grad():  # start from delta = 0: the raw disparity
             self.regression[-1].weight_mu.mul_(0.01)
 
         if outlier_branch:
-            out_layers: list[nn.Module] = []
             cin = ctx + regression_channels[-1]
-            first_var = len(outlier_channels) - variational_outlier
-            for i, width in enumerate(outlier_channels):
-                conv = VariationalConv1x1(cin, width, prior_std=prior_std) if i >= first_var else _conv1x1(cin, width)
-                out_layers += [conv, nn.LeakyReLU(0.1)]
-                if i < first_var:
-                    out_layers.append(MCDropout(dropout))
-                cin = width
-            self.outlier = nn.Sequential(*out_layers)
+            self.outlier = nn.Sequential(
+                *_stack(cin, outlier_channels, variational_outlier, lambda: nn.LeakyReLU(0.1), dropout, prior_std)
+            )
             self.head = SeparableOutlierHead(25, calibration=tuple(p_out_calibration))
         else:
             self.outlier = None
