@@ -199,18 +199,21 @@ class StereoDataModule(L.LightningDataModule):
         folder = self.cache_dir / "matched" / self.data_root.name / split
         return MatchedCache(dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment)
 
+    def _training_crops(self, drop: set[str]) -> RandomCrops | OnlineJitterCrops:
+        if self.jitter == "online":
+            dataset = self._dataset("training", self.train_scenes, drop=drop)
+            share = (self.variants - 1) / self.variants
+            return OnlineJitterCrops(
+                dataset, self.matcher, PhotometricJitter(), self.crop, self.samples, share, self.cues, self.seed
+            )
+        train = self._cache("training", self.train_scenes, self.variants, drop=drop)
+        return RandomCrops(train, self.crop, self.samples, self.seed)
+
     def setup(self, stage: str | None = None) -> None:
         split, held = self._validation_source()
         drop = set(held) if split == "training" and held else set()
-        if self.train_crops is None and stage in (None, "fit") and self.jitter == "online":
-            dataset = self._dataset("training", self.train_scenes, drop=drop)
-            share = (self.variants - 1) / self.variants
-            self.train_crops = OnlineJitterCrops(
-                dataset, self.matcher, PhotometricJitter(), self.crop, self.samples, share, self.cues, self.seed
-            )
         if self.train_crops is None and stage in (None, "fit"):
-            train = self._cache("training", self.train_scenes, self.variants, drop=drop)
-            self.train_crops = RandomCrops(train, self.crop, self.samples, self.seed)
+            self.train_crops = self._training_crops(drop)
         if self.val_cache is None and stage in (None, "fit", "validate"):
             self.val_cache = self._cache(split, self.val_scenes, keep=held)
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
 from kstereo.evaluation.report import write_report
 from kstereo.evaluation.runner import evaluate_pairs
+from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.models import BayesianRefiner
 
 __all__ = ["DOMAIN_PROFILES", "domain_matrix", "domain_table"]
@@ -71,7 +72,7 @@ def domain_matrix(
     import json
 
     output = Path(output)
-    margin = 3 if discontinuity_margin is None else discontinuity_margin  # the default matcher's window // 2
+    margin = discontinuity_margin_for(discontinuity_margin, 7)  # evaluate_pairs' default window
     rows: dict[str, dict[str, dict]] = {}
     datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
     datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))

@@ -8,12 +8,13 @@ from dataclasses import dataclass, field
 
 import torch
 
-from kstereo.core.checks import check_finite_number, check_probability
+from kstereo.core.checks import check_probability
 from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.discontinuities import near_discontinuity
+from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
+from kstereo.matching.discontinuities import screen_p_out
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
@@ -228,8 +229,7 @@ def evaluate_pairs(
         (2, ['ause', 'density', 'ece'])
     """
     check_probability(threshold, "threshold")
-    margin = window // 2 if discontinuity_margin is None else discontinuity_margin
-    check_finite_number(margin, "discontinuity_margin", minimum=0, integer=True)
+    margin = discontinuity_margin_for(discontinuity_margin, window)
     radius = next(iter(refiners.values())).radius if refiners else 3
     tools = _Tools(window, levels, radius)
     need_cues = any(refiner.cue_channels for refiner in refiners.values())
@@ -247,9 +247,8 @@ def evaluate_pairs(
         for method, error in errors.items():
             pooled.add(pooled.errors, method, error)
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
-        near = near_discontinuity(match.disparity, margin) if margin else torch.zeros_like(known)
         for ref_name, p in p_outs.items():
-            screened = torch.where(near, torch.full_like(p, math.inf), p)
+            screened = screen_p_out(p, match.disparity, margin)
             pooled.add(pooled.p_out, ref_name, p)
             pooled.add(pooled.p_screened, ref_name, screened)
             row = image_row(name, errors, ref_name, screened, known, scale, threshold)

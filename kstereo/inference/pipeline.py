@@ -10,11 +10,12 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_probability
+from kstereo.core.checks import check_probability
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.discontinuities import near_discontinuity
+from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
+from kstereo.matching.discontinuities import screen_p_out
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
@@ -77,9 +78,7 @@ class StereoPipeline(nn.Module):
     ) -> None:
         super().__init__()
         check_probability(threshold, "threshold")
-        margin = window // 2 if discontinuity_margin is None else discontinuity_margin
-        check_finite_number(margin, "discontinuity_margin", minimum=0, integer=True)
-        self.discontinuity_margin = margin
+        self.discontinuity_margin = discontinuity_margin_for(discontinuity_margin, window)
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius, backend=backend)
         self.threshold = float(threshold)
@@ -150,9 +149,7 @@ class StereoPipeline(nn.Module):
         else:
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        validated = p_out <= self.threshold
-        if self.discontinuity_margin:
-            validated = validated & ~near_discontinuity(raw, self.discontinuity_margin)
+        validated = screen_p_out(p_out, raw, self.discontinuity_margin) <= self.threshold
         return PipelineResult(disparity, p_out, raw, validated)
 
     def stream(

@@ -17,7 +17,19 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
-__all__ = ["NearDiscontinuity", "near_discontinuity"]
+__all__ = ["NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
+
+
+def discontinuity_margin(margin: int | None, window: int) -> int:
+    """The margin to use: ``window // 2`` (how far a window's fattening reaches) for ``None``.
+
+    Example:
+        >>> discontinuity_margin(None, 7), discontinuity_margin(0, 7)
+        (3, 0)
+    """
+    margin = window // 2 if margin is None else margin
+    check_finite_number(margin, "discontinuity_margin", minimum=0, integer=True)
+    return margin
 
 
 def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) -> torch.Tensor:
@@ -83,3 +95,23 @@ class NearDiscontinuity(nn.Module):
 
     def extra_repr(self) -> str:
         return f"margin={self.margin}, jump={self.jump}"
+
+
+def screen_p_out(p_out: torch.Tensor, disparity: torch.Tensor, margin: int) -> torch.Tensor:
+    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step.
+
+    ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0`` returns ``p_out``.
+
+    Shape:
+        - p_out, disparity: :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 1, H, W)`
+
+    Example:
+        >>> d = torch.tensor([[[[5.0, 5, 5, 5, 9, 9, 9, 9]]]])
+        >>> screen_p_out(torch.zeros_like(d), d, 1)[0, 0, 0].tolist()
+        [0.0, 0.0, inf, inf, inf, inf, 0.0, 0.0]
+    """
+    if not margin:
+        return p_out
+    near = near_discontinuity(disparity, margin)
+    return torch.where(near, torch.full_like(p_out, float("inf")), p_out)

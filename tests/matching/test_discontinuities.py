@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from kstereo.matching.discontinuities import NearDiscontinuity, near_discontinuity
+from kstereo.matching.discontinuities import NearDiscontinuity, discontinuity_margin, near_discontinuity, screen_p_out
 
 
 def step(height=6, width=20, at=10, low=5.0, high=9.0):
@@ -51,3 +51,19 @@ class TestNearDiscontinuity:
         d = torch.randint(0, 6, (1, 1, 12, 13)).float()
         compiled = torch.compile(NearDiscontinuity(2), backend="eager")
         assert torch.equal(compiled(d), near_discontinuity(d, 2))
+
+
+def test_screen_p_out_sets_inf_near_steps_only():
+    d, p = step(), torch.rand(1, 1, 6, 20)
+    screened = screen_p_out(p, d, 2)
+    near = near_discontinuity(d, 2)
+    assert torch.isinf(screened[near]).all() and torch.equal(screened[~near], p[~near])
+    assert screen_p_out(p, d, 0) is p
+
+
+def test_discontinuity_margin_defaults_to_half_the_window():
+    assert discontinuity_margin(None, 7) == 3 and discontinuity_margin(None, 9) == 4 and discontinuity_margin(1, 7) == 1
+    with pytest.raises(ValueError, match="discontinuity_margin"):
+        discontinuity_margin(-1, 7)
+    with pytest.raises(TypeError, match="discontinuity_margin must be an integer"):
+        discontinuity_margin(2.5, 7)
