@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -56,6 +57,9 @@ _LOOKALIKE_OFFSETS = tuple(
 )
 #: Intensity difference, in window standard deviations, at which a neighbour's weight is e^-2.
 _LOOKALIKE_TOLERANCE = 1.0
+#: Disparity gap (px) beyond which a neighbour disagrees: slanted surfaces change by up to a
+#: quarter pixel per pixel, so ``1 + k / 4`` at ``k`` px.
+_LOOKALIKE_GAPS = tuple(1.0 + math.hypot(dy, dx) / 4 for dy, dx in _LOOKALIKE_OFFSETS)
 
 
 def _replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
@@ -144,20 +148,45 @@ def lookalike_disagreement(grey: torch.Tensor, std: torch.Tensor, disparity: tor
         >>> [round(float(c), 2) for c in cues[0, :, 4, 12]]  # the foreground itself is fine
         [0.0, 0.0]
     """
+    inv_scale = 1.0 / (_LOOKALIKE_TOLERANCE * (std + 0.1 * _frame_median(std)).clamp_min(1e-12))
+    if _compiled_lookalike(grey, inv_scale, disparity):
+        return _lookalike_numba(grey, inv_scale, disparity)
     reach = max(max(abs(dy), abs(dx)) for dy, dx in _LOOKALIKE_OFFSETS)
     height, width = disparity.shape[-2:]
-    inv_scale = 1.0 / (_LOOKALIKE_TOLERANCE * (std + 0.1 * _frame_median(std)).clamp_min(1e-12))
     padded = F.pad(torch.cat([grey, disparity], 1), (reach,) * 4, mode="replicate")
     behind, ahead, total = torch.zeros_like(grey), torch.zeros_like(grey), torch.zeros_like(grey)
-    for dy, dx in _LOOKALIKE_OFFSETS:
+    for (dy, dx), tolerance in zip(_LOOKALIKE_OFFSETS, _LOOKALIKE_GAPS, strict=True):
         shifted = padded[..., reach + dy : reach + dy + height, reach + dx : reach + dx + width]
         weight = torch.exp(-2.0 * ((shifted[:, :1] - grey) * inv_scale).square())
         gap = shifted[:, 1:] - disparity
-        tolerance = 1.0 + math.hypot(dy, dx) / 4
         behind += weight * (gap < -tolerance)
         ahead += weight * (gap > tolerance)
         total += weight
     return torch.cat([behind, ahead], 1) / total
+
+
+def _compiled_lookalike(*tensors: torch.Tensor) -> bool:
+    """Whether the numba kernel can take these: float32 CPU tensors outside autograd."""
+    from kstereo.matching.hierarchical import numba_available
+
+    return (
+        all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+        and numba_available()
+    )
+
+
+def _lookalike_numba(grey: torch.Tensor, inv_scale: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """:func:`lookalike_disagreement` by :func:`~kstereo.matching._lookalike_kernel.lookalike_rows`."""
+    from kstereo.matching._lookalike_kernel import lookalike_rows
+
+    batch, _, height, width = grey.shape
+    out = np.empty((batch, 2, height, width), np.float32)
+    dys, dxs = (np.array(v, np.int64) for v in zip(*_LOOKALIKE_OFFSETS, strict=True))
+    frames = (grey, inv_scale, disparity)
+    arrays = (t.detach().expand(batch, 1, height, width)[:, 0].contiguous().numpy() for t in frames)
+    lookalike_rows(*arrays, dys, dxs, np.array(_LOOKALIKE_GAPS, np.float32), out)
+    return torch.from_numpy(out)
 
 
 def _frame_median(x: torch.Tensor) -> torch.Tensor:

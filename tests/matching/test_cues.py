@@ -4,6 +4,7 @@ import torch.nn.functional as F
 
 from kstereo.data.render import RenderConfig, render_scene
 from kstereo.matching import HierarchicalZNCCMatcher, zncc_cost_volume
+from kstereo.matching import cues as cues_module
 from kstereo.matching.cues import (
     CUE_NAMES,
     ConfidenceCues,
@@ -97,6 +98,28 @@ class TestConfidenceCues:
         torch.testing.assert_close(
             lookalike_disagreement(grey, std, d), lookalike_disagreement(3 * grey + 7, 3 * std, d), atol=1e-5, rtol=0
         )
+
+    @pytest.mark.parametrize("shape", [(2, 1, 33, 47), (1, 1, 5, 3), (1, 1, 1, 1)])
+    def test_lookalike_kernel_equals_the_torch_form(self, shape, monkeypatch):
+        # the CPU float32 path is the numba kernel; its one difference is its own exp
+        torch.manual_seed(1)
+        grey = torch.rand(shape)
+        grey[..., : shape[-1] // 2] *= 0.05  # flat and textured regions, steps of disparity
+        std = torch.rand(shape) * 0.3
+        d = torch.randint(0, 12, shape).float()
+        compiled = lookalike_disagreement(grey, std, d)
+        monkeypatch.setattr(cues_module, "_compiled_lookalike", lambda *tensors: False)
+        reference = lookalike_disagreement(grey, std, d)
+        torch.testing.assert_close(compiled, reference, atol=1e-6, rtol=0)
+
+    def test_lookalike_kernel_takes_only_float32_cpu_tensors_outside_autograd(self):
+        grey = torch.rand(1, 1, 8, 8)
+        assert cues_module._compiled_lookalike(grey, grey, grey)
+        assert not cues_module._compiled_lookalike(grey.double(), grey.double(), grey.double())
+        assert not cues_module._compiled_lookalike(grey.requires_grad_(), grey, grey)
+        std = window_moments(grey, 3)[1]
+        lookalike_disagreement(grey, std, torch.zeros(1, 1, 8, 8)).sum().backward()  # torch form: differentiable
+        assert grey.grad is not None and torch.isfinite(grey.grad).all()
 
     def test_exception(self):
         with pytest.raises(ValueError, match="disparity"):
