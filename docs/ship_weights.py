@@ -30,8 +30,8 @@ def _data_description(data) -> str:
     )
 
 
-def _calibration(checkpoint: Path, cfg) -> tuple[float, float]:
-    """Fit p_out's Platt map on the run's validation split (its matched cache)."""
+def _calibration(checkpoint: Path, cfg, evidence: bool) -> tuple[float, ...]:
+    """Fit p_out's Platt map (with ``evidence``: and the cue weights) on the run's validation split."""
     import hydra
 
     from kstereo.inference.weights import load_refiner
@@ -42,9 +42,10 @@ def _calibration(checkpoint: Path, cfg) -> tuple[float, float]:
     datamodule.setup("validate")
     refiner, _ = load_refiner(checkpoint)
     cache = datamodule.val_cache
-    scale, shift = fit_p_out_calibration(refiner, (cache.record(i) for i in range(len(cache))), cfg.data.max_disparity)
-    print(f"p_out calibration: scale {scale:.4f}, shift {shift:.4f}")
-    return scale, shift
+    records = (cache.record(i) for i in range(len(cache)))
+    weights = fit_p_out_calibration(refiner, records, cfg.data.max_disparity, evidence=evidence)
+    print("p_out calibration:", ", ".join(f"{w:.4f}" for w in weights))
+    return weights
 
 
 def main() -> None:
@@ -54,6 +55,7 @@ def main() -> None:
     parser.add_argument("--command", required=True, help="the command line that trained it")
     parser.add_argument("--minutes", type=float, required=True, help="wall-clock training time")
     parser.add_argument("--calibrate", action="store_true", help="fit p_out's Platt map on the validation split")
+    parser.add_argument("--evidence", action="store_true", help="with --calibrate: the map reads cues and |delta|")
     args = parser.parse_args()
     run = Path(args.run)
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
@@ -71,8 +73,10 @@ def main() -> None:
     }
     changes = {}
     if args.calibrate:
-        changes["p_out_calibration"] = list(_calibration(run / "checkpoints" / "last.ckpt", cfg))
-        meta["p_out_calibration"] = f"Platt map fitted on the {cfg.data.val_scenes} validation scenes"
+        changes["p_out_calibration"] = list(_calibration(run / "checkpoints" / "last.ckpt", cfg, args.evidence))
+        inputs = "logit, cues and |delta|" if args.evidence else "logit"
+        scenes = cfg.data.val_scenes
+        meta["p_out_calibration"] = f"logistic map on the {inputs}, fitted on the {scenes} validation scenes"
     path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta, changes)
     card_path = WEIGHTS_DIR / "model_card.json"
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}

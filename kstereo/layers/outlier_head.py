@@ -90,10 +90,14 @@ class SeparableOutlierHead(nn.Module):
         scale, shift = self.calibration
         return logits if (scale, shift) == (1.0, 0.0) else logits * scale + shift
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """The calibrated logit, whatever :attr:`return_logits` says."""
         check_shape(x, "features", ["B", str(self.in_channels), "H", "W"])
         check_float_tensor(x, "features")
-        logits = self.calibrate(self.spatial_filter(self.reduce(x)))
+        return self.calibrate(self.spatial_filter(self.reduce(x)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        logits = self.logits(x)
         return logits if self.return_logits else torch.sigmoid(logits)
 
     def extra_repr(self) -> str:

@@ -335,8 +335,7 @@ class FusedRefiner(nn.Module):
             p_out = torch.zeros_like(delta)
         else:
             head = refiner.head
-            logit = head.calibrate(head.spatial_filter(logit))
-            p_out = logit if head.return_logits else torch.sigmoid(logit)
+            p_out = refiner.p_out_from_logit(head.calibrate(head.spatial_filter(logit)), delta, cues)
         return RefinerOutput(d_raw + delta, p_out, delta)
 
     def extra_repr(self) -> str:

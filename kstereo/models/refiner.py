@@ -54,6 +54,19 @@ def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 1)
 
 
+def _evidence_weights(calibration: Sequence[float], cue_channels: int) -> list[float]:
+    """The evidence weights after ``(scale, shift)`` in ``p_out_calibration``; checks the length."""
+    calibration = [float(v) for v in calibration]
+    if len(calibration) not in (2, cue_channels + 3):
+        raise ValueError(
+            f"p_out_calibration must be (scale, shift) or (scale, shift) and {cue_channels + 1} evidence weights "
+            f"(the {cue_channels} cues, then |delta|), got {len(calibration)} values"
+        )
+    for value in calibration[2:]:
+        check_finite_number(value, "p_out_calibration evidence weight")
+    return calibration[2:]
+
+
 def _check_widths(
     regression: tuple,
     hardswish: tuple,
@@ -110,6 +123,9 @@ class BayesianRefiner(nn.Module):
             input set.
         p_out_calibration: ``(scale, shift)`` of the outlier head's Platt map on its logit
             (:class:`~kstereo.layers.SeparableOutlierHead`), fitted after training; ``(1, 0)`` is none.
+            ``cue_channels + 1`` more weights make it read the evidence too: ``w . (cues, |delta|)``
+            is added to the logit (:meth:`p_out_from_logit`), fitted on validation data by
+            :func:`~kstereo.training.calibration.fit_p_out_calibration` with ``evidence=True``.
 
     Shape:
         - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`;
@@ -176,10 +192,13 @@ class BayesianRefiner(nn.Module):
             self.outlier = nn.Sequential(
                 *_stack(cin, outlier_channels, variational_outlier, lambda: nn.LeakyReLU(0.1), dropout, prior_std)
             )
-            self.head = SeparableOutlierHead(25, calibration=tuple(p_out_calibration))
+            self.head = SeparableOutlierHead(25, calibration=tuple(p_out_calibration)[:2])
         else:
             self.outlier = None
             self.head = None
+        evidence = _evidence_weights(p_out_calibration, cue_channels)
+        # a setting, not a weight (the state dict stays the same), but it follows .to()
+        self.register_buffer("evidence_weights", torch.tensor(evidence).view(1, -1, 1, 1), persistent=False)
 
     # -- inputs -------------------------------------------------------------------------------
     def _check_inputs(
@@ -253,10 +272,19 @@ class BayesianRefiner(nn.Module):
         shared = self.shared(context)
         delta = self.regression(shared)
         if self.outlier is not None:
-            p_out = self.head(self.outlier(torch.cat([context, shared], 1)))
+            p_out = self.p_out_from_logit(self.head.logits(self.outlier(torch.cat([context, shared], 1))), delta, cues)
         else:
             p_out = torch.zeros_like(delta)
         return RefinerOutput(d_raw + delta, p_out, delta)
+
+    def p_out_from_logit(self, logit: torch.Tensor, delta: torch.Tensor, cues: torch.Tensor | None) -> torch.Tensor:
+        """``p_out`` from the head's calibrated logit: plus the evidence term of a calibration
+        that reads the cues and ``|delta|``, then the sigmoid (unless the head returns logits)."""
+        if self.evidence_weights.numel():
+            parts = [delta.abs()] if cues is None else [cues[:, : self.cue_channels], delta.abs()]
+            weights = self.evidence_weights.to(logit.dtype)
+            logit = logit + (torch.cat(parts, 1) * weights).sum(1, keepdim=True)
+        return logit if self.head.return_logits else torch.sigmoid(logit)
 
     # -- Bayesian parts --------------------------------------------------------------------------
     def variational_layers(self) -> list[VariationalConv1x1]:

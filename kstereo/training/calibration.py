@@ -7,10 +7,17 @@ monotone map ``sigmoid(scale * logit(p_out) + shift)`` fitted by logistic regres
 validation split (never a test split) makes ``p_out <= 0.05`` mean "at most a 5% chance of
 an outlier" without touching the weights: the map is a setting of the outlier head
 (``BayesianRefiner(p_out_calibration=...)``).
+
+With ``evidence=True`` the same logistic regression also reads the domain-free cues and
+``|delta|``: ``p_out`` then knows, beside what the network says, how textured, ambiguous or
+fattened the pixel's match looks, which the network was trained to use on one mixture of
+domains and the calibration re-weighs on validation data. Measured on the validation scenes
+of the unseen render profiles, it lowers the ECE of every one (``docs/results/domains.md``).
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable
 
 import torch
@@ -20,34 +27,48 @@ from kstereo.models import BayesianRefiner, FusedRefiner
 __all__ = ["fit_logistic", "fit_p_out_calibration", "outlier_evidence"]
 
 
-def outlier_evidence(
-    refiner: BayesianRefiner, record: dict, max_disparity: int, outlier_px: float = 1.0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(logit, outlier)`` of one matched record's evaluable pixels, the logit before the
-    refiner's own calibration.
+def _uncalibrated(refiner: BayesianRefiner) -> BayesianRefiner:
+    """A copy of ``refiner`` whose ``p_out`` is the head's plain sigmoid (no map, no evidence)."""
+    plain = copy.deepcopy(refiner)
+    plain.head.calibration = (1.0, 0.0)
+    plain.evidence_weights = plain.evidence_weights[:, :0]
+    return plain
 
+
+def outlier_evidence(
+    refiner: BayesianRefiner, record: dict, max_disparity: int, outlier_px: float = 1.0, evidence: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(features, outlier)`` of one matched record's evaluable pixels.
+
+    ``features`` is :math:`(N, 1)`, the head's logit before any calibration, or with
+    ``evidence`` :math:`(N, K + 2)`: the logit, the first ``K = cue_channels`` cues and
+    ``|delta|``, in the order of :class:`~kstereo.models.BayesianRefiner`'s ``p_out_calibration``.
     Evaluable: finite ground truth, not occluded (where the record knows), the whole search
     range inside the frame (``x >= max_disparity``).
     """
-    cues = record.get("cues") if refiner.cue_channels else None
+    cues = record["cues"][None].float() if refiner.cue_channels else None
     inputs = [record[k][None].float() for k in ("d_raw", "cost_volume", "support")]
-    out = FusedRefiner(refiner)(*inputs, None if cues is None else cues[None].float())
+    out = FusedRefiner(_uncalibrated(refiner))(*inputs, cues)
     gt = record["disparity"][None]
     columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
     evaluable = torch.isfinite(gt) & (columns >= max_disparity)
     if "occlusion" in record:
         evaluable &= ~record["occlusion"][None].bool()
-    p = out.p_out[evaluable].double().clamp(1e-7, 1 - 1e-7)
-    scale, shift = refiner.head.calibration
-    logit = ((p / (1 - p)).log() - shift) / scale
-    return logit, (out.disparity - gt).abs()[evaluable] > outlier_px
+    p = out.p_out.double().clamp(1e-7, 1 - 1e-7)
+    maps = [(p / (1 - p)).log()]
+    if evidence:
+        maps += [] if cues is None else [cues[:, : refiner.cue_channels].double()]
+        maps.append(out.delta.abs().double())
+    features = torch.cat(maps, 1).permute(0, 2, 3, 1)[evaluable[:, 0]]
+    return features, (out.disparity - gt).abs()[evaluable] > outlier_px
 
 
-def fit_logistic(z: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tuple[float, float]:
-    """``(scale, shift)`` maximising the likelihood of ``y ~ Bernoulli(sigmoid(scale * z + shift))``.
+def fit_logistic(features: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tuple[float, ...]:
+    """Weights maximising the likelihood of ``y ~ Bernoulli(sigmoid(w . features + b))``.
 
-    Newton's method with backtracking on the two parameters (the problem is convex), with a
-    tiny ridge.
+    ``features`` is :math:`(N,)` or :math:`(N, F)`; the result is ``(w_1, b, w_2, ..., w_F)``:
+    for one feature the Platt map's ``(scale, shift)``. Newton's method with backtracking (the
+    problem is convex), with a tiny ridge.
 
     Example:
         >>> gen = torch.Generator().manual_seed(0)
@@ -56,21 +77,24 @@ def fit_logistic(z: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tuple[flo
         >>> [round(v, 1) for v in fit_logistic(z, y)]
         [2.0, 1.0]
     """
-    if z.numel() == 0:
+    if features.shape[0] == 0:
         raise ValueError("no evaluable pixels to fit the calibration on")
-    features = torch.stack([z.double(), torch.ones_like(z, dtype=torch.float64)], 1)
+    features = features.double().reshape(features.shape[0], -1)
+    design = torch.cat([features[:, :1], torch.ones_like(features[:, :1]), features[:, 1:]], 1)
     target = y.double()
+    ridge = 1e-6 * torch.eye(design.shape[1], dtype=torch.float64)
 
     def loss(theta: torch.Tensor) -> torch.Tensor:  # mean negative log-likelihood, stable form
-        logits = features @ theta
+        logits = design @ theta
         return (torch.nn.functional.softplus(logits) - target * logits).mean() + 5e-7 * theta.square().sum()
 
-    theta = torch.tensor([1.0, 0.0], dtype=torch.float64)
+    theta = torch.zeros(design.shape[1], dtype=torch.float64)
+    theta[0] = 1.0
     current = loss(theta)
     for _ in range(steps):
-        p = torch.sigmoid(features @ theta)
-        grad = features.t() @ (p - target) / len(z) + 1e-6 * theta
-        hessian = (features * (p * (1 - p))[:, None]).t() @ features / len(z) + 1e-6 * torch.eye(2, dtype=torch.float64)
+        p = torch.sigmoid(design @ theta)
+        grad = design.t() @ (p - target) / len(design) + 1e-6 * theta
+        hessian = (design * (p * (1 - p))[:, None]).t() @ design / len(design) + ridge
         step = torch.linalg.solve(hessian, grad)
         size = 1.0  # backtracking: a full Newton step can overshoot far from the optimum
         while size > 1e-4 and loss(theta - size * step) > current:
@@ -79,14 +103,20 @@ def fit_logistic(z: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tuple[flo
         previous, current = current, loss(theta)
         if (size * step).abs().max() < 1e-8 or previous - current < 1e-12:
             break
-    return float(theta[0]), float(theta[1])
+    return tuple(float(v) for v in theta)
 
 
 @torch.no_grad()
 def fit_p_out_calibration(
-    refiner: BayesianRefiner, records: Iterable[dict], max_disparity: int, outlier_px: float = 1.0
-) -> tuple[float, float]:
-    """The Platt map ``(scale, shift)`` for ``refiner`` from validation records.
+    refiner: BayesianRefiner,
+    records: Iterable[dict],
+    max_disparity: int,
+    outlier_px: float = 1.0,
+    evidence: bool = False,
+) -> tuple[float, ...]:
+    """The Platt map ``(scale, shift)`` for ``refiner`` from validation records; with
+    ``evidence``, followed by the weights of the cues and ``|delta|`` (the refiner's
+    ``p_out_calibration`` layout), so that ``p_out`` also reads what the cues say of the domain.
 
     Args:
         refiner: a trained refiner with an outlier branch.
@@ -95,6 +125,7 @@ def fit_p_out_calibration(
             ``occlusion``); never a test split.
         max_disparity: the matcher's range (pixels closer to the left border are not evaluable).
         outlier_px: an outlier is off by more than this (px).
+        evidence: also fit weights on the first ``cue_channels`` cues and ``|delta|``.
 
     Raises:
         ValueError: the refiner has no outlier branch, no record has an evaluable pixel, or
@@ -113,10 +144,10 @@ def fit_p_out_calibration(
     """
     if not refiner.has_outlier_branch:
         raise ValueError("a refiner without an outlier branch has no p_out to calibrate")
-    evidence = [outlier_evidence(refiner, r, max_disparity, outlier_px) for r in records]
-    z = torch.cat([e[0] for e in evidence]) if evidence else torch.zeros(0)
-    y = torch.cat([e[1] for e in evidence]) if evidence else torch.zeros(0, dtype=torch.bool)
-    scale, shift = fit_logistic(z, y)
-    if scale <= 0:
-        raise ValueError(f"p_out does not rank outliers on this data (fitted scale {scale:.3f} <= 0)")
-    return scale, shift
+    pairs = [outlier_evidence(refiner, r, max_disparity, outlier_px, evidence) for r in records]
+    if not pairs:
+        raise ValueError("no evaluable pixels to fit the calibration on")
+    weights = fit_logistic(torch.cat([f for f, _ in pairs]), torch.cat([y for _, y in pairs]))
+    if weights[0] <= 0:
+        raise ValueError(f"p_out does not rank outliers on this data (fitted scale {weights[0]:.3f} <= 0)")
+    return weights

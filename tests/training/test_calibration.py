@@ -75,3 +75,56 @@ def test_errors(records):
         BayesianRefiner(p_out_calibration=(0.0, 1.0))
     with pytest.raises(ValueError, match=r"calibration must be \(scale, shift\)"):
         BayesianRefiner(p_out_calibration=(1.0,))
+
+
+def test_evidence_calibration_adds_the_weighted_cues_and_delta_on_every_path(records):
+    torch.manual_seed(0)
+    plain = BayesianRefiner(radius=3, cue_channels=6).eval()
+    weights = (1.7, 0.8, 0.3, -0.2, 0.5, 0.1, 0.9, -0.4, 0.25)  # scale, shift, 6 cues, |delta|
+    calibrated = BayesianRefiner(radius=3, cue_channels=6, p_out_calibration=weights).eval()
+    calibrated.load_state_dict(plain.state_dict())  # a setting: the state dict is the same
+    r = records[0]
+    inputs = [r[k][None].float() for k in ("d_raw", "cost_volume", "support")]
+    cues = r["cues"][None].float()
+    out = plain.predict(*inputs, cues)
+    p = out.p_out.double()
+    evidence = torch.cat([cues.double(), out.delta.abs().double()], 1)
+    term = (evidence * torch.tensor(weights[2:], dtype=torch.float64).view(1, -1, 1, 1)).sum(1, keepdim=True)
+    want = torch.sigmoid(1.7 * torch.log(p / (1 - p)) + 0.8 + term)
+    torch.testing.assert_close(calibrated.predict(*inputs, cues).p_out.double(), want, atol=1e-5, rtol=0)
+    torch.testing.assert_close(FusedRefiner(calibrated)(*inputs, cues).p_out.double(), want, atol=1e-5, rtol=0)
+    assert calibrated.double().evidence_weights.dtype == torch.float64  # follows .to()
+
+
+def test_fit_with_evidence_recovers_the_platt_map_and_the_evidence_weights(records):
+    from kstereo.inference.weights import shipped_weights
+
+    refiner, _ = load_refiner(shipped_weights())
+    weights = fit_p_out_calibration(refiner, records, max_disparity=20, evidence=True)
+    assert len(weights) == 2 + refiner.cue_channels + 1 and weights[0] > 0
+    refiner_again = BayesianRefiner(**{**_config(), "p_out_calibration": weights}).eval()
+    refiner_again.load_state_dict(refiner.state_dict())
+    # refitting the calibrated refiner finds the same map: features are read before any map
+    again = fit_p_out_calibration(refiner_again, records, max_disparity=20, evidence=True)
+    assert again == pytest.approx(weights, abs=1e-3)
+
+
+def _config() -> dict:
+    from kstereo.inference.weights import shipped_weights
+
+    return dict(load_refiner(shipped_weights())[1]["model"])
+
+
+def test_fit_logistic_on_several_features():
+    gen = torch.Generator().manual_seed(2)
+    x = torch.randn(200_000, 3, generator=gen, dtype=torch.float64)
+    w = torch.tensor([1.5, -0.5, 0.8], dtype=torch.float64)
+    y = torch.rand(200_000, generator=gen, dtype=torch.float64) < torch.sigmoid(x @ w - 1)
+    assert fit_logistic(x, y) == pytest.approx((1.5, -1.0, -0.5, 0.8), abs=0.05)
+
+
+def test_evidence_weights_must_match_the_cues():
+    with pytest.raises(ValueError, match="4 evidence weights"):
+        BayesianRefiner(cue_channels=3, p_out_calibration=(1.0, 0.0, 0.5))
+    with pytest.raises(ValueError, match="evidence weight"):
+        BayesianRefiner(cue_channels=0, p_out_calibration=(1.0, 0.0, float("nan")))
