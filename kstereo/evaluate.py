@@ -51,6 +51,12 @@ def _parser() -> argparse.ArgumentParser:
         "default 3, half the matcher's window); 0: p_out alone",
     )
     parser.add_argument(
+        "--propagation",
+        type=int,
+        default=0,
+        help="rounds of hypothesis propagation after matching (kstereo.matching.propagation); default 0: none",
+    )
+    parser.add_argument(
         "--checkpoint",
         action="append",
         default=[],
@@ -101,7 +107,14 @@ def _evaluate(args, parser, refiners):
     from kstereo.evaluation.per_image import table5_rows
 
     pairs, title, d_max = _pairs(args, parser)
-    run = evaluate_pairs(pairs, refiners, d_max, args.threshold, discontinuity_margin=args.discontinuity_margin)
+    run = evaluate_pairs(
+        pairs,
+        refiners,
+        d_max,
+        args.threshold,
+        discontinuity_margin=args.discontinuity_margin,
+        propagation=args.propagation,
+    )
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
     return write_report(run, args.output, title)
@@ -114,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
     if args.discontinuity_margin < 0:
         parser.error(f"--discontinuity-margin must be >= 0, got {args.discontinuity_margin}")
+    if args.propagation < 0:
+        parser.error(f"--propagation must be >= 0, got {args.propagation}")
     if args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
     try:
@@ -136,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                 d_max,
                 threshold=args.threshold,
                 discontinuity_margin=args.discontinuity_margin,
+                propagation=args.propagation,
             )
         else:
             path = _evaluate(args, parser, refiners)

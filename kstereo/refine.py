@@ -40,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     parser.add_argument("--tile", type=int, default=None, help="refine in tiles of this size (bounded memory)")
     parser.add_argument(
+        "--propagation", type=int, default=0, help="rounds of hypothesis propagation after matching (slow; 0: none)"
+    )
+    parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )
     add_camera_arguments(parser)  # --realsense, --recording, --min-depth, --frames, --view, ...
@@ -111,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         if error:
             return fail(error)
         calibration = StereoCalibration.parse(args.calib) if args.calib else None
-        options = {"tile": args.tile}
+        options = {"tile": args.tile, "propagation": args.propagation}
         if args.checkpoint:
             pipeline = StereoPipeline.from_checkpoint(
                 args.checkpoint, args.max_disparity, args.threshold, args.device, **options

@@ -62,12 +62,13 @@ def domain_matrix(
     threshold: float = 0.05,
     progress: bool = True,
     discontinuity_margin: int | None = None,
+    propagation: int = 0,
 ) -> Path:
     """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
-    ``discontinuity_margin`` goes to :func:`~kstereo.evaluation.evaluate_pairs`.
+    ``discontinuity_margin`` and ``propagation`` go to :func:`~kstereo.evaluation.evaluate_pairs`.
     """
     import json
 
@@ -77,7 +78,9 @@ def domain_matrix(
     datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
     datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
     for name, pairs, d_max in datasets:
-        run = evaluate_pairs(pairs, refiners, d_max, threshold, progress=progress, discontinuity_margin=margin)
+        run = evaluate_pairs(
+            pairs, refiners, d_max, threshold, progress=progress, discontinuity_margin=margin, propagation=propagation
+        )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
     (output / "domains.json").write_text(json.dumps(rows, indent=2))

@@ -15,6 +15,7 @@ from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.discontinuities import screen_p_out
+from kstereo.matching.propagation import propagate_match
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
@@ -148,8 +149,8 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> 
 class _Tools:
     """The matcher and SGBM of each maximum disparity the pairs ask for, built once each."""
 
-    def __init__(self, window: int, levels: int, radius: int) -> None:
-        self.window, self.levels, self.radius = window, levels, radius
+    def __init__(self, window: int, levels: int, radius: int, propagation: int = 0) -> None:
+        self.window, self.levels, self.radius, self.propagation = window, levels, radius, propagation
         self.built: dict[int, tuple] = {}
 
     def __call__(self, max_disparity: int) -> tuple[HierarchicalZNCCMatcher, object]:
@@ -164,6 +165,8 @@ def _predict(pair: dict, refiners: dict, tools: _Tools, d_max: int, need_cues: b
     left, right = pair["left"][None], pair["right"][None]
     matcher, sgbm = tools(d_max)
     match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
+    if tools.propagation:
+        match, cues = propagate_match(matcher, left, right, match, cues, iterations=tools.propagation)
     preds = baseline_predictions(match, left, right, tools.window, d_max, sgbm)
     p_outs = {}
     for ref_name, refiner in refiners.items():
@@ -193,6 +196,7 @@ def evaluate_pairs(
     levels: int = 3,
     progress: bool = True,
     discontinuity_margin: int | None = None,
+    propagation: int = 0,
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
@@ -217,6 +221,9 @@ def evaluate_pairs(
         discontinuity_margin: pixels this close to a step of the raw disparity are never
             validated (:class:`~kstereo.inference.StereoPipeline`'s rule); ``None``:
             ``window // 2``; 0: ``p_out`` alone. ECE, reliability and AUSE rate ``p_out`` itself.
+        propagation: rounds of hypothesis propagation after matching
+            (:func:`~kstereo.matching.propagation.propagate_match`); every method then starts
+            from the propagated raw map.
 
     Example:
         >>> from kstereo.data.render import RenderConfig, render_scene
@@ -231,7 +238,7 @@ def evaluate_pairs(
     check_probability(threshold, "threshold")
     margin = discontinuity_margin_for(discontinuity_margin, window)
     radius = next(iter(refiners.values())).radius if refiners else 3
-    tools = _Tools(window, levels, radius)
+    tools = _Tools(window, levels, radius, propagation)
     need_cues = any(refiner.cue_channels for refiner in refiners.values())
     pooled, per_image, per_method, maps = _Pooled(), {name: [] for name in refiners}, {}, []
     if progress:

@@ -10,12 +10,13 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from kstereo.core.checks import check_probability
+from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.discontinuities import screen_p_out
+from kstereo.matching.propagation import propagate_match
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
@@ -50,6 +51,10 @@ class StereoPipeline(nn.Module):
             not validated, whatever their ``p_out`` (window fattening,
             :mod:`kstereo.matching.discontinuities`); ``None``: ``window // 2``, how far a
             window's fattening reaches; 0: ``p_out`` alone decides.
+        propagation: rounds of hypothesis propagation after matching
+            (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
+            resolution, against the coarsest level's window fattening); 0: none. On a CPU it
+            costs about 1 s a 640x480 frame on one core; the shipped refiner was trained without it.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -75,8 +80,11 @@ class StereoPipeline(nn.Module):
         fused: bool | None = None,
         backend: str = "auto",
         discontinuity_margin: int | None = None,
+        propagation: int = 0,
     ) -> None:
         super().__init__()
+        check_finite_number(propagation, "propagation", minimum=0, integer=True)
+        self.propagation = propagation
         check_probability(threshold, "threshold")
         self.discontinuity_margin = discontinuity_margin_for(discontinuity_margin, window)
         self.refiner = refiner.eval()
@@ -135,6 +143,8 @@ class StereoPipeline(nn.Module):
             match, cues = self.matcher.match_with_cues(left, right)
         else:
             match, cues = self.matcher(left, right), None
+        if self.propagation:
+            match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
         return inputs, None if cues is None else cues.to(dtype), match.disparity

@@ -44,6 +44,7 @@ __all__ = [
     "cue_channels",
     "lookalike_disagreement",
     "peak_margin",
+    "refresh_cues",
     "window_moments",
 ]
 
@@ -224,6 +225,33 @@ def cue_channels(
     up = _upsample_nearest(margin, height, width, 2 ** (levels - 1))
     lookalikes = lookalike_disagreement(grey, std, disparity)
     return torch.cat([texture, intensity, up, _uniqueness(disparity, radius), lookalikes], 1).to(disparity.dtype)
+
+
+def refresh_cues(
+    cues: torch.Tensor, left: torch.Tensor, disparity: torch.Tensor, window: int, radius: int
+) -> torch.Tensor:
+    """``cues`` with the channels that read the raw disparity (uniqueness, look-alikes)
+    recomputed for a new ``disparity``; the others describe the images and stay.
+
+    Shape:
+        - cues: :math:`(B, 6, H, W)`; left: :math:`(B, C, H, W)`; disparity :math:`(B, 1, H, W)`
+        - Output: :math:`(B, 6, H, W)`, a new tensor
+
+    Example:
+        >>> left = torch.rand(1, 1, 16, 24)
+        >>> d = torch.full((1, 1, 16, 24), 3.0)
+        >>> cues = confidence_cues(left, torch.roll(left, -3, dims=-1), d, 8, levels=1)
+        >>> torch.allclose(refresh_cues(cues, left, d, 7, 3), cues)
+        True
+    """
+    check_shape(cues, "cues", ["B", str(len(CUE_NAMES)), "H", "W"])
+    grey_left = _center(left)
+    std = window_moments(grey_left, window)[1]
+    out = cues.clone()
+    first = CUE_NAMES.index("uniqueness")
+    out[:, first : first + 1] = _uniqueness(disparity, radius).to(cues.dtype)
+    out[:, first + 1 :] = lookalike_disagreement(grey_left.mean(1, keepdim=True), std, disparity).to(cues.dtype)
+    return out
 
 
 def confidence_cues(

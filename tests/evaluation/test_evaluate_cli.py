@@ -72,3 +72,14 @@ def test_evaluate_cli_domain_matrix(tmp_path, weights):
         assert f"| {dataset} |" in table and (tmp_path / "d" / dataset / "results.json").is_file()
     rows = json.loads((tmp_path / "d" / "domains.json").read_text())
     assert set(rows["passive"]["refiner"]) >= {"mae_validated", "gross1_validated", "ece", "subpixel_gain"}
+
+
+def test_evaluate_cli_with_propagation(tmp_path, weights):
+    out = evaluate(
+        "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,
+        "--checkpoint", f"refiner={weights}", "--output", tmp_path / "e", "--propagation", 2,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads((tmp_path / "e" / "results.json").read_text())["methods"]["refiner"]["pixels"] > 0
+    bad = evaluate("--dataset", "rendered", "--propagation", -1, "--output", tmp_path / "b")
+    assert bad.returncode != 0 and "--propagation must be >= 0" in bad.stderr

@@ -160,6 +160,7 @@ def test_refine_list_goes_on_after_a_bad_pair(weights, pair, tmp_path, capsys):
         (["--device", "cuda:3"], "no CUDA device"),
         (["--tile", "20"], "tile must be a positive multiple of 16"),
         (["--pairs", "nowhere.txt"], "give either LEFT RIGHT or --pairs"),
+        (["--propagation", "-2"], "propagation must be >= 0"),
     ],
 )
 def test_refine_bad_options(weights, pair, tmp_path, capsys, extra, match):
@@ -219,3 +220,11 @@ def test_refine_a_checkpoint_that_is_random_bytes(pair, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "bad.ckpt: not a checkpoint" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_refine_with_propagation(weights, pair, tmp_path, capsys):
+    folder, _ = pair
+    code = refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output", tmp_path / "p",
+                       "--checkpoint", weights, "--propagation", 2)  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    assert (tmp_path / "p" / "disparity_semidense.pfm").is_file()
