@@ -8,6 +8,7 @@ window_stats` and one product sum over the window, in float64.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -31,9 +32,65 @@ def _score(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):  # pr
 
 
 @njit(cache=True, inline="always")
+def _score_cached(left, right, stats, y, x, d, half, eps, cols, stamp, key):  # pragma: no cover - compiled
+    """:func:`_score` with the window's column products kept in ``cols[d, column]`` while
+    ``stamp[d, column] == key``: the pixels of a row re-test mostly the same disparities, so
+    each column product is summed once instead of ``2 * half + 1`` times (same sums, same order)."""
+    mean_l, var_l, mean_r, var_r = stats
+    prod = var_l[y, x] * var_r[y, x - d]
+    if prod <= eps:
+        return -np.inf
+    s_lr = 0.0
+    for j in range(-half, half + 1):
+        xc = x + j
+        if stamp[d, xc] != key:
+            col = 0.0
+            for c in range(left.shape[0]):
+                for i in range(-half, half + 1):
+                    col += left[c, y + i, xc] * right[c, y + i, xc - d]
+            cols[d, xc] = col
+            stamp[d, xc] = key
+        s_lr += cols[d, xc]
+    n = left.shape[0] * (2 * half + 1) ** 2
+    z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
+    return min(max(z, -1.0), 1.0)
+
+
+@njit(cache=True, inline="always")
 def _inside(y, x, d, reach, half, height, width, d_max):  # pragma: no cover - compiled
     """Whether the windows of ``d - reach .. d + reach`` at ``(y, x)`` lie inside both images."""
     return d >= 0 and d <= d_max and y >= half and y < height - half and x + half < width and x - d - reach - half >= 0
+
+
+@njit(cache=True, inline="always")
+def _best_hypothesis(left, right, stats, current, y, x, offsets, limits, margin, cols, stamp, key, tried):  # noqa: E501
+    """The disparity pixel ``(y, x)`` takes this round: the best-scoring neighbour hypothesis
+    if it beats the pixel's own score by more than ``margin`` (ties: the first), else its own."""
+    dys, dxs = offsets
+    reach, half, d_max, eps = limits
+    height, width = current.shape
+    own = current[y, x]
+    if not _inside(y, x, own, reach, half, height, width, d_max):
+        return own
+    best = _score_cached(left, right, stats, y, x, own, half, eps, cols, stamp, key) + margin
+    if best >= 1.0:  # within the margin of a perfect score: cannot be beaten
+        return own
+    winner, count = own, 0
+    for k in range(dys.shape[0]):
+        d = current[min(max(y + dys[k], 0), height - 1), min(max(x + dxs[k], 0), width - 1)]
+        if abs(d - own) <= 1 or not _inside(y, x, d, reach, half, height, width, d_max):
+            continue
+        seen = False
+        for t in range(count):
+            seen = seen or tried[t] == d
+        if seen:
+            continue
+        tried[count] = d
+        count += 1
+        z = _score_cached(left, right, stats, y, x, d, half, eps, cols, stamp, key)
+        if z > best:
+            best, winner = z, d
+    return winner
 
 
 @njit(cache=True, parallel=True)
@@ -43,43 +100,29 @@ def propagate(
     """Adopt a neighbour's disparity where its ZNCC beats the pixel's own by more than ``margin``.
 
     Each round reads the previous round's map (Jacobi updates: the result does not depend on
-    the order of the threads) and revisits only pixels with a neighbour that changed in the
-    round before. A pixel and a hypothesis take part only where the windows of every
-    disparity that :func:`rebuild_band` may score, ``+- 2 radius`` around it, lie inside both
-    images; a pixel whose own score is within ``margin`` of 1 cannot be beaten and is skipped.
+    the order of the threads) and revisits only pixels that changed or have a neighbour that
+    changed in the round before. A pixel and a hypothesis take part only where the windows of
+    every disparity that :func:`rebuild_band` may score, ``+- 2 radius`` around it, lie inside
+    both images.
     """
     height, width = disparity.shape
-    reach = 2 * radius
+    stats, offsets, limits = (mean_l, var_l, mean_r, var_r), (dys, dxs), (2 * radius, half, d_max, eps)
     current = disparity.copy()
     active = np.ones((height, width), np.bool_)
-    for _ in range(iterations):
+    n_chunks = min(height, 4 * numba.get_num_threads())
+    for round_ in range(iterations):
         following = current.copy()
-        for y in prange(height):
+        for chunk in prange(n_chunks):
             tried = np.empty(dys.shape[0], np.int64)
-            for x in range(width):
-                if not active[y, x]:
-                    continue
-                own = current[y, x]
-                if not _inside(y, x, own, reach, half, height, width, d_max):
-                    continue
-                best = _score(left, right, mean_l, var_l, mean_r, var_r, y, x, own, half, eps) + margin
-                if best >= 1.0:
-                    continue
-                count = 0
-                for k in range(dys.shape[0]):
-                    d = current[min(max(y + dys[k], 0), height - 1), min(max(x + dxs[k], 0), width - 1)]
-                    if abs(d - own) <= 1 or not _inside(y, x, d, reach, half, height, width, d_max):
-                        continue
-                    seen = False
-                    for t in range(count):
-                        seen = seen or tried[t] == d
-                    if seen:
-                        continue
-                    tried[count] = d
-                    count += 1
-                    z = _score(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
-                    if z > best:
-                        best, following[y, x] = z, d
+            cols = np.empty((d_max + 1, width), np.float64)
+            stamp = np.full((d_max + 1, width), -1, np.int64)
+            for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+                key = round_ * height + y  # column products are valid for one row of one round
+                for x in range(width):
+                    if active[y, x]:
+                        following[y, x] = _best_hypothesis(
+                            left, right, stats, current, y, x, offsets, limits, margin, cols, stamp, key, tried
+                        )
         for y in prange(height):  # next round: the pixels that see a change
             for x in range(width):
                 seen = following[y, x] != current[y, x]
