@@ -31,6 +31,7 @@ def bench_pipeline(
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.inference import StereoPipeline
     from kstereo.matching.cues import cue_channels
+    from kstereo.matching.propagation import propagate_match
     from kstereo.models import FusedRefiner
 
     set_threads(threads)
@@ -54,6 +55,9 @@ def bench_pipeline(
                 lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
             ),
             "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
+            "hypothesis propagation, 3 rounds (opt-in, not in the pipeline's default)": median_ms(
+                lambda: propagate_match(matcher, left, right, match, cues), repeats
+            ),
             "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
         }
         ms.update(opencv_rows(left, right, threads, repeats, max_disparity))
