@@ -51,6 +51,13 @@ def _parser() -> argparse.ArgumentParser:
         "default 3, half the matcher's window); 0: p_out alone",
     )
     parser.add_argument(
+        "--min-peak-margin",
+        type=float,
+        default=0.2,  # kstereo.matching.discontinuities.MIN_PEAK_MARGIN, without importing torch here
+        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches; "
+        "default 0.2); 0: no such screen",
+    )
+    parser.add_argument(
         "--propagation",
         type=int,
         default=0,
@@ -114,6 +121,7 @@ def _evaluate(args, parser, refiners):
         args.threshold,
         discontinuity_margin=args.discontinuity_margin,
         propagation=args.propagation,
+        min_peak_margin=args.min_peak_margin,
     )
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
@@ -127,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
     if args.discontinuity_margin < 0:
         parser.error(f"--discontinuity-margin must be >= 0, got {args.discontinuity_margin}")
+    if not args.min_peak_margin >= 0:
+        parser.error(f"--min-peak-margin must be >= 0, got {args.min_peak_margin}")
     if args.propagation < 0:
         parser.error(f"--propagation must be >= 0, got {args.propagation}")
     if args.count < 1:
@@ -152,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                 threshold=args.threshold,
                 discontinuity_margin=args.discontinuity_margin,
                 propagation=args.propagation,
+                min_peak_margin=args.min_peak_margin,
             )
         else:
             path = _evaluate(args, parser, refiners)

@@ -43,6 +43,12 @@ def _parser() -> argparse.ArgumentParser:
         "--propagation", type=int, default=0, help="rounds of hypothesis propagation after matching (slow; 0: none)"
     )
     parser.add_argument(
+        "--min-peak-margin",
+        type=float,
+        default=0.2,  # kstereo.matching.discontinuities.MIN_PEAK_MARGIN, without importing torch here
+        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches); 0: off",
+    )
+    parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )
     add_camera_arguments(parser)  # --realsense, --recording, --min-depth, --frames, --view, ...
@@ -114,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if error:
             return fail(error)
         calibration = StereoCalibration.parse(args.calib) if args.calib else None
-        options = {"tile": args.tile, "propagation": args.propagation}
+        options = {"tile": args.tile, "propagation": args.propagation, "min_peak_margin": args.min_peak_margin}
         if args.checkpoint:
             pipeline = StereoPipeline.from_checkpoint(
                 args.checkpoint, args.max_disparity, args.threshold, args.device, **options

@@ -12,6 +12,7 @@ from pathlib import Path
 from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
 from kstereo.evaluation.report import write_report
 from kstereo.evaluation.runner import evaluate_pairs
+from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.models import BayesianRefiner
 
@@ -63,12 +64,14 @@ def domain_matrix(
     progress: bool = True,
     discontinuity_margin: int | None = None,
     propagation: int = 0,
+    min_peak_margin: float = MIN_PEAK_MARGIN,
 ) -> Path:
     """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
-    ``discontinuity_margin`` and ``propagation`` go to :func:`~kstereo.evaluation.evaluate_pairs`.
+    ``discontinuity_margin``, ``propagation`` and ``min_peak_margin`` go to
+    :func:`~kstereo.evaluation.evaluate_pairs`.
     """
     import json
 
@@ -79,7 +82,14 @@ def domain_matrix(
     datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
     for name, pairs, d_max in datasets:
         run = evaluate_pairs(
-            pairs, refiners, d_max, threshold, progress=progress, discontinuity_margin=margin, propagation=propagation
+            pairs,
+            refiners,
+            d_max,
+            threshold,
+            progress=progress,
+            discontinuity_margin=margin,
+            propagation=propagation,
+            min_peak_margin=min_peak_margin,
         )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
@@ -92,7 +102,10 @@ def domain_matrix(
         f"{motorcycle_max_disparity}, MAE at full resolution (x4). Gross shares, the sub-pixel gain and the "
         "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
         "not occluded (rendered), the whole search range inside the frame. Validated: p_out <= "
-        f"{threshold}" + (f" and more than {margin} px from a step of the raw disparity." if margin else "."),
+        f"{threshold}"
+        + (f", more than {margin} px from a step of the raw disparity" if margin else "")
+        + (f", coarsest-level peak margin >= {min_peak_margin}" if min_peak_margin else "")
+        + ".",
         "",
         *domain_table(rows),
     ]

@@ -13,8 +13,9 @@ from kstereo.evaluation.baselines import baseline_predictions, left_right_differ
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.cues import CUE_NAMES
+from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
-from kstereo.matching.discontinuities import screen_p_out
 from kstereo.matching.propagation import propagate_match
 from kstereo.models import BayesianRefiner, FusedRefiner
 
@@ -161,7 +162,8 @@ class _Tools:
 
 
 def _predict(pair: dict, refiners: dict, tools: _Tools, d_max: int, need_cues: bool):
-    """``(match, predictions, p_outs, right-view check)`` of one pair: every method's disparity."""
+    """``(match, predictions, p_outs, right-view check, peak margin)`` of one pair: every
+    method's disparity, and the ``peak_margin`` cue (``None`` without cues)."""
     left, right = pair["left"][None], pair["right"][None]
     matcher, sgbm = tools(d_max)
     match, cues = matcher.match_with_cues(left, right) if need_cues else (matcher(left, right), None)
@@ -174,7 +176,8 @@ def _predict(pair: dict, refiners: dict, tools: _Tools, d_max: int, need_cues: b
         predict = FusedRefiner(refiner) if left.device.type == "cpu" else refiner.predict
         out = predict(*match, cues if refiner.cue_channels else None)
         preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
-    return match, preds, p_outs, left_right_difference(matcher, left, right, match.disparity)
+    peak = None if cues is None else cues[:, CUE_NAMES.index("peak_margin") :][:, :1]
+    return match, preds, p_outs, left_right_difference(matcher, left, right, match.disparity), peak
 
 
 def _pair_maps(name: str, left: torch.Tensor, gt: torch.Tensor, preds: dict, p_outs: dict) -> dict:
@@ -197,6 +200,7 @@ def evaluate_pairs(
     progress: bool = True,
     discontinuity_margin: int | None = None,
     propagation: int = 0,
+    min_peak_margin: float = MIN_PEAK_MARGIN,
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
@@ -221,6 +225,8 @@ def evaluate_pairs(
         discontinuity_margin: pixels this close to a step of the raw disparity are never
             validated (:class:`~kstereo.inference.StereoPipeline`'s rule); ``None``:
             ``window // 2``; 0: ``p_out`` alone. ECE, reliability and AUSE rate ``p_out`` itself.
+        min_peak_margin: pixels whose coarsest-level peak margin is below this are never
+            validated (:class:`~kstereo.inference.StereoPipeline`'s ambiguity screen); 0: none.
         propagation: rounds of hypothesis propagation after matching
             (:func:`~kstereo.matching.propagation.propagate_match`); every method then starts
             from the propagated raw map.
@@ -239,7 +245,7 @@ def evaluate_pairs(
     margin = discontinuity_margin_for(discontinuity_margin, window)
     radius = next(iter(refiners.values())).radius if refiners else 3
     tools = _Tools(window, levels, radius, propagation)
-    need_cues = any(refiner.cue_channels for refiner in refiners.values())
+    need_cues = any(refiner.cue_channels for refiner in refiners.values()) or min_peak_margin > 0
     pooled, per_image, per_method, maps = _Pooled(), {name: [] for name in refiners}, {}, []
     if progress:
         from tqdm import tqdm
@@ -249,13 +255,13 @@ def evaluate_pairs(
         d_max = int(pair.get("max_disparity") or max_disparity)
         gt, known = _ground_truth(pair, index, d_max)
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
-        match, preds, p_outs, lr_check = _predict(pair, refiners, tools, d_max, need_cues)
+        match, preds, p_outs, lr_check, peak = _predict(pair, refiners, tools, d_max, need_cues)
         errors = {method: (pred - gt).abs() for method, pred in preds.items()}
         for method, error in errors.items():
             pooled.add(pooled.errors, method, error)
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
         for ref_name, p in p_outs.items():
-            screened = screen_p_out(p, match.disparity, margin)
+            screened = screen_p_out(p, match.disparity, margin, peak, min_peak_margin)
             pooled.add(pooled.p_out, ref_name, p)
             pooled.add(pooled.p_screened, ref_name, screened)
             row = image_row(name, errors, ref_name, screened, known, scale, threshold)
@@ -267,4 +273,4 @@ def evaluate_pairs(
         if len(maps) < MAPS_KEPT:
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
     results = _summarise(pooled, per_image, per_method, threshold)
-    return Evaluation({**results, "discontinuity_margin": margin}, maps)
+    return Evaluation({**results, "discontinuity_margin": margin, "min_peak_margin": min_peak_margin}, maps)

@@ -14,8 +14,9 @@ from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.cues import CUE_NAMES
+from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
-from kstereo.matching.discontinuities import screen_p_out
 from kstereo.matching.propagation import propagate_match
 from kstereo.models import BayesianRefiner, FusedRefiner
 
@@ -24,7 +25,7 @@ __all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
 
 class PipelineResult(NamedTuple):
     """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask
-    (``p_out <= threshold`` and away from the raw map's discontinuities)."""
+    (``p_out <= threshold``, away from the raw map's discontinuities, not ambiguous)."""
 
     disparity: torch.Tensor
     p_out: torch.Tensor
@@ -51,6 +52,10 @@ class StereoPipeline(nn.Module):
             not validated, whatever their ``p_out`` (window fattening,
             :mod:`kstereo.matching.discontinuities`); ``None``: ``window // 2``, how far a
             window's fattening reaches; 0: ``p_out`` alone decides.
+        min_peak_margin: pixels whose coarsest-level peak margin (the ``peak_margin`` cue) is
+            below this are not validated, whatever their ``p_out``: ambiguous matches, e.g. a
+            repetitive texture matched at a wrong period
+            (:data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN`); 0: no such screen.
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
@@ -81,10 +86,13 @@ class StereoPipeline(nn.Module):
         backend: str = "auto",
         discontinuity_margin: int | None = None,
         propagation: int = 0,
+        min_peak_margin: float = MIN_PEAK_MARGIN,
     ) -> None:
         super().__init__()
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
+        check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
         self.propagation = propagation
+        self.min_peak_margin = float(min_peak_margin)
         check_probability(threshold, "threshold")
         self.discontinuity_margin = discontinuity_margin_for(discontinuity_margin, window)
         self.refiner = refiner.eval()
@@ -139,7 +147,7 @@ class StereoPipeline(nn.Module):
     def _match(self, left: torch.Tensor, right: torch.Tensor) -> tuple:
         """The matcher's part: the refiner's inputs (in its dtype), the cues and ``d_raw``."""
         # the matcher checks the pair (shape, dtype, finite) itself
-        if self.refiner.cue_channels:
+        if self.refiner.cue_channels or self.min_peak_margin:  # the screen reads the peak_margin cue
             match, cues = self.matcher.match_with_cues(left, right)
         else:
             match, cues = self.matcher(left, right), None
@@ -147,19 +155,22 @@ class StereoPipeline(nn.Module):
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
-        return inputs, None if cues is None else cues.to(dtype), match.disparity
+        peak = None if cues is None else cues[:, CUE_NAMES.index("peak_margin") :][:, :1]
+        cues = cues.to(dtype) if cues is not None and self.refiner.cue_channels else None
+        return inputs, cues, match.disparity, peak
 
     @torch.no_grad()
     def _refine(self, matched: tuple) -> PipelineResult:
         """The refiner's part, from :meth:`_match`'s output."""
-        inputs, cues, raw = matched
+        inputs, cues, raw, peak = matched
         fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
             disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
         else:
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        validated = screen_p_out(p_out, raw, self.discontinuity_margin) <= self.threshold
+        screened = screen_p_out(p_out, raw, self.discontinuity_margin, peak, self.min_peak_margin)
+        validated = screened <= self.threshold
         return PipelineResult(disparity, p_out, raw, validated)
 
     def stream(

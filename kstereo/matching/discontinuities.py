@@ -7,6 +7,16 @@ come with a strong ZNCC peak, so neither a left-right check nor the refiner's ``
 reliably sees them (on Motorcycle, 86% of the gross errors ``p_out`` validates lie within 2 px
 of a depth edge). Leaving the pixels within ``window // 2`` of a raw step out of the
 semi-dense map removes most of them, at a known cost in density.
+
+A second screen covers ambiguous matches: where the coarsest level's full search found a rival
+peak almost as high as the best (:func:`~kstereo.matching.cues.peak_margin`, the
+``peak_margin`` cue), the coarse-to-fine search chose between periods of a repetitive texture
+(stripes, checkerboards) or between noise peaks, and the finer levels only refine that choice.
+Such a wrong period is consistent over a whole surface, with a strong peak at the finest level,
+and the refiner validates it. :data:`MIN_PEAK_MARGIN` (0.2) is the smallest margin at which the
+validated share off by more than 1 px stays within the 5% that ``p_out <= 0.05`` promises on
+the validation scenes of every render profile (passive 30% to 4.9%, ambient 1.6% to 0.26%,
+the training mixture 1.6% to 0.6%, for 1.8 points of density on ``active``).
 """
 
 from __future__ import annotations
@@ -17,7 +27,10 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
-__all__ = ["NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
+__all__ = ["MIN_PEAK_MARGIN", "NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
+
+#: Pixels whose coarsest-level peak margin is below this are never validated (see above).
+MIN_PEAK_MARGIN = 0.2
 
 
 def discontinuity_margin(margin: int | None, window: int) -> int:
@@ -97,21 +110,39 @@ class NearDiscontinuity(nn.Module):
         return f"margin={self.margin}, jump={self.jump}"
 
 
-def screen_p_out(p_out: torch.Tensor, disparity: torch.Tensor, margin: int) -> torch.Tensor:
-    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step.
+def screen_p_out(
+    p_out: torch.Tensor,
+    disparity: torch.Tensor,
+    margin: int,
+    peak_margin: torch.Tensor | None = None,
+    min_peak_margin: float = 0.0,
+) -> torch.Tensor:
+    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step
+    and, with ``peak_margin``, where it is below ``min_peak_margin`` (an ambiguous match).
 
-    ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0`` returns ``p_out``.
+    ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0`` and
+    ``min_peak_margin=0`` return ``p_out``.
 
     Shape:
-        - p_out, disparity: :math:`(B, 1, H, W)`
+        - p_out, disparity, peak_margin: :math:`(B, 1, H, W)`
         - Output: :math:`(B, 1, H, W)`
 
     Example:
         >>> d = torch.tensor([[[[5.0, 5, 5, 5, 9, 9, 9, 9]]]])
         >>> screen_p_out(torch.zeros_like(d), d, 1)[0, 0, 0].tolist()
         [0.0, 0.0, inf, inf, inf, inf, 0.0, 0.0]
+        >>> margins = torch.tensor([[[[0.5, 0.1, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5]]]])
+        >>> screen_p_out(torch.zeros_like(d), d, 1, margins, 0.2)[0, 0, 0].tolist()
+        [0.0, inf, inf, inf, inf, inf, 0.0, 0.0]
     """
-    if not margin:
+    check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
+    refused = near_discontinuity(disparity, margin) if margin else None
+    if min_peak_margin > 0:
+        if peak_margin is None:
+            raise ValueError("min_peak_margin > 0 needs the peak_margin map (the matcher's peak_margin cue)")
+        check_shape(peak_margin, "peak_margin", ["B", "1", "H", "W"])
+        ambiguous = peak_margin < min_peak_margin
+        refused = ambiguous if refused is None else refused | ambiguous
+    if refused is None:
         return p_out
-    near = near_discontinuity(disparity, margin)
-    return torch.where(near, torch.full_like(p_out, float("inf")), p_out)
+    return torch.where(refused, torch.full_like(p_out, float("inf")), p_out)

@@ -83,3 +83,14 @@ def test_evaluate_cli_with_propagation(tmp_path, weights):
     assert json.loads((tmp_path / "e" / "results.json").read_text())["methods"]["refiner"]["pixels"] > 0
     bad = evaluate("--dataset", "rendered", "--propagation", -1, "--output", tmp_path / "b")
     assert bad.returncode != 0 and "--propagation must be >= 0" in bad.stderr
+    bad = evaluate("--dataset", "rendered", "--min-peak-margin", -0.5, "--output", tmp_path / "b")
+    assert bad.returncode != 0 and "--min-peak-margin must be >= 0" in bad.stderr
+
+
+def test_cli_defaults_are_the_library_constant():
+    from kstereo.evaluate import _parser
+    from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
+    from kstereo.refine import _parser as refine_parser
+
+    assert _parser().parse_args([]).min_peak_margin == MIN_PEAK_MARGIN
+    assert refine_parser().parse_args(["l.png", "r.png", "--output", "o"]).min_peak_margin == MIN_PEAK_MARGIN

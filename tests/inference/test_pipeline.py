@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from kstereo.inference import StereoPipeline
-from kstereo.matching.discontinuities import near_discontinuity
+from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, near_discontinuity
 from kstereo.models import BayesianRefiner
 
 
@@ -171,11 +171,31 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
     refiner = BayesianRefiner(radius=3).eval()
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
-    plain = StereoPipeline(refiner, 24, levels=2, discontinuity_margin=0)(left, right)
-    guarded = StereoPipeline(refiner, 24, levels=2)(left, right)  # window // 2 = 3
+    plain = StereoPipeline(refiner, 24, levels=2, discontinuity_margin=0, min_peak_margin=0)(left, right)
+    guarded = StereoPipeline(refiner, 24, levels=2, min_peak_margin=0)(left, right)  # window // 2 = 3
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
     assert near.any() and torch.equal(guarded.validated, plain.validated & ~near)
     assert torch.equal(guarded.p_out, plain.p_out) and torch.equal(guarded.disparity, plain.disparity)
     with pytest.raises(ValueError, match="discontinuity_margin"):
         StereoPipeline(refiner, 24, discontinuity_margin=-1)
+
+
+def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    refiner = BayesianRefiner(radius=3).eval()  # no cues: the screen computes them itself
+    with torch.no_grad():
+        refiner.head.reduce.bias.fill_(-20.0)
+    options = {"levels": 2, "discontinuity_margin": 0}
+    plain = StereoPipeline(refiner, 24, min_peak_margin=0, **options)(left, right)
+    screened = StereoPipeline(refiner, 24, min_peak_margin=0.3, **options)(left, right)
+    peak = StereoPipeline(refiner, 24, **options).matcher.match_with_cues(left, right)[1][:, 2:3]
+    ambiguous = peak < 0.3
+    assert ambiguous.any() and (~ambiguous).any()
+    assert torch.equal(screened.validated, plain.validated & ~ambiguous)
+    assert torch.equal(screened.p_out, plain.p_out) and torch.equal(screened.disparity, plain.disparity)
+    default = StereoPipeline(refiner, 24, **options)
+    assert default.min_peak_margin == MIN_PEAK_MARGIN == 0.2
+    with pytest.raises(ValueError, match="min_peak_margin"):
+        StereoPipeline(refiner, 24, min_peak_margin=-0.1)

@@ -161,6 +161,7 @@ def test_refine_list_goes_on_after_a_bad_pair(weights, pair, tmp_path, capsys):
         (["--tile", "20"], "tile must be a positive multiple of 16"),
         (["--pairs", "nowhere.txt"], "give either LEFT RIGHT or --pairs"),
         (["--propagation", "-2"], "propagation must be >= 0"),
+        (["--min-peak-margin", "-1"], "min_peak_margin must be >= 0"),
     ],
 )
 def test_refine_bad_options(weights, pair, tmp_path, capsys, extra, match):

@@ -67,3 +67,17 @@ def test_discontinuity_margin_defaults_to_half_the_window():
         discontinuity_margin(-1, 7)
     with pytest.raises(TypeError, match="discontinuity_margin must be an integer"):
         discontinuity_margin(2.5, 7)
+
+
+def test_screen_p_out_refuses_ambiguous_pixels():
+    d = torch.zeros(1, 1, 4, 6)
+    p = torch.full_like(d, 0.01)
+    peak = torch.full_like(d, 0.5)
+    peak[..., 1, 2] = 0.05
+    screened = screen_p_out(p, d, 0, peak, 0.2)
+    assert torch.isinf(screened[..., 1, 2]) and (screened.isinf().sum() == 1)
+    assert torch.equal(screen_p_out(p, d, 0, peak, 0.0), p)  # off: p_out itself
+    with pytest.raises(ValueError, match="needs the peak_margin map"):
+        screen_p_out(p, d, 0, None, 0.2)
+    with pytest.raises(ValueError, match="min_peak_margin"):
+        screen_p_out(p, d, 0, peak, -1.0)
