@@ -38,6 +38,7 @@ from kstereo.layers import (
 )
 from kstereo.layers.padding import ReplicateConv2d
 from kstereo.models.sampling import _stochastic_layers, mc_mode
+from kstereo.models.settings import _check_widths, _evidence_weights
 
 __all__ = ["BayesianRefiner", "RefinerOutput"]
 
@@ -52,37 +53,6 @@ class RefinerOutput(NamedTuple):
 
 def _conv1x1(cin: int, cout: int) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 1)
-
-
-def _evidence_weights(calibration: Sequence[float], cue_channels: int) -> list[float]:
-    """The evidence weights after ``(scale, shift)`` in ``p_out_calibration``; checks the length."""
-    calibration = [float(v) for v in calibration]
-    if len(calibration) not in (2, cue_channels + 3):
-        raise ValueError(
-            f"p_out_calibration must be (scale, shift) or (scale, shift) and {cue_channels + 1} evidence weights "
-            f"(the {cue_channels} cues, then |delta|), got {len(calibration)} values"
-        )
-    for value in calibration[2:]:
-        check_finite_number(value, "p_out_calibration evidence weight")
-    return calibration[2:]
-
-
-def _check_widths(
-    regression: tuple,
-    hardswish: tuple,
-    outlier: tuple,
-    variational_regression: int,
-    variational_outlier: int,
-    branch: bool,
-) -> None:
-    if len(regression) != 2:
-        raise ValueError(f"regression_channels must name the 2 shared layers, got {regression}")
-    if not 0 <= variational_regression <= len(hardswish):
-        raise ValueError(f"variational_regression must be in [0, {len(hardswish)}], got {variational_regression}")
-    if branch and (not outlier or outlier[-1] != 25):
-        raise ValueError(f"outlier_channels must end with the head's 25 inputs, got {outlier}")
-    if branch and not 0 <= variational_outlier <= len(outlier):
-        raise ValueError(f"variational_outlier must be in [0, {len(outlier)}], got {variational_outlier}")
 
 
 def _stack(cin: int, widths: tuple, variational: int, activation, dropout: float, prior_std: float) -> list[nn.Module]:
