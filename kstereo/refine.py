@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         from kstereo.core.checks import check_probability
         from kstereo.inference.geometry import StereoCalibration
         from kstereo.inference.outputs import refine_pair
-        from kstereo.inference.pipeline import StereoPipeline
+        from kstereo.inference.pipeline import pipeline_from_args
 
         check_probability(args.threshold, "--threshold")
 
@@ -120,13 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if error:
             return fail(error)
         calibration = StereoCalibration.parse(args.calib) if args.calib else None
-        options = {"tile": args.tile, "propagation": args.propagation, "min_peak_margin": args.min_peak_margin}
-        if args.checkpoint:
-            pipeline = StereoPipeline.from_checkpoint(
-                args.checkpoint, args.max_disparity, args.threshold, args.device, **options
-            )
-        else:
-            pipeline = StereoPipeline.from_pretrained(args.max_disparity, args.threshold, args.device, **options)
+        pipeline = pipeline_from_args(args, args.max_disparity)
         if pairs is not None:
             return _run_batch(pipeline, pairs, Path(args.output), calibration)
         info = refine_pair(pipeline, args.left, args.right, Path(args.output), calibration)

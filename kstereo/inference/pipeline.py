@@ -20,7 +20,7 @@ from kstereo.matching.discontinuities import discontinuity_margin as discontinui
 from kstereo.matching.propagation import propagate_match
 from kstereo.models import BayesianRefiner, FusedRefiner
 
-__all__ = ["PipelineResult", "StereoPipeline", "pretrained"]
+__all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained"]
 
 
 class PipelineResult(NamedTuple):
@@ -230,3 +230,13 @@ class StereoPipeline(nn.Module):
 def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
     """The shipped refiner alone (eval mode)."""
     return StereoPipeline.from_pretrained(outlier_branch=outlier_branch).refiner
+
+
+def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
+    """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights),
+    ``--threshold``, ``--device``, ``--tile``, ``--propagation`` and ``--min-peak-margin``
+    (``args`` is their :class:`argparse.Namespace`)."""
+    options = {"tile": args.tile, "propagation": args.propagation, "min_peak_margin": args.min_peak_margin}
+    if args.checkpoint:
+        return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)
+    return StereoPipeline.from_pretrained(max_disparity, args.threshold, args.device, **options)

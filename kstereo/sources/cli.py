@@ -108,15 +108,6 @@ def _open_source(args: argparse.Namespace):
     return RealSenseCamera(args.realsense or None, exposure=args.exposure)
 
 
-def _pipeline(args: argparse.Namespace, max_disparity: int):
-    from kstereo.inference.pipeline import StereoPipeline
-
-    options = {"tile": args.tile}
-    if args.checkpoint:
-        return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)
-    return StereoPipeline.from_pretrained(max_disparity, args.threshold, args.device, **options)
-
-
 def _refine_frames(args, source, pipeline, output: Path, view, max_disparity: int) -> list[float]:
     """Refine and write each frame; returns the validated densities."""
     from tqdm import tqdm
@@ -166,6 +157,7 @@ def run_camera(args: argparse.Namespace) -> int:
         import torch
 
         from kstereo.core.checks import check_probability
+        from kstereo.inference.pipeline import pipeline_from_args
 
         check_probability(args.threshold, "--threshold")
         if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -174,7 +166,7 @@ def run_camera(args: argparse.Namespace) -> int:
         calibration = source.calibration
         width, height = source.size
         max_disparity = args.max_disparity or disparity_range(calibration, args.min_depth, width)
-        pipeline = _pipeline(args, max_disparity)
+        pipeline = pipeline_from_args(args, max_disparity)
         if args.view or args.rerun_save:
             from kstereo.sources.view import RerunView
 

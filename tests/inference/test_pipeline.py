@@ -199,3 +199,13 @@ def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
     assert default.min_peak_margin == MIN_PEAK_MARGIN == 0.2
     with pytest.raises(ValueError, match="min_peak_margin"):
         StereoPipeline(refiner, 24, min_peak_margin=-0.1)
+
+
+def test_pipeline_from_args_takes_every_cli_setting():
+    from argparse import Namespace
+
+    from kstereo.inference.pipeline import pipeline_from_args
+
+    args = Namespace(checkpoint=None, threshold=0.1, device="cpu", tile=None, propagation=2, min_peak_margin=0.3)
+    pipe = pipeline_from_args(args, 48)
+    assert (pipe.threshold, pipe.propagation, pipe.min_peak_margin, pipe.matcher.max_disparity) == (0.1, 2, 0.3, 48)
