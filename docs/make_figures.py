@@ -1,6 +1,6 @@
 """Pictures for the documentation, made by the project's own code.
 
-    python docs/make_figures.py            # writes docs/_static/*.png
+python docs/make_figures.py            # writes docs/_static/*.png
 """
 
 from __future__ import annotations
@@ -71,6 +71,47 @@ def point_cloud(seed: int = 2_000_123) -> Path:
     return path
 
 
+def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
+    """What each screen of the semi-dense map refuses, on a validation scene of stripes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from kstereo import StereoPipeline
+    from kstereo.data.render import profile_seed, scaled_config
+    from kstereo.matching.cues import CUE_NAMES
+
+    scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
+    left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
+    runs = {
+        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(160, discontinuity_margin=0, min_peak_margin=0),
+        "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0),
+        "and peak margin >= 0.2 (default)": StereoPipeline.from_pretrained(160),
+    }
+    margin = runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1][0, CUE_NAMES.index("peak_margin")]
+    fig, axes = plt.subplots(1, 5, figsize=(17, 3.5))
+    axes[0].imshow(left[0, 0].numpy(), cmap="gray")
+    axes[0].set_title("left (a validation scene)")
+    axes[1].imshow(margin.numpy(), cmap="viridis", vmin=0, vmax=0.6)
+    axes[1].set_title("coarsest-level peak margin")
+    for ax, (name, pipe) in zip(axes[2:], runs.items(), strict=True):
+        out = pipe(left, right)
+        err = np.abs(out.disparity[0, 0].numpy() - gt)
+        valid = out.validated[0, 0].numpy() & np.isfinite(gt)
+        ax.imshow(np.where(valid, np.minimum(err, 2.0), np.nan), cmap="inferno", vmin=0, vmax=2)
+        gross = float((err[valid] > 1).mean()) if valid.any() else 0.0
+        ax.set_title(f"{name}\n{100 * valid.mean():.1f}% validated, {100 * gross:.1f}% off > 1 px", fontsize=9)
+    for ax in axes:
+        ax.axis("off")
+    fig.tight_layout()
+    path = STATIC / "semi_dense_screens.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
 if __name__ == "__main__":
     print(rendered_pair())
     print(point_cloud())
+    print(semi_dense_screens())
