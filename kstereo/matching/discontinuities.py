@@ -141,6 +141,8 @@ def screen_p_out(
         if peak_margin is None:
             raise ValueError("min_peak_margin > 0 needs the peak_margin map (the matcher's peak_margin cue)")
         check_shape(peak_margin, "peak_margin", ["B", "1", "H", "W"])
+        if peak_margin.shape != p_out.shape:
+            raise ValueError(f"peak_margin {tuple(peak_margin.shape)} must have p_out's shape {tuple(p_out.shape)}")
         ambiguous = peak_margin < min_peak_margin
         refused = ambiguous if refused is None else refused | ambiguous
     if refused is None:

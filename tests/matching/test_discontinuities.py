@@ -81,3 +81,5 @@ def test_screen_p_out_refuses_ambiguous_pixels():
         screen_p_out(p, d, 0, None, 0.2)
     with pytest.raises(ValueError, match="min_peak_margin"):
         screen_p_out(p, d, 0, peak, -1.0)
+    with pytest.raises(ValueError, match="must have p_out's shape"):
+        screen_p_out(p, d, 0, peak[..., :1, :], 0.2)  # would broadcast silently
