@@ -83,3 +83,12 @@ def test_screen_p_out_refuses_ambiguous_pixels():
         screen_p_out(p, d, 0, peak, -1.0)
     with pytest.raises(ValueError, match="must have p_out's shape"):
         screen_p_out(p, d, 0, peak[..., :1, :], 0.2)  # would broadcast silently
+
+
+@pytest.mark.parametrize("margin", [1, 3, 5])
+def test_near_discontinuity_equals_a_square_max_pooling(margin):
+    torch.manual_seed(margin)
+    d = torch.randint(0, 3, (2, 1, 23, 31)).float() * 2  # steps of 2 px everywhere at random
+    steps = near_discontinuity(d, 0)
+    want = torch.nn.functional.max_pool2d(steps.float(), 2 * margin + 1, stride=1, padding=margin) > 0
+    assert torch.equal(near_discontinuity(d, margin), want)
