@@ -80,7 +80,7 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
 
     from kstereo import StereoPipeline
     from kstereo.data.render import profile_seed, scaled_config
-    from kstereo.matching.cues import CUE_NAMES
+    from kstereo.matching.cues import cue_map
 
     scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
     left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
@@ -89,7 +89,7 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
         "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0),
         "and peak margin >= 0.2 (default)": StereoPipeline.from_pretrained(160),
     }
-    margin = runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1][0, CUE_NAMES.index("peak_margin")]
+    margin = cue_map(runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1], "peak_margin")[0, 0]
     fig, axes = plt.subplots(1, 5, figsize=(17, 3.5))
     axes[0].imshow(left[0, 0].numpy(), cmap="gray")
     axes[0].set_title("left (a validation scene)")

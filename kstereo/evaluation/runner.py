@@ -13,7 +13,7 @@ from kstereo.evaluation.baselines import baseline_predictions, left_right_differ
 from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.cues import CUE_NAMES
+from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
@@ -176,7 +176,7 @@ def _predict(pair: dict, refiners: dict, tools: _Tools, d_max: int, need_cues: b
         predict = FusedRefiner(refiner) if left.device.type == "cpu" else refiner.predict
         out = predict(*match, cues if refiner.cue_channels else None)
         preds[ref_name], p_outs[ref_name] = out.disparity, out.p_out
-    peak = None if cues is None else cues[:, CUE_NAMES.index("peak_margin") :][:, :1]
+    peak = None if cues is None else cue_map(cues, "peak_margin")
     return match, preds, p_outs, left_right_difference(matcher, left, right, match.disparity), peak
 
 

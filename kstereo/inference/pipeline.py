@@ -14,7 +14,7 @@ from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.cues import CUE_NAMES
+from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
@@ -59,7 +59,8 @@ class StereoPipeline(nn.Module):
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
-            costs about 1 s a 640x480 frame on one core; the shipped refiner was trained without it.
+            costs 376 ms a 640x480 frame on 2 cores (473 ms on one); the shipped refiner was
+            trained without it.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -155,7 +156,7 @@ class StereoPipeline(nn.Module):
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
-        peak = None if cues is None else cues[:, CUE_NAMES.index("peak_margin") :][:, :1]
+        peak = None if cues is None else cue_map(cues, "peak_margin")
         cues = cues.to(dtype) if cues is not None and self.refiner.cue_channels else None
         return inputs, cues, match.disparity, peak
 

@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_odd, check_shape
+from kstereo.matching._backend import compiled_kernels_apply
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_stereo_pair
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "ConfidenceCues",
     "confidence_cues",
     "cue_channels",
+    "cue_map",
     "lookalike_disagreement",
     "peak_margin",
     "refresh_cues",
@@ -168,13 +170,7 @@ def lookalike_disagreement(grey: torch.Tensor, std: torch.Tensor, disparity: tor
 
 def _compiled_lookalike(*tensors: torch.Tensor) -> bool:
     """Whether the numba kernel can take these: float32 CPU tensors outside autograd."""
-    from kstereo.matching.hierarchical import numba_available
-
-    return (
-        all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
-        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
-        and numba_available()
-    )
+    return compiled_kernels_apply(*tensors, dtype=torch.float32)
 
 
 def _lookalike_numba(grey: torch.Tensor, inv_scale: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
@@ -225,6 +221,27 @@ def cue_channels(
     up = _upsample_nearest(margin, height, width, 2 ** (levels - 1))
     lookalikes = lookalike_disagreement(grey, std, disparity)
     return torch.cat([texture, intensity, up, _uniqueness(disparity, radius), lookalikes], 1).to(disparity.dtype)
+
+
+def cue_map(cues: torch.Tensor, name: str) -> torch.Tensor:
+    """The channel ``name`` of a :data:`CUE_NAMES` stack, kept 4-D.
+
+    Shape:
+        - cues: :math:`(B, K, H, W)` with the first ``K`` of :data:`CUE_NAMES`
+        - Output: :math:`(B, 1, H, W)`, a view
+
+    Example:
+        >>> cues = torch.arange(6.0).view(1, 6, 1, 1).expand(2, 6, 3, 4)
+        >>> cue_map(cues, "peak_margin").shape, float(cue_map(cues, "peak_margin")[0, 0, 0, 0])
+        (torch.Size([2, 1, 3, 4]), 2.0)
+    """
+    if name not in CUE_NAMES:
+        raise ValueError(f"unknown cue {name!r}; known: {', '.join(CUE_NAMES)}")
+    check_shape(cues, "cues", ["B", "K", "H", "W"])
+    index = CUE_NAMES.index(name)
+    if index >= cues.shape[1]:
+        raise ValueError(f"cues of shape {tuple(cues.shape)} hold no {name!r} channel (it is channel {index})")
+    return cues[:, index : index + 1]
 
 
 def refresh_cues(

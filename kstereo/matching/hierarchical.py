@@ -12,6 +12,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_odd
 from kstereo.layers.truncate import cost_volume_truncate
+from kstereo.matching._backend import compiled_kernels_apply, numba_available
 from kstereo.matching.cues import _replicate_interior, cue_channels, peak_margin, window_moments
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, _zncc_volume, check_stereo_pair
 
@@ -29,15 +30,6 @@ class MatchResult(NamedTuple):
     disparity: torch.Tensor
     cost_volume: torch.Tensor
     support: torch.Tensor
-
-
-def numba_available() -> bool:
-    """Whether the compiled CPU kernel can be used (numba is installed)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def _pyramid(image: torch.Tensor, levels: int) -> list[torch.Tensor]:
@@ -129,8 +121,7 @@ class HierarchicalZNCCMatcher(nn.Module):
     def _use_numba(self, left: torch.Tensor, right: torch.Tensor) -> bool:
         if self.backend != "auto":
             return self.backend == "numba"
-        needs_grad = torch.is_grad_enabled() and (left.requires_grad or right.requires_grad)
-        return left.device.type == "cpu" and not needs_grad and numba_available()
+        return compiled_kernels_apply(left, right)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> MatchResult:
         return self._match(left, right)[0]

@@ -9,9 +9,11 @@ refiner validates it. Re-testing the disparities of neighbours 4, 8 and 16 px aw
 full-resolution window finds the weak surface's own disparity wherever its texture carries
 a better score, and a few rounds carry it across the fattened band.
 
-Measured with the shipped refiner on the validation scenes of the unseen render profiles (4
-each, 640x480, 3 rounds): the share of validated pixels off by more than 1 px goes from 4.0%
-to 0.2% on ``passive`` and from 3.1% to 1.1% on ``ambient``.
+It does not help where a whole surface of repetitive texture is matched at a wrong period: no
+neighbour holds a better hypothesis there. Measured on the test scenes of every render profile
+and on Motorcycle with the shipped refiner (``docs/results/domains.md``): ECE 0.019-0.026 on
+every profile but ``passive``, 0.048 on Motorcycle (0.070 without), ``ambient`` 0.172 px
+instead of 0.201 px; 376 ms a 640x480 frame on 2 cores, so it is opt-in.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import torch
 
 from kstereo.core.checks import check_finite_number, check_shape
 from kstereo.layers.truncate import cost_volume_truncate
+from kstereo.matching._backend import compiled_kernels_apply
 from kstereo.matching.zncc import DEFAULT_EPS
 
 __all__ = ["PROPAGATION_DISTANCES", "neighbour_offsets", "propagate_hypotheses", "propagate_match"]
@@ -100,7 +103,7 @@ def propagate_hypotheses(
     _check_match(left, right, disparity, cost_volume, support)
     if iterations == 0:
         return disparity, cost_volume, support
-    compiled = left.device.type == "cpu" and not (torch.is_grad_enabled() and left.requires_grad)
+    compiled = compiled_kernels_apply(left, right)
     if backend == "numba" and not compiled:
         raise ValueError("backend='numba' takes CPU tensors outside autograd")
     settings = (max_disparity, window, iterations, margin, eps)
@@ -194,11 +197,11 @@ def _inside(d: torch.Tensor, reach: int, half: int, max_disparity: int) -> torch
 
 def _propagate_torch(left, right, match, max_disparity, window, iterations, margin, eps):
     """The reference: every score read from the full ZNCC volume (any device)."""
-    disparity, cost_volume, support = match
-    radius = cost_volume.shape[1] // 2
     from kstereo.matching.zncc import _zncc_volume
 
-    half = window // 2
+    disparity, cost_volume, support = match
+    half, radius = window // 2, cost_volume.shape[1] // 2
+    pad, (height, width) = max(PROPAGATION_DISTANCES), disparity.shape[-2:]
     volume, valid = _zncc_volume(left, right, max_disparity, window, eps)
     scores = torch.where(valid, volume, torch.full_like(volume, -math.inf))
     raw = disparity.long()
@@ -208,9 +211,7 @@ def _propagate_torch(left, right, match, max_disparity, window, iterations, marg
         best = torch.where(own_ok, torch.gather(scores, 1, current.clamp(0, max_disparity)), -math.inf) + margin
         own_ok &= best < 1.0  # a score within the margin of 1 cannot be beaten
         following = current.clone()
-        pad = max(PROPAGATION_DISTANCES)
         padded = torch.nn.functional.pad(current.float(), (pad,) * 4, mode="replicate").long()
-        height, width = current.shape[-2:]
         for dy, dx in neighbour_offsets():
             cand = padded[..., pad + dy : pad + dy + height, pad + dx : pad + dx + width]
             ok = own_ok & ((cand - current).abs() > 1) & _inside(cand, 2 * radius, half, max_disparity)

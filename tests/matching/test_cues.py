@@ -168,3 +168,14 @@ def test_peak_margin_reaches_each_pixel_from_its_matcher_parent(height, width):
     cols = (torch.arange(width) // 4).clamp(max=margin.shape[-1] - 1)
     expected = margin[0, 0][rows[:, None], cols[None, :]]
     torch.testing.assert_close(cues[0, CUE_NAMES.index("peak_margin")], expected, atol=1e-5, rtol=0)
+
+
+def test_cue_map_names_the_channel_and_its_problems():
+    from kstereo.matching.cues import cue_map
+
+    cues = torch.rand(2, 6, 5, 7)
+    assert torch.equal(cue_map(cues, "uniqueness"), cues[:, 3:4])
+    with pytest.raises(ValueError, match="unknown cue 'sharpness'"):
+        cue_map(cues, "sharpness")
+    with pytest.raises(ValueError, match="hold no 'lookalike_ahead' channel"):
+        cue_map(cues[:, :4], "lookalike_ahead")
