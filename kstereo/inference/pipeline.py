@@ -236,7 +236,16 @@ def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
 def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
     """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights),
     ``--threshold``, ``--device``, ``--tile``, ``--propagation`` and ``--min-peak-margin``
-    (``args`` is their :class:`argparse.Namespace`)."""
+    (``args`` is their :class:`argparse.Namespace`).
+
+    Example:
+        >>> from argparse import Namespace
+        >>> args = Namespace(checkpoint=None, threshold=0.05, device="cpu", tile=None, propagation=0,
+        ...                  min_peak_margin=0.2)
+        >>> pipe = pipeline_from_args(args, 64)
+        >>> pipe.matcher.max_disparity, pipe.min_peak_margin
+        (64, 0.2)
+    """
     options = {"tile": args.tile, "propagation": args.propagation, "min_peak_margin": args.min_peak_margin}
     if args.checkpoint:
         return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)

@@ -136,6 +136,10 @@ def propagate_match(matcher, left: torch.Tensor, right: torch.Tensor, match, cue
     the cues with the channels that read the disparity recomputed
     (:func:`~kstereo.matching.cues.refresh_cues`). ``options``: ``iterations``, ``margin``.
 
+    Shape:
+        - left, right: :math:`(B, C, H, W)`; cues: :math:`(B, 6, H, W)` or ``None``
+        - Output: a ``MatchResult`` as the matcher's, and cues of the input's shape (or ``None``)
+
     Example:
         >>> from kstereo.matching import HierarchicalZNCCMatcher
         >>> matcher = HierarchicalZNCCMatcher(16, levels=2)
