@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from kstereo.core.screen_arguments import add_screen_arguments
+
 
 def _parser() -> argparse.ArgumentParser:
     from kstereo.data.render.profiles import PROFILE_NAMES
@@ -50,13 +52,7 @@ def _parser() -> argparse.ArgumentParser:
         help="never validate pixels this close (px) to a step of the raw disparity (window fattening; "
         "default 3, half the matcher's window); 0: p_out alone",
     )
-    parser.add_argument(
-        "--min-peak-margin",
-        type=float,
-        default=0.2,  # kstereo.matching.discontinuities.MIN_PEAK_MARGIN, without importing torch here
-        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches; "
-        "default 0.2); 0: no such screen",
-    )
+    add_screen_arguments(parser)  # --min-peak-margin, --min-full-search-margin
     parser.add_argument(
         "--propagation",
         type=int,
@@ -122,6 +118,7 @@ def _evaluate(args, parser, refiners):
         discontinuity_margin=args.discontinuity_margin,
         propagation=args.propagation,
         min_peak_margin=args.min_peak_margin,
+        min_full_search_margin=args.min_full_search_margin,
     )
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
@@ -163,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                 discontinuity_margin=args.discontinuity_margin,
                 propagation=args.propagation,
                 min_peak_margin=args.min_peak_margin,
+                min_full_search_margin=args.min_full_search_margin,
             )
         else:
             path = _evaluate(args, parser, refiners)

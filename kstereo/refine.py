@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kstereo.core.screen_arguments import add_screen_arguments
 from kstereo.sources.cli import add_camera_arguments, dispatch
 
 
@@ -42,12 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--propagation", type=int, default=0, help="rounds of hypothesis propagation after matching (slow; 0: none)"
     )
-    parser.add_argument(
-        "--min-peak-margin",
-        type=float,
-        default=0.2,  # kstereo.matching.discontinuities.MIN_PEAK_MARGIN, without importing torch here
-        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches); 0: off",
-    )
+    add_screen_arguments(parser)  # --min-peak-margin, --min-full-search-margin
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )

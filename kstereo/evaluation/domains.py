@@ -14,6 +14,7 @@ from kstereo.evaluation.report import write_report
 from kstereo.evaluation.runner import evaluate_pairs
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
 from kstereo.models import BayesianRefiner
 
 __all__ = ["DOMAIN_PROFILES", "domain_matrix", "domain_table"]
@@ -65,13 +66,14 @@ def domain_matrix(
     discontinuity_margin: int | None = None,
     propagation: int = 0,
     min_peak_margin: float = MIN_PEAK_MARGIN,
+    min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
 ) -> Path:
     """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
-    ``discontinuity_margin``, ``propagation`` and ``min_peak_margin`` go to
-    :func:`~kstereo.evaluation.evaluate_pairs`.
+    ``discontinuity_margin``, ``propagation``, ``min_peak_margin`` and ``min_full_search_margin``
+    go to :func:`~kstereo.evaluation.evaluate_pairs`.
     """
     import json
 
@@ -90,6 +92,7 @@ def domain_matrix(
             discontinuity_margin=margin,
             propagation=propagation,
             min_peak_margin=min_peak_margin,
+            min_full_search_margin=min_full_search_margin,
         )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
@@ -105,6 +108,7 @@ def domain_matrix(
         f"{threshold}"
         + (f", more than {margin} px from a step of the raw disparity" if margin else "")
         + (f", coarsest-level peak margin >= {min_peak_margin}" if min_peak_margin else "")
+        + (f", full-search margin >= {min_full_search_margin}" if min_full_search_margin is not None else "")
         + ".",
         "",
         *domain_table(rows),

@@ -17,6 +17,7 @@ from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
@@ -201,6 +202,7 @@ def evaluate_pairs(
     discontinuity_margin: int | None = None,
     propagation: int = 0,
     min_peak_margin: float = MIN_PEAK_MARGIN,
+    min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
@@ -227,6 +229,10 @@ def evaluate_pairs(
             ``window // 2``; 0: ``p_out`` alone. ECE, reliability and AUSE rate ``p_out`` itself.
         min_peak_margin: pixels whose coarsest-level peak margin is below this are never
             validated (:class:`~kstereo.inference.StereoPipeline`'s ambiguity screen); 0: none.
+        min_full_search_margin: pixels whose raw disparity matches worse than this margin
+            against the range's best other disparity at full resolution are never validated
+            (:func:`~kstereo.matching.verification.full_search_margin`, the pipeline's default
+            0); ``None``: no such check.
         propagation: rounds of hypothesis propagation after matching
             (:func:`~kstereo.matching.propagation.propagate_match`); every method then starts
             from the propagated raw map.
@@ -256,12 +262,15 @@ def evaluate_pairs(
         gt, known = _ground_truth(pair, index, d_max)
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
         match, preds, p_outs, lr_check, peak = _predict(pair, refiners, tools, d_max, need_cues)
+        full = None
+        if min_full_search_margin is not None:
+            full = full_search_margin(pair["left"][None], pair["right"][None], match.disparity, d_max, window)
         errors = {method: (pred - gt).abs() for method, pred in preds.items()}
         for method, error in errors.items():
             pooled.add(pooled.errors, method, error)
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
         for ref_name, p in p_outs.items():
-            screened = screen_p_out(p, match.disparity, margin, peak, min_peak_margin)
+            screened = screen_p_out(p, match.disparity, margin, peak, min_peak_margin, full, min_full_search_margin)
             pooled.add(pooled.p_out, ref_name, p)
             pooled.add(pooled.p_screened, ref_name, screened)
             row = image_row(name, errors, ref_name, screened, known, scale, threshold)
@@ -273,4 +282,5 @@ def evaluate_pairs(
         if len(maps) < MAPS_KEPT:
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
     results = _summarise(pooled, per_image, per_method, threshold)
-    return Evaluation({**results, "discontinuity_margin": margin, "min_peak_margin": min_peak_margin}, maps)
+    screens = {"discontinuity_margin": margin, "min_peak_margin": min_peak_margin}
+    return Evaluation({**results, **screens, "min_full_search_margin": min_full_search_margin}, maps)

@@ -18,6 +18,7 @@ from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained"]
@@ -25,7 +26,8 @@ __all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained
 
 class PipelineResult(NamedTuple):
     """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask
-    (``p_out <= threshold``, away from the raw map's discontinuities, not ambiguous)."""
+    (``p_out <= threshold``, away from the raw map's discontinuities, not ambiguous and, with
+    the full-search check, the range's best match)."""
 
     disparity: torch.Tensor
     p_out: torch.Tensor
@@ -56,6 +58,13 @@ class StereoPipeline(nn.Module):
             below this are not validated, whatever their ``p_out``: ambiguous matches, e.g. a
             repetitive texture matched at a wrong period
             (:data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN`); 0: no such screen.
+        min_full_search_margin: pixels whose raw disparity (+- 1 px) matches worse than this
+            margin against the best other disparity of the whole range at full resolution are
+            not validated (:mod:`kstereo.matching.verification`: where the coarse-to-fine
+            search missed the range's best match). The default, 0
+            (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
+            match; ``None`` skips the check. It costs a full-range search at full resolution:
+            42 ms a 640x480x160 frame on this project's 2-core CPU.
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
@@ -88,8 +97,12 @@ class StereoPipeline(nn.Module):
         discontinuity_margin: int | None = None,
         propagation: int = 0,
         min_peak_margin: float = MIN_PEAK_MARGIN,
+        min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
     ) -> None:
         super().__init__()
+        if min_full_search_margin is not None:
+            check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0)
+        self.min_full_search_margin = min_full_search_margin
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
         check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
         self.propagation = propagation
@@ -146,7 +159,8 @@ class StereoPipeline(nn.Module):
 
     @torch.no_grad()
     def _match(self, left: torch.Tensor, right: torch.Tensor) -> tuple:
-        """The matcher's part: the refiner's inputs (in its dtype), the cues and ``d_raw``."""
+        """The matcher's part: the refiner's inputs (in its dtype), the cues, ``d_raw`` and the
+        screens' maps ``(peak margin, full-search margin)``, each ``None`` where not needed."""
         # the matcher checks the pair (shape, dtype, finite) itself
         if self.refiner.cue_channels or self.min_peak_margin:  # the screen reads the peak_margin cue
             match, cues = self.matcher.match_with_cues(left, right)
@@ -154,23 +168,28 @@ class StereoPipeline(nn.Module):
             match, cues = self.matcher(left, right), None
         if self.propagation:
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
+        full = None
+        if self.min_full_search_margin is not None:  # verifies the final raw map
+            full = full_search_margin(left, right, match.disparity, self.matcher.max_disparity, self.matcher.window)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
         peak = None if cues is None else cue_map(cues, "peak_margin")
         cues = cues.to(dtype) if cues is not None and self.refiner.cue_channels else None
-        return inputs, cues, match.disparity, peak
+        return inputs, cues, match.disparity, (peak, full)
 
     @torch.no_grad()
     def _refine(self, matched: tuple) -> PipelineResult:
         """The refiner's part, from :meth:`_match`'s output."""
-        inputs, cues, raw, peak = matched
+        inputs, cues, raw, (peak, full) = matched
         fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
             disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
         else:
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        screened = screen_p_out(p_out, raw, self.discontinuity_margin, peak, self.min_peak_margin)
+        screened = screen_p_out(
+            p_out, raw, self.discontinuity_margin, peak, self.min_peak_margin, full, self.min_full_search_margin
+        )
         validated = screened <= self.threshold
         return PipelineResult(disparity, p_out, raw, validated)
 
@@ -235,18 +254,23 @@ def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
 
 def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
     """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights),
-    ``--threshold``, ``--device``, ``--tile``, ``--propagation`` and ``--min-peak-margin``
-    (``args`` is their :class:`argparse.Namespace`).
+    ``--threshold``, ``--device``, ``--tile``, ``--propagation``, ``--min-peak-margin`` and
+    ``--min-full-search-margin`` (``args`` is their :class:`argparse.Namespace`; the last may be absent).
 
     Example:
         >>> from argparse import Namespace
         >>> args = Namespace(checkpoint=None, threshold=0.05, device="cpu", tile=None, propagation=0,
-        ...                  min_peak_margin=0.2)
+        ...                  min_peak_margin=0.2, min_full_search_margin=0.0)
         >>> pipe = pipeline_from_args(args, 64)
-        >>> pipe.matcher.max_disparity, pipe.min_peak_margin
-        (64, 0.2)
+        >>> pipe.matcher.max_disparity, pipe.min_peak_margin, pipe.min_full_search_margin
+        (64, 0.2, 0.0)
     """
-    options = {"tile": args.tile, "propagation": args.propagation, "min_peak_margin": args.min_peak_margin}
+    options = {
+        "tile": args.tile,
+        "propagation": args.propagation,
+        "min_peak_margin": args.min_peak_margin,
+        "min_full_search_margin": getattr(args, "min_full_search_margin", MIN_FULL_SEARCH_MARGIN),
+    }
     if args.checkpoint:
         return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)
     return StereoPipeline.from_pretrained(max_disparity, args.threshold, args.device, **options)

@@ -122,21 +122,31 @@ class NearDiscontinuity(nn.Module):
         return f"margin={self.margin}, jump={self.jump}"
 
 
+def _check_map(x: torch.Tensor, name: str, like: torch.Tensor) -> None:
+    check_shape(x, name, ["B", "1", "H", "W"])
+    if x.shape != like.shape:
+        raise ValueError(f"{name} {tuple(x.shape)} must have p_out's shape {tuple(like.shape)}")
+
+
 def screen_p_out(
     p_out: torch.Tensor,
     disparity: torch.Tensor,
     margin: int,
     peak_margin: torch.Tensor | None = None,
     min_peak_margin: float = 0.0,
+    full_search_margin: torch.Tensor | None = None,
+    min_full_search_margin: float | None = None,
 ) -> torch.Tensor:
-    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step
-    and, with ``peak_margin``, where it is below ``min_peak_margin`` (an ambiguous match).
+    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step,
+    with ``peak_margin`` where it is below ``min_peak_margin`` (an ambiguous match) and, with
+    ``full_search_margin`` (:func:`~kstereo.matching.verification.full_search_margin`), where
+    it is below ``min_full_search_margin`` (another disparity of the range matches better).
 
-    ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0`` and
-    ``min_peak_margin=0`` return ``p_out``.
+    ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0``,
+    ``min_peak_margin=0`` and ``min_full_search_margin=None`` return ``p_out``.
 
     Shape:
-        - p_out, disparity, peak_margin: :math:`(B, 1, H, W)`
+        - p_out, disparity, peak_margin, full_search_margin: :math:`(B, 1, H, W)`
         - Output: :math:`(B, 1, H, W)`
 
     Example:
@@ -146,17 +156,26 @@ def screen_p_out(
         >>> margins = torch.tensor([[[[0.5, 0.1, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5]]]])
         >>> screen_p_out(torch.zeros_like(d), d, 1, margins, 0.2)[0, 0, 0].tolist()
         [0.0, inf, inf, inf, inf, inf, 0.0, 0.0]
+        >>> full = torch.tensor([[[[-0.1, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.0]]]])
+        >>> p = torch.zeros_like(d)
+        >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0)[0, 0, 0].tolist()
+        [inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
     refused = near_discontinuity(disparity, margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
             raise ValueError("min_peak_margin > 0 needs the peak_margin map (the matcher's peak_margin cue)")
-        check_shape(peak_margin, "peak_margin", ["B", "1", "H", "W"])
-        if peak_margin.shape != p_out.shape:
-            raise ValueError(f"peak_margin {tuple(peak_margin.shape)} must have p_out's shape {tuple(p_out.shape)}")
+        _check_map(peak_margin, "peak_margin", p_out)
         ambiguous = peak_margin < min_peak_margin
         refused = ambiguous if refused is None else refused | ambiguous
+    if min_full_search_margin is not None:
+        check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0)
+        if full_search_margin is None:
+            raise ValueError("min_full_search_margin needs the full_search_margin map (kstereo.matching.verification)")
+        _check_map(full_search_margin, "full_search_margin", p_out)
+        beaten = full_search_margin < min_full_search_margin
+        refused = beaten if refused is None else refused | beaten
     if refused is None:
         return p_out
     return torch.where(refused, torch.full_like(p_out, float("inf")), p_out)

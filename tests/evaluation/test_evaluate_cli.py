@@ -90,7 +90,20 @@ def test_evaluate_cli_with_propagation(tmp_path, weights):
 def test_cli_defaults_are_the_library_constant():
     from kstereo.evaluate import _parser
     from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
+    from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
     from kstereo.refine import _parser as refine_parser
 
-    assert _parser().parse_args([]).min_peak_margin == MIN_PEAK_MARGIN
-    assert refine_parser().parse_args(["l.png", "r.png", "--output", "o"]).min_peak_margin == MIN_PEAK_MARGIN
+    for args in (_parser().parse_args([]), refine_parser().parse_args(["l.png", "r.png", "--output", "o"])):
+        assert args.min_peak_margin == MIN_PEAK_MARGIN
+        assert args.min_full_search_margin == MIN_FULL_SEARCH_MARGIN
+
+
+def test_full_search_check_can_be_switched_off_and_rejects_bad_margins(capsys):
+    from kstereo.evaluate import _parser
+
+    assert _parser().parse_args(["--min-full-search-margin", "off"]).min_full_search_margin is None
+    assert _parser().parse_args(["--min-full-search-margin", "0.05"]).min_full_search_margin == 0.05
+    for bad, message in (("3", "must be in [-2, 2]"), ("abc", "or 'off'")):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["--min-full-search-margin", bad])
+        assert message in capsys.readouterr().err

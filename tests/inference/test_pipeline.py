@@ -3,6 +3,7 @@ import torch
 
 from kstereo.inference import StereoPipeline
 from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, near_discontinuity
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
 from kstereo.models import BayesianRefiner
 
 
@@ -171,8 +172,9 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
     refiner = BayesianRefiner(radius=3).eval()
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
-    plain = StereoPipeline(refiner, 24, levels=2, discontinuity_margin=0, min_peak_margin=0)(left, right)
-    guarded = StereoPipeline(refiner, 24, levels=2, min_peak_margin=0)(left, right)  # window // 2 = 3
+    others_off = {"levels": 2, "min_peak_margin": 0, "min_full_search_margin": None}
+    plain = StereoPipeline(refiner, 24, discontinuity_margin=0, **others_off)(left, right)
+    guarded = StereoPipeline(refiner, 24, **others_off)(left, right)  # window // 2 = 3
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
     assert near.any() and torch.equal(guarded.validated, plain.validated & ~near)
@@ -201,6 +203,25 @@ def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
         StereoPipeline(refiner, 24, min_peak_margin=-0.1)
 
 
+def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():
+        refiner.head.reduce.bias.fill_(-20.0)
+    options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
+    plain = StereoPipeline(refiner, 24, min_full_search_margin=None, **options)(left, right)
+    checked = StereoPipeline(refiner, 24, **options)(left, right)  # the default: the range's best
+    margin = full_search_margin(left, right, plain.raw_disparity, 24)
+    beaten = margin < 0
+    assert beaten.any() and (~beaten).any()
+    assert torch.equal(checked.validated, plain.validated & ~beaten)
+    assert torch.equal(checked.p_out, plain.p_out) and torch.equal(checked.disparity, plain.disparity)
+    assert StereoPipeline(refiner, 24).min_full_search_margin == MIN_FULL_SEARCH_MARGIN == 0.0
+    with pytest.raises(ValueError, match="min_full_search_margin"):
+        StereoPipeline(refiner, 24, min_full_search_margin=float("inf"))
+
+
 def test_pipeline_from_args_takes_every_cli_setting():
     from argparse import Namespace
 
@@ -209,3 +230,6 @@ def test_pipeline_from_args_takes_every_cli_setting():
     args = Namespace(checkpoint=None, threshold=0.1, device="cpu", tile=None, propagation=2, min_peak_margin=0.3)
     pipe = pipeline_from_args(args, 48)
     assert (pipe.threshold, pipe.propagation, pipe.min_peak_margin, pipe.matcher.max_disparity) == (0.1, 2, 0.3, 48)
+    assert pipe.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
+    args.min_full_search_margin = None
+    assert pipeline_from_args(args, 48).min_full_search_margin is None

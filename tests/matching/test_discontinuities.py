@@ -85,6 +85,25 @@ def test_screen_p_out_refuses_ambiguous_pixels():
         screen_p_out(p, d, 0, peak[..., :1, :], 0.2)  # would broadcast silently
 
 
+def test_screen_p_out_refuses_pixels_the_full_search_beats():
+    d = torch.zeros(1, 1, 4, 6)
+    p = torch.full_like(d, 0.01)
+    full = torch.full_like(d, 0.3)
+    full[..., 2, 1] = -0.01  # another disparity of the range matches better
+    full[..., 0, 0] = 0.0  # a tie with the best rival still counts as the best match
+    screened = screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0)
+    assert torch.isinf(screened[..., 2, 1]) and (screened.isinf().sum() == 1)
+    assert torch.equal(screen_p_out(p, d, 0, full_search_margin=full), p)  # None: no check
+    stricter = screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.5)
+    assert stricter.isinf().all()
+    with pytest.raises(ValueError, match="needs the full_search_margin map"):
+        screen_p_out(p, d, 0, min_full_search_margin=0.0)
+    with pytest.raises(ValueError, match="min_full_search_margin"):
+        screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=float("nan"))
+    with pytest.raises(ValueError, match="must have p_out's shape"):
+        screen_p_out(p, d, 0, full_search_margin=full[..., :1, :], min_full_search_margin=0.0)
+
+
 @pytest.mark.parametrize("margin", [1, 3, 5])
 def test_near_discontinuity_equals_a_square_max_pooling(margin):
     torch.manual_seed(margin)

@@ -1,0 +1,119 @@
+"""The full-search margin (numba): every disparity of the range at full resolution.
+
+Rows are split into a few chunks, one per thread. Within a chunk, each disparity's column
+products ``sum_rows left(., xc) * right(., xc - d)`` slide down the image: the next row adds
+the product of the row entering the window and subtracts the one leaving it, two
+multiply-adds per column instead of ``2 * half + 1``. Along a row, a window's sum is
+``2 * half + 1`` of those columns, and the scores and running maxima are plain loops over
+contiguous float32 arrays (they vectorise). The ZNCC is compared without its left factor
+``1 / sigma_L``, which is the same for every disparity of a pixel and applied once at the end.
+It computes what :func:`kstereo.matching.verification._margin_torch` computes from the full
+volume, in float32 (the two agree to float rounding, not bit for bit).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange, uintp
+
+#: Below every score: "no candidate yet".
+_NONE = np.float32(-1e30)
+
+
+@njit(cache=True, error_model="numpy")
+def _slide_columns(left, right, y, half, max_disparity, cols, first):
+    """``cols[d, xc]``: the column products of row ``y``'s window, from row ``y - 1``'s unless
+    ``first`` (then summed over the whole window)."""
+    channels, _, width = left.shape
+    for d in range(max_disparity + 1):
+        ud = uintp(d)
+        col = cols[d]
+        if first:
+            for xc in range(ud, uintp(width)):
+                col[xc] = 0.0
+            for c in range(channels):
+                for i in range(-half, half + 1):
+                    lr, rr = left[c, y + i], right[c, y + i]
+                    for xc in range(ud, uintp(width)):
+                        col[xc] += lr[xc] * rr[xc - ud]
+        else:
+            for c in range(channels):
+                new_l, new_r = left[c, y + half], right[c, y + half]
+                old_l, old_r = left[c, y - half - 1], right[c, y - half - 1]
+                for xc in range(ud, uintp(width)):
+                    col[xc] += new_l[xc] * new_r[xc - ud] - old_l[xc] * old_r[xc - ud]
+
+
+@njit(cache=True, error_model="numpy")
+def _row_margin(y, half, max_disparity, cols, d_raw, left_stats, right_stats, out, buffers):
+    """Row ``y``'s margins from its column products (see :func:`full_search_margin`)."""
+    n_mean_l, inv_l, floor_l = left_stats
+    mean_r, inv_r, var_r = right_stats
+    sums, own, rival = buffers
+    width = cols.shape[1]
+    x_end = uintp(width - half)
+    own[:] = _NONE
+    rival[:] = _NONE
+    for d in range(max_disparity + 1):
+        x_start = uintp(max(half, d + half))  # the right window inside the image
+        if x_start >= x_end:
+            break
+        ud = uintp(d)
+        col = cols[d]
+        for x in range(x_start, x_end):
+            sums[x] = 0.0
+        for j in range(2 * half + 1):
+            for x in range(x_start, x_end):
+                sums[x] += col[x - uintp(half) + uintp(j)]
+        for x in range(x_start, x_end):
+            # n * cov / sigma_R: the ZNCC times n * sigma_L, the same factor for every d of x
+            score = (sums[x] - n_mean_l[x] * mean_r[x - ud]) * inv_r[x - ud]
+            sums[x] = score if var_r[x - ud] > floor_l[x] else _NONE  # textureless pair: none
+        fd = np.float32(d)
+        # a separate loop over four arrays: few enough for the vectoriser's aliasing checks
+        for x in range(x_start, x_end):
+            offset = fd - d_raw[x]
+            near = offset * offset <= 1.0
+            score = sums[x]
+            own_x, rival_x = own[x], rival[x]
+            # selects, not max(): numba's max() branches and keeps the loop scalar
+            own[x] = score if (score > own_x) & near else own_x
+            rival[x] = score if (score > rival_x) & (not near) else rival_x
+    for x in range(half, width - half):
+        if own[x] > _NONE and rival[x] > _NONE:
+            z_own = min(max(own[x] * inv_l[x], -1.0), 1.0)
+            z_rival = min(max(rival[x] * inv_l[x], -1.0), 1.0)
+            out[y, x] = z_own - z_rival
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l, var_l, mean_r, var_r, n_chunks):
+    """``max z(d_raw +- 1) - max z(elsewhere)`` over ``0..max_disparity`` for a (C, H, W) pair
+    and its (H, W) float raw disparity; 2 where either set has no full textured window."""
+    channels, height, width = left.shape
+    n = channels * (2 * half + 1) ** 2
+    out = np.full((height, width), np.float32(2.0), np.float32)
+    rows = height - 2 * half
+    if rows <= 0:
+        return out
+    n_chunks = max(1, min(rows, n_chunks))
+    for chunk in prange(n_chunks):
+        cols = np.zeros((max_disparity + 1, width), np.float32)
+        buffers = (np.zeros(width, np.float32), np.zeros(width, np.float32), np.zeros(width, np.float32))
+        y0 = half + chunk * rows // n_chunks
+        y1 = half + (chunk + 1) * rows // n_chunks
+        for y in range(y0, y1):
+            _slide_columns(left, right, y, half, max_disparity, cols, y == y0)
+            # per-row float32 statistics; textured: var_L * var_R > eps, i.e. var_R > eps / var_L
+            n_mean_l = (n * mean_l[y]).astype(np.float32)
+            inv_l = (1.0 / (n * np.sqrt(np.maximum(var_l[y], 1e-30)))).astype(np.float32)
+            floor_l = np.where(var_l[y] > 0, eps / np.maximum(var_l[y], 1e-300), np.inf).astype(np.float32)
+            right_stats = (
+                mean_r[y].astype(np.float32),
+                (1.0 / np.sqrt(np.maximum(var_r[y], 1e-30))).astype(np.float32),
+                var_r[y].astype(np.float32),
+            )
+            _row_margin(
+                y, half, max_disparity, cols, disparity[y], (n_mean_l, inv_l, floor_l), right_stats, out, buffers
+            )
+    return out

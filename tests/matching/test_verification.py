@@ -1,0 +1,102 @@
+import pytest
+import torch
+
+from kstereo.data.render import RenderConfig, render_scene
+from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, FullSearchMargin, _margin_torch, full_search_margin
+from kstereo.matching.zncc import _center
+
+SMALL = RenderConfig(height=48, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = render_scene(5, SMALL)
+    left, right = s["left"][None], s["right"][None]
+    return left, right, HierarchicalZNCCMatcher(24, levels=2)(left, right).disparity
+
+
+def _shifted_rows(shift: int, width: int = 72, height: int = 14):
+    image = torch.rand(1, 1, height, width + shift, generator=torch.Generator().manual_seed(shift))
+    return image[..., :width], image[..., shift:]  # left(x) = right(x - shift)
+
+
+class TestFullSearchMargin:
+    def test_smoke_and_range(self, scene):
+        left, right, d = scene
+        m = full_search_margin(left, right, d, 24)
+        assert m.shape == d.shape and m.dtype == left.dtype
+        assert torch.isfinite(m).all() and (m >= -2).all() and (m <= 2).all()
+
+    def test_numba_equals_volume_form(self, scene):
+        left, right, d = scene
+        reference = _margin_torch(_center(left), _center(right), d, 24, 7, 1e-8)
+        # float32 with the left factor applied last, against the box sums of the volume
+        torch.testing.assert_close(full_search_margin(left, right, d, 24), reference, atol=2e-3, rtol=0)
+
+    def test_right_disparity_is_positive_wrong_one_negative(self):
+        left, right = _shifted_rows(6)
+        good = full_search_margin(left, right, torch.full((1, 1, 14, 72), 6.0), 20)
+        bad = full_search_margin(left, right, torch.full((1, 1, 14, 72), 12.0), 20)
+        inside = (slice(None), slice(None), slice(3, 11), slice(30, 69))  # every window fits
+        assert (good[inside] > 0.2).all() and (bad[inside] < -0.2).all()
+        # +- 1 px still counts as the match itself
+        near = full_search_margin(left, right, torch.full((1, 1, 14, 72), 7.0), 20)
+        assert (near[inside] > 0.2).all()
+
+    def test_no_verdict_where_no_window_fits_or_no_texture(self):
+        left, right = _shifted_rows(4)
+        left[..., :, 40:] = 0.5  # textureless right part of the left image
+        m = full_search_margin(left, right, torch.full((1, 1, 14, 72), 4.0), 20)
+        assert (m[..., :3, :] == 2).all() and (m[..., :, :3] == 2).all()  # windows leave the image
+        assert (m[..., 3:11, 43:69] == 2).all()  # a textureless left window matches nothing
+
+    def test_gradient_inputs_take_the_volume_form(self, scene):
+        left, right, d = scene
+        with_grad = full_search_margin(left.clone().requires_grad_(True), right, d, 24)
+        assert not with_grad.requires_grad
+        torch.testing.assert_close(with_grad, full_search_margin(left, right, d, 24), atol=2e-3, rtol=0)
+
+    def test_batch_frames_are_independent(self, scene):
+        left, right, d = scene
+        batch = full_search_margin(torch.cat([left, right]), torch.cat([right, left]), torch.cat([d, d]), 24)
+        assert torch.equal(batch[:1], full_search_margin(left, right, d, 24))
+
+    def test_float64_and_colour(self, scene):
+        left, right, d = scene
+        m64 = full_search_margin(left.double(), right.double(), d.double(), 24)
+        assert m64.dtype == torch.float64
+        torch.testing.assert_close(m64.float(), full_search_margin(left, right, d, 24), atol=2e-3, rtol=0)
+        colour = full_search_margin(left.repeat(1, 3, 1, 1), right.repeat(1, 3, 1, 1), d, 24)
+        torch.testing.assert_close(colour, full_search_margin(left, right, d, 24), atol=2e-3, rtol=0)
+
+    def test_module_equals_function(self, scene):
+        left, right, d = scene
+        layer = FullSearchMargin(24)
+        assert torch.equal(layer(left, right, d), full_search_margin(left, right, d, 24))
+        assert "max_disparity=24" in repr(layer)
+
+    def test_exceptions(self, scene):
+        left, right, d = scene
+        with pytest.raises(ValueError, match="disparity must have shape"):
+            full_search_margin(left, right, d[0], 24)
+        with pytest.raises(ValueError, match="must match the images"):
+            full_search_margin(left, right, d[..., :10], 24)
+        with pytest.raises(ValueError, match="finite"):
+            full_search_margin(left, right, torch.full_like(d, float("nan")), 24)
+        with pytest.raises(ValueError, match="smaller than the image width"):
+            full_search_margin(left, right, d, 96)
+        with pytest.raises(ValueError, match="window"):
+            full_search_margin(left, right, d, 24, window=4)
+        with pytest.raises(TypeError):
+            full_search_margin(left, right, d.long(), 24)
+        with pytest.raises(ValueError):
+            FullSearchMargin(0)
+
+    def test_default_is_the_best_match(self):
+        assert MIN_FULL_SEARCH_MARGIN == 0.0
+
+    def test_dynamo(self, scene):
+        left, right, d = scene
+        compiled = torch.compile(FullSearchMargin(24), backend="eager")
+        assert torch.equal(compiled(left, right, d), full_search_margin(left, right, d, 24))
