@@ -60,7 +60,7 @@ def _print_pipeline(repeats: int, threads: int) -> None:
     print(f"| stage (640x480, 160 disparities, threads: {threads}) | median ms | ratio to SGBM-3way | bound ms |")
     print("|---|---|---|---|")
     for name, value in out["ms"].items():
-        key = "matcher" if name.startswith("matcher") else "refiner" if name.startswith("refiner") else None
+        key = next((k for k in bounds if name.startswith(k)), None)
         bound = f"{bounds[key][1]:.1f} ({bounds[key][0]})" if key else ""
         print(f"| {name} | {value:.1f} | {f'{value / peer:.2f}' if peer else 'n/a'} | {bound} |")
     print(f"\npeak: {out['peak']['how']} = {out['peak']['float32_macs_per_s'] / 1e9:.1f} GMAC/s float32")

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import time
 
-from kstereo.benchmarks.roofline import cpu_peak, matcher_ops_per_pixel, refiner_macs_per_pixel
+from kstereo.benchmarks.roofline import (
+    cpu_peak,
+    full_search_ops_per_pixel,
+    matcher_ops_per_pixel,
+    refiner_macs_per_pixel,
+)
 from kstereo.benchmarks.timing import median_ms, opencv_rows, set_threads
 
 __all__ = ["bench_pipeline"]
@@ -32,6 +37,7 @@ def bench_pipeline(
     from kstereo.inference import StereoPipeline
     from kstereo.matching.cues import cue_channels
     from kstereo.matching.propagation import propagate_match
+    from kstereo.matching.verification import full_search_margin
     from kstereo.models import FusedRefiner
 
     set_threads(threads)
@@ -40,6 +46,7 @@ def bench_pipeline(
     )
     left, right = scene["left"][None], scene["right"][None]
     pipe = StereoPipeline.from_pretrained(max_disparity)
+    unchecked = StereoPipeline.from_pretrained(max_disparity, min_full_search_margin=None)
     matcher, refiner = pipe.matcher, pipe.refiner
     pixels = height * width
     with torch.no_grad():
@@ -55,10 +62,14 @@ def bench_pipeline(
                 lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
             ),
             "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
+            "full-search verification (every disparity at full resolution)": median_ms(
+                lambda: full_search_margin(left, right, match.disparity, max_disparity, matcher.window), repeats
+            ),
             "hypothesis propagation, 3 rounds (opt-in, not in the pipeline's default)": median_ms(
                 lambda: propagate_match(matcher, left, right, match, cues), repeats
             ),
             "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
+            "StereoPipeline without the full-search check": median_ms(lambda: unchecked(left, right), repeats),
         }
         ms.update(opencv_rows(left, right, threads, repeats, max_disparity))
         pairs = [(left, torch.roll(right, k % 3 - 1, dims=-2)) for k in range(frames)]
@@ -68,9 +79,11 @@ def bench_pipeline(
         }
     peak = cpu_peak(threads)
     matcher_ops = matcher_ops_per_pixel(matcher)
+    full_ops = full_search_ops_per_pixel(max_disparity, matcher.window)
     refiner_macs = refiner_macs_per_pixel(refiner)
     bounds = {
         "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / peak["float64_macs_per_s"]),
         "refiner": (f"{refiner_macs:.0f} float32 MACs/px", 1000 * refiner_macs * pixels / peak["float32_macs_per_s"]),
+        "full-search": (f"{full_ops:.0f} float32 ops/px", 1000 * full_ops * pixels / peak["float32_macs_per_s"]),
     }
     return {"ms": ms, "bounds": bounds, "peak": peak, "fps": fps, "frames": frames}

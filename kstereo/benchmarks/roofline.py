@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["cpu_peak", "matcher_ops_per_pixel", "refiner_macs_per_pixel"]
+__all__ = ["cpu_peak", "full_search_ops_per_pixel", "matcher_ops_per_pixel", "refiner_macs_per_pixel"]
 
 
 def _cpuinfo() -> tuple[set[str], float]:
@@ -76,3 +76,15 @@ def matcher_ops_per_pixel(matcher) -> float:
             lanes = 4 * matcher.radius + 1 if level == 0 else 2 * matcher.radius + 1
         total += lanes * 2 * window / 4**level
     return total
+
+
+def full_search_ops_per_pixel(max_disparity: int, window: int) -> float:
+    """Vector operations per pixel of the full-search verification: per disparity, the sliding
+    column update (2 multiply-adds), the window sum (``window`` additions) and the score and
+    running maxima (about 6).
+
+    Example:
+        >>> full_search_ops_per_pixel(160, 7)
+        2415.0
+    """
+    return float((max_disparity + 1) * (2 + window + 6))

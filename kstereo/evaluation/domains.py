@@ -80,6 +80,8 @@ def domain_matrix(
     output = Path(output)
     margin = discontinuity_margin_for(discontinuity_margin, 7)  # evaluate_pairs' default window
     rows: dict[str, dict[str, dict]] = {}
+    in_range: dict[str, dict[str, dict]] = {}
+    beyond: dict[str, float] = {}
     datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
     datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
     for name, pairs, d_max in datasets:
@@ -96,7 +98,10 @@ def domain_matrix(
         )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
+        in_range[name] = run.results["generalisation_in_range"]
+        beyond[name] = run.results["beyond_range_share"]
     (output / "domains.json").write_text(json.dumps(rows, indent=2))
+    (output / "domains_in_range.json").write_text(json.dumps({"beyond_range_share": beyond, **in_range}, indent=2))
     lines = [
         "# Domain matrix",
         "",
@@ -112,6 +117,14 @@ def domain_matrix(
         + ".",
         "",
         *domain_table(rows),
+        "## Ground truth within the search range",
+        "",
+        "The same, on the evaluable pixels whose ground truth lies in 0..max disparity (a surface nearer "
+        "than the search range cannot be matched). Share of evaluable pixels beyond the range: "
+        + ", ".join(f"{name} {share:.1%}" for name, share in beyond.items())
+        + ".",
+        "",
+        *domain_table(in_range),
     ]
     path = output / "domains.md"
     path.write_text("\n".join(lines).rstrip() + "\n")

@@ -34,6 +34,9 @@ class Evaluation:
         results: JSON-ready tables: ``methods`` (pooled metrics per method),
             ``on_refiner_validated`` (every method's MAE on each refiner's validated pixels),
             ``generalisation`` (gross shares, sub-pixel gain, ECE per refiner),
+            ``generalisation_in_range`` (the same on the pixels whose ground truth lies within
+            the search range: a surface nearer than the range cannot be matched) and
+            ``beyond_range_share`` (the share of evaluable pixels whose ground truth is not),
             ``calibration`` (reliability bins), ``sparsification``, ``per_image`` (a row per
             refiner and image), ``per_image_methods`` (every method's MAE per image) and
             ``threshold``.
@@ -54,6 +57,9 @@ class _Pooled:
     p_screened: dict[str, list[torch.Tensor]] = field(default_factory=dict)
     scale: list[torch.Tensor] = field(default_factory=list)
     known: list[torch.Tensor] = field(default_factory=list)
+    # ground truth within the pair's search range 0..max_disparity (a surface nearer than the
+    # range cannot be matched: its pixels are scored, and also reported apart)
+    in_range: list[torch.Tensor] = field(default_factory=list)
     confidence: dict[str, list[torch.Tensor]] = field(default_factory=dict)
 
     def add(self, table: dict[str, list[torch.Tensor]], name: str, value: torch.Tensor) -> None:
@@ -100,7 +106,8 @@ def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tenso
 
 def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
     """The generalisation figures, calibration and sparsification of one refiner (validated:
-    ``p_out <= t`` away from discontinuities; calibration and sparsification: ``p_out`` itself)."""
+    ``p_out <= t`` away from discontinuities; calibration and sparsification: ``p_out`` itself)
+    over the evaluable pixels ``pooled[3]``."""
     errors, p_outs, scale, known, confidence, screened = pooled
     err, p = errors[name], p_outs[name]
     validated = known & (screened[name] <= t)
@@ -140,9 +147,13 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> 
         results["methods"][name] = _summarise_method(err, scale, known, screened.get(name), t)
     for section in ("on_refiner_validated", "generalisation", "calibration", "sparsification"):
         results[section] = {}
+    in_range = (*tables[:3], known & torch.cat(pooled.in_range), *tables[4:])
+    results["beyond_range_share"] = float(1 - in_range[3].sum() / known.sum().clamp_min(1))
+    results["generalisation_in_range"] = {}
     for name in screened:
         for section, value in _summarise_refiner(name, tables, t).items():
             results[section][name] = value
+        results["generalisation_in_range"][name] = _summarise_refiner(name, in_range, t)["generalisation"]
     results["per_image"] = per_image
     results["per_image_methods"] = per_method
     return results
@@ -278,6 +289,7 @@ def evaluate_pairs(
         pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, radius])
         pooled.add(pooled.confidence, "left-right check", lr_check)
         pooled.known.append(known.flatten())
+        pooled.in_range.append((gt <= d_max).flatten())
         pooled.scale.append(torch.full((known.numel(),), scale))
         if len(maps) < MAPS_KEPT:
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))

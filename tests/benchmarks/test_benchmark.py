@@ -46,6 +46,12 @@ def test_pipeline_benchmark_small():
     # the bound is that work over the CPU's peak
     assert refiner_ms == pytest.approx(1000 * macs * 96 * 128 / cpu_peak(2)["float32_macs_per_s"])
     assert cpu_peak(1)["float32_macs_per_s"] >= 4 * 1e8  # at least 4 lanes at 100 MHz
+    # the default's full-search check, and the pipeline without it, beside the other stages
+    assert {
+        "full-search verification (every disparity at full resolution)",
+        "StereoPipeline without the full-search check",
+    } <= set(out["ms"])
+    assert out["bounds"]["full-search"][0] == f"{41 * (2 + 7 + 6)} float32 ops/px"
 
 
 def test_roofline_counts():

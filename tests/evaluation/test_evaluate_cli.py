@@ -72,6 +72,9 @@ def test_evaluate_cli_domain_matrix(tmp_path, weights):
         assert f"| {dataset} |" in table and (tmp_path / "d" / dataset / "results.json").is_file()
     rows = json.loads((tmp_path / "d" / "domains.json").read_text())
     assert set(rows["passive"]["refiner"]) >= {"mae_validated", "gross1_validated", "ece", "subpixel_gain"}
+    within = json.loads((tmp_path / "d" / "domains_in_range.json").read_text())
+    assert set(within["beyond_range_share"]) == set(rows) and set(within["active"]) == {"refiner"}
+    assert "## Ground truth within the search range" in table
 
 
 def test_evaluate_cli_with_propagation(tmp_path, weights):

@@ -100,3 +100,20 @@ def test_the_discontinuity_margin_narrows_the_validated_pixels_not_the_calibrati
     assert all(
         a <= b for a, b in zip(inliers, [row["inlier_proportion"] for row in plain["per_image"]["r"]], strict=True)
     )
+
+
+def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
+    torch.manual_seed(0)
+    pairs = _pairs(None)
+    near = pairs[0]["disparity"].clone()
+    near[..., :20, :] = 40.0  # the top rows nearer than the 24 px search range (the scene: ~16 px)
+    pairs[0] = {**pairs[0], "disparity": near}
+    run = evaluate_pairs(pairs, {"refiner": BayesianRefiner().eval()}, 24, levels=2, progress=False)
+    known = torch.isfinite(near) & (near > 0) & (torch.arange(64) >= 24)  # no mask: every finite pixel
+    assert run.results["beyond_range_share"] == pytest.approx(float((known & (near > 24)).sum() / known.sum()))
+    assert 0.3 < run.results["beyond_range_share"] < 0.7
+    everywhere = run.results["generalisation"]["refiner"]
+    within = run.results["generalisation_in_range"]["refiner"]
+    assert set(within) == set(everywhere) and within["density"] != everywhere["density"]
+    # the unmatchable half is gross wherever it is validated; within the range it is not counted
+    assert within["gross1_validated"] < everywhere["gross1_validated"]
