@@ -46,5 +46,5 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="never validate pixels that another disparity of the whole range matches better than this "
         "margin at full resolution (kstereo.matching.verification; default 0: the raw disparity must be "
-        "the range's best); 'off': no such check (42 ms faster a 640x480 frame)",
+        "the range's best); 'off': no such check (35 ms faster a 640x480 frame)",
     )

@@ -5,8 +5,9 @@ products ``sum_rows left(., xc) * right(., xc - d)`` slide down the image: the n
 the product of the row entering the window and subtracts the one leaving it, two
 multiply-adds per column instead of ``2 * half + 1``. Along a row, a window's sum is
 ``2 * half + 1`` of those columns, and the scores and running maxima are plain loops over
-contiguous float32 arrays (they vectorise). The ZNCC is compared without its left factor
-``1 / sigma_L``, which is the same for every disparity of a pixel and applied once at the end.
+contiguous float32 arrays (they vectorise), two disparities a pass. The ZNCC is compared
+without its left factor ``1 / sigma_L``, which is the same for every disparity of a pixel and
+applied once at the end.
 It computes what :func:`kstereo.matching.verification._margin_torch` computes from the full
 volume, in float32 (the two agree to float rounding, not bit for bit).
 """
@@ -44,6 +45,23 @@ def _slide_columns(left, right, y, half, max_disparity, cols, first):
                     col[xc] += new_l[xc] * new_r[xc - ud] - old_l[xc] * old_r[xc - ud]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _scores(cols, d, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums):
+    """``sums[x]``: disparity ``d``'s scores along the row (``_NONE`` for textureless pairs)."""
+    x_start = uintp(max(half, d + half))  # the right window inside the image
+    ud = uintp(d)
+    col = cols[d]
+    for x in range(x_start, x_end):
+        sums[x] = 0.0
+    for j in range(2 * half + 1):
+        for x in range(x_start, x_end):
+            sums[x] += col[x - uintp(half) + uintp(j)]
+    for x in range(x_start, x_end):
+        # n * cov / sigma_R: the ZNCC times n * sigma_L, the same factor for every d of x
+        score = (sums[x] - n_mean_l[x] * mean_r[x - ud]) * inv_r[x - ud]
+        sums[x] = score if var_r[x - ud] > floor_l[x] else _NONE
+
+
 @njit(cache=True, error_model="numpy")
 def _row_margin(y, half, max_disparity, cols, d_raw, left_stats, right_stats, out, buffers):
     """Row ``y``'s margins from its column products (see :func:`full_search_margin`)."""
@@ -54,31 +72,30 @@ def _row_margin(y, half, max_disparity, cols, d_raw, left_stats, right_stats, ou
     x_end = uintp(width - half)
     own[:] = _NONE
     rival[:] = _NONE
-    for d in range(max_disparity + 1):
-        x_start = uintp(max(half, d + half))  # the right window inside the image
-        if x_start >= x_end:
-            break
-        ud = uintp(d)
-        col = cols[d]
+    d_top = min(max_disparity, width - 2 * half - 1)  # the last disparity with a window inside
+    for d in range(0, d_top + 1, 2):
+        # two disparities a pass: the running maxima are read and written once for both
+        _scores(cols, d, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums[0])
+        if d + 1 <= d_top:
+            _scores(cols, d + 1, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums[1])
+        else:
+            sums[1][:] = _NONE
+        x_start = uintp(max(half, d + half))
+        if d + 1 + half > x_start:  # d + 1's first window starts a pixel later: no score there
+            sums[1][x_start] = _NONE
+        fa, fb = np.float32(d), np.float32(d + 1)
+        score_a, score_b = sums[0], sums[1]
         for x in range(x_start, x_end):
-            sums[x] = 0.0
-        for j in range(2 * half + 1):
-            for x in range(x_start, x_end):
-                sums[x] += col[x - uintp(half) + uintp(j)]
-        for x in range(x_start, x_end):
-            # n * cov / sigma_R: the ZNCC times n * sigma_L, the same factor for every d of x
-            score = (sums[x] - n_mean_l[x] * mean_r[x - ud]) * inv_r[x - ud]
-            sums[x] = score if var_r[x - ud] > floor_l[x] else _NONE  # textureless pair: none
-        fd = np.float32(d)
-        # a separate loop over four arrays: few enough for the vectoriser's aliasing checks
-        for x in range(x_start, x_end):
-            offset = fd - d_raw[x]
-            near = offset * offset <= 1.0
-            score = sums[x]
-            own_x, rival_x = own[x], rival[x]
+            ra, rb = fa - d_raw[x], fb - d_raw[x]
+            near_a, near_b = ra * ra <= 1.0, rb * rb <= 1.0
+            a, b = score_a[x], score_b[x]
             # selects, not max(): numba's max() branches and keeps the loop scalar
-            own[x] = score if (score > own_x) & near else own_x
-            rival[x] = score if (score > rival_x) & (not near) else rival_x
+            o = own[x]
+            o = a if (a > o) & near_a else o
+            own[x] = b if (b > o) & near_b else o
+            r = rival[x]
+            r = a if (a > r) & (not near_a) else r
+            rival[x] = b if (b > r) & (not near_b) else r
     for x in range(half, width - half):
         if own[x] > _NONE and rival[x] > _NONE:
             z_own = min(max(own[x] * inv_l[x], -1.0), 1.0)
@@ -99,7 +116,7 @@ def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l,
     n_chunks = max(1, min(rows, n_chunks))
     for chunk in prange(n_chunks):
         cols = np.zeros((max_disparity + 1, width), np.float32)
-        buffers = (np.zeros(width, np.float32), np.zeros(width, np.float32), np.zeros(width, np.float32))
+        buffers = (np.zeros((2, width), np.float32), np.zeros(width, np.float32), np.zeros(width, np.float32))
         y0 = half + chunk * rows // n_chunks
         y1 = half + (chunk + 1) * rows // n_chunks
         for y in range(y0, y1):
