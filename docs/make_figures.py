@@ -72,7 +72,7 @@ def point_cloud(seed: int = 2_000_123) -> Path:
 
 
 def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
-    """What each screen of the semi-dense map refuses, on a validation scene of stripes."""
+    """What each screen of the semi-dense map refuses, on a validation scene of repetitive textures."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,13 +84,15 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
 
     scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
     left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
+    unchecked = {"min_full_search_margin": None}
     runs = {
-        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(160, discontinuity_margin=0, min_peak_margin=0),
-        "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0),
-        "and peak margin >= 0.2 (default)": StereoPipeline.from_pretrained(160),
+        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(160, discontinuity_margin=0, min_peak_margin=0, **unchecked),
+        "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0, **unchecked),
+        "and peak margin >= 0.2": StereoPipeline.from_pretrained(160, **unchecked),
+        "and the range's best match (default)": StereoPipeline.from_pretrained(160),
     }
     margin = cue_map(runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1], "peak_margin")[0, 0]
-    fig, axes = plt.subplots(1, 5, figsize=(17, 3.5))
+    fig, axes = plt.subplots(1, 6, figsize=(20, 3.5))
     axes[0].imshow(left[0, 0].numpy(), cmap="gray")
     axes[0].set_title("left (a validation scene)")
     axes[1].imshow(margin.numpy(), cmap="viridis", vmin=0, vmax=0.6)
