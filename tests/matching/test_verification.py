@@ -34,6 +34,13 @@ class TestFullSearchMargin:
         # float32 with the left factor applied last, against the box sums of the volume
         torch.testing.assert_close(full_search_margin(left, right, d, 24), reference, atol=2e-3, rtol=0)
 
+    @pytest.mark.parametrize("max_disparity", [33, 34, 38])  # an odd count of disparities; past the last window
+    def test_numba_equals_volume_form_at_the_range_edges(self, max_disparity):
+        left, right = _shifted_rows(9, width=40, height=20)
+        d = torch.randint(0, max_disparity + 1, (1, 1, 20, 40)).float()
+        reference = _margin_torch(_center(left), _center(right), d, max_disparity, 5, 1e-8)
+        torch.testing.assert_close(full_search_margin(left, right, d, max_disparity, 5), reference, atol=2e-3, rtol=0)
+
     def test_right_disparity_is_positive_wrong_one_negative(self):
         left, right = _shifted_rows(6)
         good = full_search_margin(left, right, torch.full((1, 1, 14, 72), 6.0), 20)
