@@ -58,6 +58,14 @@ def markdown_tables(results: dict) -> list[str]:
         header = ["refiner", "MAE validated [px]", "density", "> 1 px", "> 2 px", "sub-pixel gain", "AUSE", "ECE"]
         keys = ("mae_validated", "density", "gross1_validated", "gross2_validated", "subpixel_gain", "ause", "ece")
         lines += _table(header, [[n] + [f"{g[k]:.3f}" for k in keys] for n, g in gen.items()])
+        beyond, within = results.get("beyond_range_share", 0.0), results.get("generalisation_in_range", {})
+        if beyond > 0 and within:  # surfaces nearer than the search range: the figures without them too
+            lines += [
+                "",
+                f"The same without the {beyond:.1%} of pixels whose ground truth lies beyond the search range:",
+                "",
+            ]
+            lines += _table(header, [[n] + [f"{g[k]:.3f}" for k in keys] for n, g in within.items()])
     for ref, curves in results["sparsification"].items():
         lines += ["", f"AUSE of {ref} error (lower is better):", ""]
         lines += _table(

@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from kstereo.evaluation import evaluate_pairs
+from kstereo.evaluation.report import markdown_tables
 from kstereo.models import BayesianRefiner
 
 
@@ -117,3 +118,11 @@ def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
     assert set(within) == set(everywhere) and within["density"] != everywhere["density"]
     # the unmatchable half is gross wherever it is validated; within the range it is not counted
     assert within["gross1_validated"] < everywhere["gross1_validated"]
+    lines = markdown_tables(run.results)
+    assert any(line.startswith("The same without the") and "beyond the search range" in line for line in lines)
+    assert not any(line.startswith("The same without the") for line in markdown_tables(_run_results()))
+
+
+def _run_results() -> dict:
+    """A run whose ground truth lies within the search range everywhere."""
+    return evaluate_pairs(_pairs(None), {"refiner": BayesianRefiner().eval()}, 24, levels=2, progress=False).results
