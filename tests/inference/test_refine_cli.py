@@ -229,3 +229,19 @@ def test_refine_with_propagation(weights, pair, tmp_path, capsys):
                        "--checkpoint", weights, "--propagation", 2)  # fmt: skip
     assert code == 0, capsys.readouterr().err
     assert (tmp_path / "p" / "disparity_semidense.pfm").is_file()
+
+
+def test_refine_full_search_check_is_on_by_default_and_can_be_switched_off(weights, pair, tmp_path, capsys):
+    folder, _ = pair
+    maps = {}
+    for name, extra in (("on", []), ("off", ["--min-full-search-margin", "off"])):
+        code = refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output",
+                           tmp_path / name, "--checkpoint", weights, *extra)  # fmt: skip
+        assert code == 0, capsys.readouterr().err
+        maps[name] = np.isfinite(read_pfm(tmp_path / name / "disparity_semidense.pfm"))
+    assert (maps["on"] <= maps["off"]).all()  # the check only refuses pixels
+    with pytest.raises(SystemExit) as stop:  # argparse rejects it before anything runs
+        refine_main(folder / "left.png", folder / "right.png", "--max-disparity", 24, "--output", tmp_path / "x",
+                    "--checkpoint", weights, "--min-full-search-margin", "5")  # fmt: skip
+    assert stop.value.code == 2 and "must be in [-2, 2]" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
