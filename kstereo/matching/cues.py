@@ -36,7 +36,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_odd, check_shape
 from kstereo.matching._backend import compiled_kernels_apply
-from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_stereo_pair
+from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_pair_and_disparity
 
 __all__ = [
     "CUE_NAMES",
@@ -306,10 +306,7 @@ def confidence_cues(
         >>> torch.allclose(cues, confidence_cues(3 * left + 1, 3 * right + 1, d, 12, levels=2), atol=1e-4)
         True
     """
-    check_stereo_pair(left, right)
-    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
-    if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
-        raise ValueError(f"disparity {tuple(disparity.shape)} must match the pair's B, H, W {tuple(left.shape)}")
+    check_pair_and_disparity(left, right, disparity)
     left, right = _center(left), _center(right)
     mean, std = window_moments(left, window)
     coarse_l, coarse_r = left, right

@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
-from kstereo.matching.zncc import _center, check_stereo_pair
+from kstereo.matching.zncc import _center, check_pair_and_disparity
 
 __all__ = ["cost_interpolation", "image_interpolation"]
 
@@ -133,10 +133,7 @@ def image_interpolation(
         >>> abs(float(d[0, 0, 4, 30]) - 4.5) < 0.05
         True
     """
-    check_stereo_pair(left, right)
-    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
-    if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
-        raise ValueError(f"disparity {tuple(disparity.shape)} must match the images' B, H, W {tuple(left.shape)}")
+    check_pair_and_disparity(left, right, disparity)
     check_odd(window, "window")
     if max_disparity is not None:
         check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)

@@ -31,9 +31,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
+from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd
 from kstereo.matching._backend import compiled_kernels_apply
-from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, check_stereo_pair, zncc_cost_volume
+from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, check_pair_and_disparity, zncc_cost_volume
 
 __all__ = ["MIN_FULL_SEARCH_MARGIN", "FullSearchMargin", "full_search_margin"]
 
@@ -128,11 +128,8 @@ def full_search_margin(
         >>> bool(good[0, 0, 6, 40] > 0), bool(bad[0, 0, 6, 40] < 0)
         (True, True)
     """
-    check_stereo_pair(left, right)
-    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
+    check_pair_and_disparity(left, right, disparity)
     check_float_tensor(disparity, "disparity")
-    if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
-        raise ValueError(f"disparity {tuple(disparity.shape)} must match the images' B, H, W {tuple(left.shape)}")
     if not torch.isfinite(disparity).all():
         raise ValueError("disparity must be finite")
     check_odd(window, "window")

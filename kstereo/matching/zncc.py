@@ -35,6 +35,15 @@ def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
         raise ValueError("left and right must hold finite values; found NaN or inf pixels")
 
 
+def check_pair_and_disparity(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> None:
+    """Validate a rectified pair (:func:`check_stereo_pair`) and a :math:`(B, 1, H, W)` disparity
+    map on its pixel grid."""
+    check_stereo_pair(left, right)
+    check_shape(disparity, "disparity", ["B", "1", "H", "W"])
+    if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
+        raise ValueError(f"disparity {tuple(disparity.shape)} must match the images' B, H, W {tuple(left.shape)}")
+
+
 def _check_pair_layout(left: torch.Tensor, right: torch.Tensor) -> None:
     """The checks of :func:`check_stereo_pair` that read shapes and dtypes only."""
     check_shape(left, "left", ["B", "C", "H", "W"])
