@@ -104,6 +104,33 @@ def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tenso
     return metrics
 
 
+def _generalisation(name: str, pooled: tuple, t: float, ause_p_out: float, ece: float) -> dict[str, float]:
+    """One refiner's generalisation figures over the evaluable pixels ``pooled[3]``, beside the
+    AUSE and ECE of its ``p_out`` there."""
+    errors, _, scale, known, _, screened = pooled
+    err = errors[name]
+    validated = known & (screened[name] <= t)
+    share = validated.sum().clamp_min(1)
+    return {
+        "mae_validated": float((err * scale)[validated].mean()) if validated.any() else float("nan"),
+        "density": float(validated.sum() / known.sum().clamp_min(1)),
+        "gross1_validated": float(((err > 1) & validated).sum() / share),
+        "gross2_validated": float(((err > 2) & validated).sum() / share),
+        "subpixel_gain": subpixel_gain(err, errors[PARABOLA], errors["integer ZNCC"], validated),
+        "ause": ause_p_out,
+        "ece": ece,
+    }
+
+
+def _generalisation_within(name: str, pooled: tuple, t: float) -> dict[str, float]:
+    """:func:`_generalisation` over other evaluable pixels ``pooled[3]``: only ``p_out``'s AUSE
+    and calibration are computed, not the other confidences' sparsification curves."""
+    errors, p_outs, scale, known = pooled[:4]
+    err, p = errors[name], p_outs[name]
+    reliability = calibration(p[known], err[known] > 1.0)
+    return _generalisation(name, pooled, t, ause((err * scale)[known], p[known]), reliability["ece"])
+
+
 def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
     """The generalisation figures, calibration and sparsification of one refiner (validated:
     ``p_out <= t`` away from discontinuities; calibration and sparsification: ``p_out`` itself)
@@ -111,27 +138,17 @@ def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
     errors, p_outs, scale, known, confidence, screened = pooled
     err, p = errors[name], p_outs[name]
     validated = known & (screened[name] <= t)
-    share = validated.sum().clamp_min(1)
-    outlier = err[known] > 1.0
     curves = {"p_out": p[known], **{k: v[known] for k, v in confidence.items()}}
     scaled = (err * scale)[known]
     sparsify = {k: {"ause": ause(scaled, u), "curve": sparsification(scaled, u).tolist()} for k, u in curves.items()}
     sparsify["oracle"] = {"curve": sparsification(scaled, scaled).tolist()}
-    reliability = calibration(p[known], outlier)
+    reliability = calibration(p[known], err[known] > 1.0)
     return {
         "on_refiner_validated": {
             k: float((e * scale)[validated & torch.isfinite(e)].mean()) if validated.any() else float("nan")
             for k, e in errors.items()
         },
-        "generalisation": {
-            "mae_validated": float((err * scale)[validated].mean()) if validated.any() else float("nan"),
-            "density": float(validated.sum() / known.sum().clamp_min(1)),
-            "gross1_validated": float(((err > 1) & validated).sum() / share),
-            "gross2_validated": float(((err > 2) & validated).sum() / share),
-            "subpixel_gain": subpixel_gain(err, errors[PARABOLA], errors["integer ZNCC"], validated),
-            "ause": sparsify["p_out"]["ause"],
-            "ece": reliability["ece"],
-        },
+        "generalisation": _generalisation(name, pooled, t, sparsify["p_out"]["ause"], reliability["ece"]),
         "calibration": reliability,
         "sparsification": sparsify,
     }
@@ -153,7 +170,7 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> 
     for name in screened:
         for section, value in _summarise_refiner(name, tables, t).items():
             results[section][name] = value
-        results["generalisation_in_range"][name] = _summarise_refiner(name, in_range, t)["generalisation"]
+        results["generalisation_in_range"][name] = _generalisation_within(name, in_range, t)
     results["per_image"] = per_image
     results["per_image_methods"] = per_method
     return results
