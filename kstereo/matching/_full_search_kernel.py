@@ -114,6 +114,17 @@ def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l,
     if rows <= 0:
         return out
     n_chunks = max(1, min(rows, n_chunks))
+    # float32 statistics, once for the frame; textured: var_L * var_R > eps, i.e. var_R > eps / var_L
+    left_stats = (
+        (n * mean_l).astype(np.float32),
+        (1.0 / (n * np.sqrt(np.maximum(var_l, 1e-30)))).astype(np.float32),
+        np.where(var_l > 0, eps / np.maximum(var_l, 1e-300), np.inf).astype(np.float32),
+    )
+    right_stats = (
+        mean_r.astype(np.float32),
+        (1.0 / np.sqrt(np.maximum(var_r, 1e-30))).astype(np.float32),
+        var_r.astype(np.float32),
+    )
     for chunk in prange(n_chunks):
         cols = np.zeros((max_disparity + 1, width), np.float32)
         buffers = (np.zeros((2, width), np.float32), np.zeros(width, np.float32), np.zeros(width, np.float32))
@@ -121,16 +132,7 @@ def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l,
         y1 = half + (chunk + 1) * rows // n_chunks
         for y in range(y0, y1):
             _slide_columns(left, right, y, half, max_disparity, cols, y == y0)
-            # per-row float32 statistics; textured: var_L * var_R > eps, i.e. var_R > eps / var_L
-            n_mean_l = (n * mean_l[y]).astype(np.float32)
-            inv_l = (1.0 / (n * np.sqrt(np.maximum(var_l[y], 1e-30)))).astype(np.float32)
-            floor_l = np.where(var_l[y] > 0, eps / np.maximum(var_l[y], 1e-300), np.inf).astype(np.float32)
-            right_stats = (
-                mean_r[y].astype(np.float32),
-                (1.0 / np.sqrt(np.maximum(var_r[y], 1e-30))).astype(np.float32),
-                var_r[y].astype(np.float32),
-            )
-            _row_margin(
-                y, half, max_disparity, cols, disparity[y], (n_mean_l, inv_l, floor_l), right_stats, out, buffers
-            )
+            row_left = (left_stats[0][y], left_stats[1][y], left_stats[2][y])
+            row_right = (right_stats[0][y], right_stats[1][y], right_stats[2][y])
+            _row_margin(y, half, max_disparity, cols, disparity[y], row_left, row_right, out, buffers)
     return out
