@@ -32,7 +32,15 @@ def full_search_margin_setting(text: str) -> float | None:
 
 
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--min-peak-margin`` and ``--min-full-search-margin``, with the library's defaults."""
+    """``--min-peak-margin`` and ``--min-full-search-margin``, with the library's defaults.
+
+    Example:
+        >>> parser = argparse.ArgumentParser()
+        >>> add_screen_arguments(parser)
+        >>> args = parser.parse_args(["--min-full-search-margin", "off"])
+        >>> args.min_peak_margin, args.min_full_search_margin
+        (0.2, None)
+    """
     parser.add_argument(
         "--min-peak-margin",
         type=float,

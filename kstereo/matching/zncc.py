@@ -37,7 +37,16 @@ def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
 
 def check_pair_and_disparity(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> None:
     """Validate a rectified pair (:func:`check_stereo_pair`) and a :math:`(B, 1, H, W)` disparity
-    map on its pixel grid."""
+    map on its pixel grid.
+
+    Example:
+        >>> pair = torch.rand(1, 1, 8, 12)
+        >>> check_pair_and_disparity(pair, pair, torch.zeros(1, 1, 8, 12))
+        >>> check_pair_and_disparity(pair, pair, torch.zeros(1, 1, 8, 10))
+        Traceback (most recent call last):
+        ...
+        ValueError: disparity (1, 1, 8, 10) must match the images' B, H, W (1, 1, 8, 12)
+    """
     check_stereo_pair(left, right)
     check_shape(disparity, "disparity", ["B", "1", "H", "W"])
     if disparity.shape[0] != left.shape[0] or disparity.shape[-2:] != left.shape[-2:]:
