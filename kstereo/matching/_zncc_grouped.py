@@ -12,16 +12,15 @@ import torch
 import torch.nn.functional as F
 from torch.autograd.function import once_differentiable
 
+from kstereo.core.box import box_sum
+
 __all__ = ["grouped_volume", "shift_columns"]
 
 
 def _box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
     """Sum over a ``window x window`` neighbourhood with zeros outside the image."""
-    # Separable: two 1-D passes cost 2w instead of w^2 operations per output.
     pad = window // 2
-    x = F.avg_pool2d(x, (window, 1), stride=1, padding=(pad, 0), count_include_pad=True)
-    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, pad), count_include_pad=True)
-    return x * float(window * window)
+    return box_sum(F.pad(x, (pad, pad, pad, pad)), window)
 
 
 def _zncc_from_sums(

@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kstereo.core.box import box_mean
 from kstereo.core.checks import check_finite_number, check_odd, check_shape
 from kstereo.matching._backend import compiled_kernels_apply
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_pair_and_disparity
@@ -86,8 +87,8 @@ def window_moments(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torc
         ([11.0, 11.0, 12.0, 13.0, 13.0], 4.163)
     """
     half = window // 2
-    mean = F.avg_pool2d(image.mean(1, keepdim=True), window, stride=1)
-    square = F.avg_pool2d((image * image).mean(1, keepdim=True), window, stride=1)
+    mean = box_mean(image.mean(1, keepdim=True), window)
+    square = box_mean((image * image).mean(1, keepdim=True), window)
     var = (square - mean * mean).clamp_min(0.0)
     return _replicate_interior(mean, half), _replicate_interior(var, half).sqrt()
 

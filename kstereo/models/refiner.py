@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kstereo.core.box import box_mean
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 from kstereo.core.modes import eval_mode
 from kstereo.layers import (
@@ -216,8 +217,8 @@ class BayesianRefiner(nn.Module):
     def structure(self, d_raw: torch.Tensor) -> torch.Tensor:
         """The raw map's local structure: its differences to its 5x5 and 3x3 means (translation invariant in d)."""
         r = self.radius
-        local5 = F.avg_pool2d(F.pad(d_raw, (2, 2, 2, 2), mode="replicate"), 5, stride=1)
-        local3 = F.avg_pool2d(F.pad(d_raw, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+        local5 = box_mean(F.pad(d_raw, (2, 2, 2, 2), mode="replicate"), 5)
+        local3 = box_mean(F.pad(d_raw, (1, 1, 1, 1), mode="replicate"), 3)
         return torch.cat([d_raw - local5, d_raw - local3], 1).clamp(-4 * r, 4 * r) / r
 
     def input_parts(
