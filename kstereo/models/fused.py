@@ -31,12 +31,16 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number
 from kstereo.layers import LeakyHardswish, MCDropout, VariationalConv1x1
-from kstereo.layers.context import upsample_level
+from kstereo.layers.context import upsample_level, upsample_level_into
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
 __all__ = ["FusedRefiner"]
 
-_Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish"], object]
+#: Largest pool window upsampled phase by phase (:func:`~kstereo.layers.context.upsample_level_into`):
+#: beyond it the per-phase calls cost more than they save.
+_PHASED_UPSAMPLING = 8
+
+_Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish", "hardswish_scaled"], object]
 
 
 def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
@@ -49,12 +53,25 @@ def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def _prepared(steps: list[_Step]) -> list[_Step]:
-    """Steps with each layer's weights as (out, in) contiguous matrix and bias, read once per call."""
+    """Steps with each layer's weights as (out, in) contiguous matrix and bias, read once per call.
+
+    A leaky hardswish between two layers becomes PyTorch's hardswish, one pass instead of four:
+    ``x * clamp((x + 1) / 2, 0, 1) = hardswish(3 x) / 3``, so the layer before it is scaled by 3
+    and the layer after it by 1/3.
+    """
     out: list[_Step] = []
-    for kind, arg in steps:
+    scale_next = 1.0
+    for i, (kind, arg) in enumerate(steps):
         if kind == "linear":
             weight, bias = _linear_weights(arg)
-            arg = (weight.contiguous(), bias)
+            arg, scale_next = (weight * scale_next, bias), 1.0
+            if i + 2 < len(steps) and steps[i + 1][0] == "leaky_hardswish" and steps[i + 2][0] == "linear":
+                arg = (arg[0] * 3.0, arg[1] * 3.0)
+        elif kind == "leaky_hardswish" and i >= 1 and steps[i - 1][0] == "linear" and i + 1 < len(steps):
+            if steps[i + 1][0] == "linear":
+                kind, scale_next = "hardswish_scaled", 1.0 / 3.0
+        if kind == "linear":
+            arg = (arg[0].contiguous(), arg[1])
         out.append((kind, arg))
     return out
 
@@ -98,6 +115,8 @@ def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tens
             x, owned = x.clone(), True
         if kind == "leaky_relu":
             x = F.leaky_relu_(x, arg)
+        elif kind == "hardswish_scaled":  # 3 * leaky_hardswish(u / 3), see _prepared
+            x = F.hardswish(x).add_(x, alpha=arg)
         else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x = x * clamp(x / 2 + 1/2 + slope, slope, 1 + slope)
             x = x.mul_(x.mul(0.5).add_(0.5 + arg).clamp_(arg, 1.0 + arg))
     return x
@@ -244,10 +263,15 @@ class FusedRefiner(nn.Module):
             # one pooled row of halo on each side: every kept row gets the bilinear weights of
             # the full-frame upsampling
             c0, c1 = max(0, y0 // window - 1), min(level.shape[-2], -(-y1 // window) + 1)
-            up = upsample_level(level[..., c0:c1, :], window)
-            top = y0 - c0 * window
-            out[..., offset : offset + level.shape[1]] = up[..., top : top + y1 - y0, :width].permute(0, 2, 3, 1)
-            offset += level.shape[1]
+            top, channels = y0 - c0 * window, level.shape[1]
+            if window <= _PHASED_UPSAMPLING:
+                upsample_level_into(
+                    level[..., c0:c1, :].permute(0, 2, 3, 1), window, top, out[..., offset : offset + channels]
+                )
+            else:
+                up = upsample_level(level[..., c0:c1, :], window)
+                out[..., offset : offset + channels] = up[..., top : top + y1 - y0, :width].permute(0, 2, 3, 1)
+            offset += channels
 
     # -- pass 2: per-pixel layers ----------------------------------------------------------------
     def _plan(self, split: int) -> dict:
@@ -282,8 +306,9 @@ class FusedRefiner(nn.Module):
         width = plan["width"]
         for s in range(0, n, self.chunk_pixels):
             e = s + self.chunk_pixels
-            both = torch.mm(stem[s:e], plan["from_stem"]).addmm_(levels[s:e], plan["from_levels"])
-            both.add_(plan["context_bias"])
+            both = torch.addmm(plan["context_bias"], stem[s:e], plan["from_stem"]).addmm_(
+                levels[s:e], plan["from_levels"]
+            )
             shared = _run(plan["shared"], both[:, :width], owned=True)
             delta[s:e] = _run(plan["regression"], shared)[:, 0]
             if logit is not None:

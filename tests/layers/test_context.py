@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from kstereo.layers import FastContextAggregation, min_max_avg_pool, upsample_level
+from kstereo.layers.context import upsample_level_into
 
 ODD = (1, 2, 13, 29)
 
@@ -48,6 +49,29 @@ class TestUpsampleLevel:
         crop = upsample_level(pooled[..., start:], window)
         # bilinear, align_corners=False: the first window // 2 columns of the crop clamp at its edge
         torch.testing.assert_close(crop[..., window // 2 :], full[..., start * window + window // 2 :])
+
+
+class TestUpsampleLevelInto:
+    @pytest.mark.parametrize(
+        ("window", "top", "rows", "width"), [(1, 0, 4, 5), (2, 1, 6, 9), (4, 3, 9, 13), (8, 0, 32, 40)]
+    )
+    def test_equals_upsample_level(self, window, top, rows, width, device, dtype):
+        pooled = torch.rand(2, 4, 5, 3, device=device, dtype=dtype)  # (B, h, w, C)
+        # a channel slice of a wider channels-last buffer: the fused refiner's use
+        buffer = torch.full((2, rows, width, 7), float("nan"), device=device, dtype=dtype)
+        upsample_level_into(pooled, window, top, buffer[..., 2:5])
+        want = upsample_level(pooled.permute(0, 3, 1, 2), window)[..., top : top + rows, :width].permute(0, 2, 3, 1)
+        torch.testing.assert_close(buffer[..., 2:5], want)
+        assert buffer[..., :2].isnan().all() and buffer[..., 5:].isnan().all()  # the rest untouched
+
+    def test_exception(self):
+        pooled = torch.rand(1, 2, 3, 4)
+        with pytest.raises(ValueError, match=r"out must be \(B, R, W, C\) = \(1, R, W, 4\)"):
+            upsample_level_into(pooled, 2, 0, torch.empty(1, 4, 6, 3))
+        with pytest.raises(ValueError, match="rows 1..5 and width 6 must lie inside the upsampled 4x6"):
+            upsample_level_into(pooled, 2, 1, torch.empty(1, 4, 6, 4))
+        with pytest.raises(ValueError, match="width 7 must lie inside"):
+            upsample_level_into(pooled, 2, 0, torch.empty(1, 4, 7, 4))
 
 
 class TestFastContextAggregation:
