@@ -9,9 +9,13 @@ then ``2 * half + 1`` lane-wise additions, and its ZNCC the same float64 formula
 :func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path, lane by lane.
 
 Candidates outside that fast path (windows that leave either image, a neighbour's centre too
-far away for the shared run) take :func:`_zncc_direct`: the same numbers, one at a time.
-Each product is rounded to float32 and summed in float64 in the same order (rows, then
-columns) as the reference's, so the window sums and scores are the reference's numbers.
+far away for the shared run) take :func:`_zncc_direct`, one at a time. Each product is rounded
+to float32 and summed in float64 in the same order (rows, then columns) as the reference's, so
+the window sums and scores are the reference's numbers. Windows that only partly overlap the
+images (the frame's border, or a right window past the right image's edge: about 9% of a
+640x480 frame's pixels at 160 disparities) take their image sums from per-row prefix sums and
+their cross sums from column products cached for the row: the same formula, its sums in another
+order (float64 rounding apart), 4-6x less work than summing each window on its own.
 """
 
 from __future__ import annotations
@@ -19,14 +23,77 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange, uintp
 
-from kstereo.matching._zncc_kernel import _column_product, _zncc_overlap
+from kstereo.matching._zncc_kernel import _column_product
 
 #: Pixels of a row segment: with a 7 px window's halo, 64 columns of products per disparity.
 SEGMENT = 58
 
 
+@njit(cache=True, error_model="numpy")
+def _row_prefix(left, right, y, half, columns, prefix):
+    """``prefix[k, x]``: the sum over columns ``< x`` of the window rows' (clipped to the image)
+    column sums of left, left^2, right and right^2 (``k = 0..3``), for row ``y``'s partial windows.
+
+    Squares are rounded to float32 and everything is summed in float64, as
+    :func:`~kstereo.matching._zncc_kernel._zncc_overlap` does.
+    """
+    channels, height, width = left.shape
+    columns[:] = 0.0
+    for c in range(channels):
+        for yy in range(max(y - half, 0), min(y + half, height - 1) + 1):
+            lr, rr = left[c, yy], right[c, yy]
+            for x in range(width):
+                a, b = lr[x], rr[x]
+                columns[0, x] += a
+                columns[1, x] += a * a
+                columns[2, x] += b
+                columns[3, x] += b * b
+    for k in range(4):
+        running = 0.0
+        prefix[k, 0] = 0.0
+        for x in range(width):
+            running += columns[k, x]
+            prefix[k, x + 1] = running
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):
+def _zncc_partial(left, right, y, x, d, half, eps, partial):
+    """ZNCC over the part of the window inside both images (``0 <= d <= x + half``): the sums of
+    each image from row ``y``'s :func:`_row_prefix`, the cross sum from column products cached
+    for the row (``partial = (prefix, products, row stamp)``, the last two ``(d_max + 1, W)``). The reference's
+    formula with its sums in another order: its numbers, float64 rounding apart."""
+    channels, height, width = left.shape
+    r0, r1 = max(y - half, 0), min(y + half, height - 1)
+    xa, xb = max(x - half, 0, d), min(x + half, width - 1)  # left columns; right ones are xc - d
+    if xb < xa or r1 < r0:
+        return 0.0
+    n = (r1 - r0 + 1) * (xb - xa + 1) * channels
+    prefix, cols, stamp = partial
+    s_l = prefix[0, xb + 1] - prefix[0, xa]
+    s_ll = prefix[1, xb + 1] - prefix[1, xa]
+    s_r = prefix[2, xb - d + 1] - prefix[2, xa - d]
+    s_rr = prefix[3, xb - d + 1] - prefix[3, xa - d]
+    s_lr = 0.0
+    for xc in range(xa, xb + 1):  # column products of the clipped rows, shared within the row
+        if stamp[d, xc] != y:
+            acc = 0.0
+            for c in range(channels):
+                for yy in range(r0, r1 + 1):
+                    acc += left[c, yy, xc] * right[c, yy, xc - d]
+            cols[d, xc] = acc
+            stamp[d, xc] = y
+        s_lr += cols[d, xc]
+    m_l = s_l / n
+    m_r = s_r / n
+    prod = max(s_ll / n - m_l * m_l, 0.0) * max(s_rr / n - m_r * m_r, 0.0)
+    if prod <= eps:
+        return 0.0
+    z = (s_lr / n - m_l * m_r) / np.sqrt(prod)
+    return min(max(z, -1.0), 1.0)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, partial):
     """ZNCC at one pixel and disparity, computed on its own (the reference's numbers)."""
     channels, height, width = left.shape
     if d < 0 or d > x + half:
@@ -41,7 +108,7 @@ def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps):
         n = channels * (2 * half + 1) ** 2
         z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
         return min(max(z, -1.0), 1.0)
-    return _zncc_overlap(left, right, y, x, d, half, eps)[0]
+    return _zncc_partial(left, right, y, x, d, half, eps, partial)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -123,8 +190,8 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
                 support[k + radius, y, x] = True
 
 
-@njit(cache=True, error_model="numpy")
-def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats, out):
+@njit(cache=True, inline="always", error_model="numpy")
+def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats, out, partial):
     """A pixel with candidates outside the fast lanes ``low..top``: its band's scores gathered
     into ``zcol`` (the others from :func:`_zncc_direct`, 0 where the window leaves the right
     image), then searched as :func:`_fast_pixel` does."""
@@ -135,7 +202,9 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
         best[y, x] = 0
         margin[y, x] = 0.0
         for k in range(min(radius, d_max) + 1 if truncate else 0):
-            volume[k + radius, y, x] = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, k, half, eps)
+            volume[k + radius, y, x] = _zncc_direct(
+                left, right, mean_l, var_l, mean_r, var_r, y, x, k, half, eps, partial
+            )
             support[k + radius, y, x] = True
         return
     for d in range(low, min(c + reach, d_max) + 1):
@@ -144,7 +213,7 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
         elif d > x + half:
             z = 0.0
         else:
-            z = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps)
+            z = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, partial)
         zcol[d - low, 0] = z
     _fast_pixel(y, x, c, radius, d_max, low, x, zcol, truncate, best, margin, volume, support)
 
@@ -179,7 +248,11 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
         lo = np.empty(width, np.int64)
         top = np.empty(width, np.int64)
         zcol = np.empty((lanes, 1), np.float64)
+        columns = np.empty((4, width), np.float64)
+        prefix = np.empty((4, width + 1), np.float64)
+        partial = (prefix, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int64))
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+            _row_prefix(left, right, y, half, columns, prefix)  # every row has partial windows
             inner_row = half <= y < height - half
             for x in range(width):
                 c = center[y, x]
@@ -199,7 +272,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
                         _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support)
                     else:
-                        _slow_pixel(y, x, c, lo[x], top[x], dlo, x0, scores, zcol, truncate, setup, stats, out)
+                        _slow_pixel(y, x, c, lo[x], top[x], dlo, x0, scores, zcol, truncate, setup, stats, out, partial)
                 x0 = x1
     return best, volume, support, margin
 
