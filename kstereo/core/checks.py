@@ -81,16 +81,23 @@ def _check_number(value: object, name: str) -> None:
 
 
 def check_finite_number(
-    value: object, name: str, *, minimum: float | None = None, strict: bool = False, integer: bool = False
+    value: object,
+    name: str,
+    *,
+    minimum: float | None = None,
+    strict: bool = False,
+    integer: bool = False,
+    maximum: float | None = None,
 ) -> None:
-    """Check that a setting is a finite number, optionally bounded below.
+    """Check that a setting is a finite number, optionally bounded.
 
     Args:
         value: the setting.
         name: how the error names it.
         minimum: lower bound, or ``None``.
-        strict: the bound is exclusive.
+        strict: the lower bound is exclusive.
         integer: the value must be an ``int``.
+        maximum: inclusive upper bound, or ``None``.
 
     Example:
         >>> check_finite_number(0.5, "sigma_in", minimum=0.0, strict=True)
@@ -98,6 +105,10 @@ def check_finite_number(
         Traceback (most recent call last):
         ...
         ValueError: sigma_in must be a finite number, got nan
+        >>> check_finite_number(3.0, "min_full_search_margin", minimum=-2.0, maximum=2.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: min_full_search_margin must be <= 2.0, got 3.0
     """
     _check_number(value, name)
     if integer and not isinstance(value, int):
@@ -107,6 +118,8 @@ def check_finite_number(
     if minimum is not None and (value <= minimum if strict else value < minimum):
         relation = ">" if strict else ">="
         raise ValueError(f"{name} must be {relation} {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {value}")
 
 
 def check_odd(value: object, name: str) -> None:

@@ -64,7 +64,7 @@ class StereoPipeline(nn.Module):
             search missed the range's best match). The default, 0
             (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
             match; ``None`` skips the check. It costs a full-range search at full resolution:
-            35 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 269 to 308 ms).
+            35 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 244-260 to 280-284 ms).
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
@@ -101,7 +101,7 @@ class StereoPipeline(nn.Module):
     ) -> None:
         super().__init__()
         if min_full_search_margin is not None:
-            check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0)
+            check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
         self.min_full_search_margin = min_full_search_margin
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
         check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)

@@ -170,7 +170,7 @@ def screen_p_out(
         ambiguous = peak_margin < min_peak_margin
         refused = ambiguous if refused is None else refused | ambiguous
     if min_full_search_margin is not None:
-        check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0)
+        check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
         if full_search_margin is None:
             raise ValueError("min_full_search_margin needs the full_search_margin map (kstereo.matching.verification)")
         _check_map(full_search_margin, "full_search_margin", p_out)

@@ -220,6 +220,11 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
     assert StereoPipeline(refiner, 24).min_full_search_margin == MIN_FULL_SEARCH_MARGIN == 0.0
     with pytest.raises(ValueError, match="min_full_search_margin"):
         StereoPipeline(refiner, 24, min_full_search_margin=float("inf"))
+    # margins are ZNCC differences in [-2, 2], as the command lines accept
+    with pytest.raises(ValueError, match=r"min_full_search_margin must be <= 2.0, got 2.5"):
+        StereoPipeline(refiner, 24, min_full_search_margin=2.5)
+    with pytest.raises(ValueError, match=r"min_full_search_margin must be >= -2.0, got -3.0"):
+        StereoPipeline(refiner, 24, min_full_search_margin=-3.0)
 
 
 def test_pipeline_from_args_takes_every_cli_setting():

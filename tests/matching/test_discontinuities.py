@@ -100,6 +100,8 @@ def test_screen_p_out_refuses_pixels_the_full_search_beats():
         screen_p_out(p, d, 0, min_full_search_margin=0.0)
     with pytest.raises(ValueError, match="min_full_search_margin"):
         screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=float("nan"))
+    with pytest.raises(ValueError, match=r"min_full_search_margin must be <= 2.0, got 2.5"):
+        screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=2.5)
     with pytest.raises(ValueError, match="must have p_out's shape"):
         screen_p_out(p, d, 0, full_search_margin=full[..., :1, :], min_full_search_margin=0.0)
 
