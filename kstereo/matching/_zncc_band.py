@@ -2,22 +2,22 @@
 
 For one row, every column's products ``sum_rows left(., xc) * right(., xc - d)`` are computed
 once for a run of consecutive disparities ``d`` starting at the lowest candidate of the pixels
-whose windows hold that column: with the right image stored column-reversed, the run is
-contiguous in memory, so the products vectorise across disparities (SIMD lanes) and every
-column is shared by the ``2 * half + 1`` pixels whose windows hold it. A pixel's window sum is
-then ``2 * half + 1`` lane-wise additions, and its ZNCC the same float64 formula as
-:func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path, lane by lane.
+whose windows hold that column: the run is contiguous in memory, so the products vectorise and
+every column is shared by the ``2 * half + 1`` pixels whose windows hold it. A pixel's window
+sum is then ``2 * half + 1`` additions, and its ZNCC the float64 formula of
+:func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path with the inverse window standard
+deviations precomputed (a product per score instead of a square root and a division; equal to
+float64 rounding, 3 ms less at 640x480x160).
 
 Candidates outside that fast path (windows that leave either image, a neighbour's centre too
 far away for the shared run) take :func:`_zncc_direct`, one at a time. Each product is rounded
-to float32 and summed in float64 in the same order (rows, then columns) as the reference's, so
-the window sums and scores are the reference's numbers. Windows that only partly overlap the
-images (the frame's border, or a right window past the right image's edge: about 9% of a
-640x480 frame's pixels at 160 disparities) take their image sums from per-row prefix sums and
-their cross sums from column products cached for the row: the same formula, its sums in another
-order (float64 rounding apart). With the slow path inlined, that took a rendered 640x480 frame
-at 160 disparities from 39 to 35 ms at full resolution and from 7.5 to 4.3 ms at the coarsest
-level (2 threads).
+to float32 and summed in float64, as in the reference. Windows that only partly overlap the
+images (the frame's border, or a right window past the right image's left edge: about 9% of a
+640x480 frame's pixels at 160 disparities) add up per-row column sums of each image and column
+products cached for the row, instead of summing every window on its own: the same formula, its
+sums in another order (float64 rounding apart). With the slow path inlined, that took a
+rendered 640x480 frame at 160 disparities from 39 to 35 ms at full resolution and from 7.5 to
+4.3 ms at the coarsest level (2 threads).
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ SEGMENT = 58
 
 
 @njit(cache=True, error_model="numpy")
-def _row_prefix(left, right, y, half, columns, prefix):
-    """``prefix[k, x]``: the sum over columns ``< x`` of the window rows' (clipped to the image)
-    column sums of left, left^2, right and right^2 (``k = 0..3``), for row ``y``'s partial windows.
+def _row_columns(left, right, y, half, columns):
+    """``columns[k, x]``: the sums over row ``y``'s window rows (clipped to the image) of left,
+    left^2, right and right^2 (``k = 0..3``) in column ``x``, for the row's partial windows.
 
     Squares are rounded to float32 and everything is summed in float64, as
     :func:`~kstereo.matching._zncc_kernel._zncc_overlap` does.
@@ -50,34 +50,28 @@ def _row_prefix(left, right, y, half, columns, prefix):
                 columns[1, x] += a * a
                 columns[2, x] += b
                 columns[3, x] += b * b
-    for k in range(4):
-        running = 0.0
-        prefix[k, 0] = 0.0
-        for x in range(width):
-            running += columns[k, x]
-            prefix[k, x + 1] = running
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _zncc_partial(left, right, y, x, d, half, eps, partial):
-    """ZNCC over the part of the window inside both images (``0 <= d <= x + half``): the sums of
-    each image from row ``y``'s :func:`_row_prefix`, the cross sum from column products cached
-    for the row (``partial = (prefix, products, row stamp)``, the last two ``(d_max + 1, W)``). The reference's
-    formula with its sums in another order: its numbers, float64 rounding apart."""
+    """ZNCC over the part of the window inside both images (``0 <= d <= x + half``): each image's
+    sums from row ``y``'s :func:`_row_columns`, the cross sum from column products cached for the
+    row (``partial = (columns, products, row stamp)``, the last two ``(d_max + 1, W)``). The
+    reference's formula with its sums in another order: its numbers, float64 rounding apart."""
     channels, height, width = left.shape
     r0, r1 = max(y - half, 0), min(y + half, height - 1)
     xa, xb = max(x - half, 0, d), min(x + half, width - 1)  # left columns; right ones are xc - d
     if xb < xa or r1 < r0:
         return 0.0
     n = (r1 - r0 + 1) * (xb - xa + 1) * channels
-    prefix, cols, stamp = partial
-    s_l = prefix[0, xb + 1] - prefix[0, xa]
-    s_ll = prefix[1, xb + 1] - prefix[1, xa]
-    s_r = prefix[2, xb - d + 1] - prefix[2, xa - d]
-    s_rr = prefix[3, xb - d + 1] - prefix[3, xa - d]
-    s_lr = 0.0
-    for xc in range(xa, xb + 1):  # column products of the clipped rows, shared within the row
-        if stamp[d, xc] != y:
+    columns, cols, stamp = partial
+    s_l = s_ll = s_r = s_rr = s_lr = 0.0
+    for xc in range(xa, xb + 1):  # column sums: no cancellation, whatever the rest of the row holds
+        s_l += columns[0, xc]
+        s_ll += columns[1, xc]
+        s_r += columns[2, xc - d]
+        s_rr += columns[3, xc - d]
+        if stamp[d, xc] != y:  # column products of the clipped rows, shared within the row
             acc = 0.0
             for c in range(channels):
                 for yy in range(r0, r1 + 1):
@@ -96,7 +90,8 @@ def _zncc_partial(left, right, y, x, d, half, eps, partial):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, partial):
-    """ZNCC at one pixel and disparity, computed on its own (the reference's numbers)."""
+    """ZNCC at one pixel and disparity, computed on its own: full windows as the reference sums
+    them, partial ones by :func:`_zncc_partial`."""
     channels, height, width = left.shape
     if d < 0 or d > x + half:
         return 0.0
@@ -130,7 +125,15 @@ def _segment_end(lo, top, x0, width, cap):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, var_l, mean_r, var_r, prods, scores):
+def _inverse_std(var, out):
+    for x in range(var.shape[0]):
+        out[x] = 1.0 / np.sqrt(var[x]) if var[x] > 0 else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _segment_scores(
+    left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, mean_l, var_l, mean_r, var_r, inv_std, prods, scores
+):
     """``scores[d - dlo, x - x0]``: the fast-path ZNCC of pixels ``x0..x1`` at ``dlo..dhi``
     where ``x - d - half >= 0`` (other entries are left as they are).
 
@@ -157,10 +160,16 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, 
             for x in range(start, uintp(x1)):
                 scores[k, x - uintp(x0)] += prods[k, x - a0 + uintp(j) - uintp(half)]
         row = uintp(y)
+        inv_l, inv_r = inv_std
         for x in range(start, uintp(x1)):
             prod = var_l[row, x] * var_r[row, x - ud]
-            v = (scores[k, x - uintp(x0)] / n_win - mean_l[row, x] * mean_r[row, x - ud]) / np.sqrt(prod)
-            scores[k, x - uintp(x0)] = min(max(v, -1.0), 1.0) if prod > eps else 0.0
+            v = (scores[k, x - uintp(x0)] * inv_n - mean_l[row, x] * mean_r[row, x - ud]) * (
+                inv_l[row, x] * inv_r[row, x - ud]
+            )
+            # selects, not min() and max(), which branch and keep the loop scalar
+            v = 1.0 if v > 1.0 else v
+            v = -1.0 if v < -1.0 else v
+            scores[k, x - uintp(x0)] = v if prod > eps else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -235,12 +244,16 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     reach = 2 * radius if truncate else radius  # the volume's taps lie within 2 r of the centre
     lanes = 2 * reach + 1
     cap = 2 * lanes + 8  # widest disparity span of a segment (neighbours' centres differ)
-    n_win = channels * (2 * half + 1) ** 2
+    inv_n = 1.0 / (channels * (2 * half + 1) ** 2)
     best = np.zeros((height, width), np.int64)
     margin = np.zeros((height, width), np.float32)
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
     support = np.zeros((taps if truncate else 0, height, width), np.bool_)
     n_chunks = max(1, min(height, n_chunks))
+    inv_std = (np.empty((height, width)), np.empty((height, width)))
+    for y in prange(height):  # 1 / sigma of each window, 0 where flat: a product per score, not sqrt and division
+        _inverse_std(var_l[y], inv_std[0][y])
+        _inverse_std(var_r[y], inv_std[1][y])
     stats = (mean_l, var_l, mean_r, var_r)
     setup = (left, right, radius, reach, d_max, half, eps)
     out = (best, margin, volume, support)
@@ -251,10 +264,9 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
         top = np.empty(width, np.int64)
         zcol = np.empty((lanes, 1), np.float64)
         columns = np.empty((4, width), np.float64)
-        prefix = np.empty((4, width + 1), np.float64)
-        partial = (prefix, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int64))
+        partial = (columns, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int64))
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
-            _row_prefix(left, right, y, half, columns, prefix)  # every row has partial windows
+            _row_columns(left, right, y, half, columns)  # every row has partial windows
             inner_row = half <= y < height - half
             for x in range(width):
                 c = center[y, x]
@@ -267,7 +279,23 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                 x1, dlo, dhi = _segment_end(lo, top, x0, width, cap)
                 if dhi >= dlo:
                     _segment_scores(
-                        left, right, y, half, x0, x1, dlo, dhi, n_win, eps, mean_l, var_l, mean_r, var_r, prods, scores
+                        left,
+                        right,
+                        y,
+                        half,
+                        x0,
+                        x1,
+                        dlo,
+                        dhi,
+                        inv_n,
+                        eps,
+                        mean_l,
+                        var_l,
+                        mean_r,
+                        var_r,
+                        inv_std,
+                        prods,
+                        scores,
                     )
                 for x in range(x0, x1):
                     c = center[y, x]

@@ -53,7 +53,8 @@ class TestUpsampleLevel:
 
 class TestUpsampleLevelInto:
     @pytest.mark.parametrize(
-        ("window", "top", "rows", "width"), [(1, 0, 4, 5), (2, 1, 6, 9), (4, 3, 9, 13), (8, 0, 32, 40)]
+        ("window", "top", "rows", "width"),
+        [(1, 0, 4, 5), (2, 1, 6, 9), (3, 2, 7, 8), (4, 3, 9, 13), (5, 0, 20, 23), (8, 0, 32, 40)],
     )
     def test_equals_upsample_level(self, window, top, rows, width, device, dtype):
         pooled = torch.rand(2, 4, 5, 3, device=device, dtype=dtype)  # (B, h, w, C)
@@ -64,10 +65,26 @@ class TestUpsampleLevelInto:
         torch.testing.assert_close(buffer[..., 2:5], want)
         assert buffer[..., :2].isnan().all() and buffer[..., 5:].isnan().all()  # the rest untouched
 
+    def test_one_coarse_row_and_column(self, dtype):
+        pooled = torch.rand(1, 1, 1, 2, dtype=dtype)
+        out = torch.empty(1, 3, 3, 2, dtype=dtype)
+        upsample_level_into(pooled, 3, 0, out)
+        torch.testing.assert_close(out, pooled.expand(1, 3, 3, 2))  # edges replicated: constant
+
     def test_exception(self):
         pooled = torch.rand(1, 2, 3, 4)
         with pytest.raises(ValueError, match=r"out must be \(B, R, W, C\) = \(1, R, W, 4\)"):
             upsample_level_into(pooled, 2, 0, torch.empty(1, 4, 6, 3))
+        with pytest.raises(ValueError, match=r"of torch.float32, got \(1, 4, 6, 4\) of torch.float64"):
+            upsample_level_into(pooled, 2, 0, torch.empty(1, 4, 6, 4, dtype=torch.float64))
+        with pytest.raises(ValueError, match=r"pooled must have shape \(B, h, w, C\)"):
+            upsample_level_into(pooled[0], 2, 0, torch.empty(1, 4, 6, 4))
+        with pytest.raises(TypeError, match="pooled must be a floating-point tensor"):
+            upsample_level_into(pooled.long(), 2, 0, torch.empty(1, 4, 6, 4))
+        with pytest.raises(ValueError, match="window must be >= 1, got 0"):
+            upsample_level_into(pooled, 0, 0, torch.empty(1, 4, 6, 4))
+        with pytest.raises(ValueError, match="top must be >= 0, got -1"):
+            upsample_level_into(pooled, 2, -1, torch.empty(1, 4, 6, 4))
         with pytest.raises(ValueError, match="rows 1..5 and width 6 must lie inside the upsampled 4x6"):
             upsample_level_into(pooled, 2, 1, torch.empty(1, 4, 6, 4))
         with pytest.raises(ValueError, match="width 7 must lie inside"):

@@ -113,6 +113,36 @@ class TestHierarchicalZNCCMatcher:
         np.testing.assert_allclose(volume, np.where(support, want, 0), atol=1e-6, rtol=0)
         assert (margin >= 0).all() and (margin <= 2).all()
 
+    @pytest.mark.parametrize("channels", [1, 3])
+    def test_partial_windows_equal_the_overlap_reference(self, channels):
+        """Every window that leaves an image (borders, right windows past the right image's left
+        edge) as the reference sums it, even beside strong 16-bit texture elsewhere in the row:
+        its sums must not cancel against the rest of the row's."""
+        import numpy as np
+
+        from kstereo.matching._zncc_band import _row_columns, _zncc_partial
+        from kstereo.matching._zncc_kernel import _zncc_overlap
+
+        rng = np.random.default_rng(1)
+        height, width, half, d_max = 9, 40, 2, 12
+        left = np.empty((channels, height, width), np.float32)
+        left[..., :30] = rng.integers(0, 65536, (channels, height, 30)) - 32767.6  # centred, not integers
+        left[..., 30:] = rng.random((channels, height, 10)).astype(np.float32) * 0.5 + 0.37  # nearly flat
+        right = np.ascontiguousarray(np.roll(left, -2, 2) + rng.random(left.shape).astype(np.float32) * 0.1)
+        columns = np.empty((4, width))
+        partial = (columns, np.empty((d_max + 1, width)), np.full((d_max + 1, width), -1, np.int64))
+        worst = 0.0
+        for y in range(height):
+            _row_columns(left, right, y, half, columns)
+            for x in range(width):
+                for d in range(min(d_max, x + half) + 1):
+                    inside = half <= y < height - half and half <= x < width - half and x - d - half >= 0
+                    if not inside:
+                        got = _zncc_partial(left, right, y, x, d, half, 1e-8, partial)
+                        want = _zncc_overlap(left, right, y, x, d, half, 1e-8)[0]
+                        worst = max(worst, abs(got - want))
+        assert worst < 1e-9, worst
+
     def test_agrees_with_full_search(self):
         left, right = two_plane_pair(seed=3)
         result = HierarchicalZNCCMatcher(40, window=5, levels=3, radius=2)(left, right)
