@@ -18,7 +18,7 @@ _EXPORTS = {
     "MatchResult": "kstereo.matching",
     "ConfidenceCues": "kstereo.matching.cues",
     "confidence_cues": "kstereo.matching.cues",
-    "lookalike_disagreement": "kstereo.matching.cues",
+    "lookalike_disagreement": "kstereo.matching.lookalike",
     "cost_interpolation": "kstereo.matching.subpixel",
     "image_interpolation": "kstereo.matching.subpixel",
     "CostVolumeTruncate": "kstereo.layers",

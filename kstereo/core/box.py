@@ -35,7 +35,9 @@ def box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
     check_float_tensor(x, "x")
     check_finite_number(window, "window", minimum=1, integer=True)
     if x.dim() < 2 or x.shape[-2] < window or x.shape[-1] < window:
-        raise ValueError(f"box_sum needs an image of at least {window}x{window}, got shape {tuple(x.shape)}")
+        raise ValueError(
+            f"a {window}x{window} window sum needs an image of at least {window}x{window}, got shape {tuple(x.shape)}"
+        )
     height, width = x.shape[-2] - window + 1, x.shape[-1] - window + 1
     # in place on fresh copies: autograd tracks it (an addition's backward needs no values)
     rows = x[..., :, :width].clone()

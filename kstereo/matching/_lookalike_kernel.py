@@ -1,4 +1,4 @@
-"""Compiled CPU kernel (numba) of :func:`kstereo.matching.cues.lookalike_disagreement`.
+"""Compiled CPU kernel (numba) of :func:`kstereo.matching.lookalike.lookalike_disagreement`.
 
 The PyTorch form shifts whole frames 24 times and writes a dozen frame-sized temporaries per
 shift. This kernel walks each row once per offset with the three sums in row buffers, in the

@@ -24,7 +24,9 @@ class TestBoxSum:
         assert torch.equal(x, before)
 
     def test_exception(self):
-        with pytest.raises(ValueError, match=r"box_sum needs an image of at least 5x5, got shape \(1, 1, 4, 9\)"):
+        with pytest.raises(
+            ValueError, match=r"5x5 window sum needs an image of at least 5x5, got shape \(1, 1, 4, 9\)"
+        ):
             box_sum(torch.rand(1, 1, 4, 9), 5)
         with pytest.raises(ValueError, match="window must be >= 1, got 0"):
             box_sum(torch.rand(1, 1, 4, 4), 0)

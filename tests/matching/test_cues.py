@@ -4,7 +4,7 @@ import torch.nn.functional as F
 
 from kstereo.data.render import RenderConfig, render_scene
 from kstereo.matching import HierarchicalZNCCMatcher, zncc_cost_volume
-from kstereo.matching import cues as cues_module
+from kstereo.matching import lookalike as lookalike_module
 from kstereo.matching.cues import (
     CUE_NAMES,
     ConfidenceCues,
@@ -108,15 +108,15 @@ class TestConfidenceCues:
         std = torch.rand(shape) * 0.3
         d = torch.randint(0, 12, shape).float()
         compiled = lookalike_disagreement(grey, std, d)
-        monkeypatch.setattr(cues_module, "_compiled_lookalike", lambda *tensors: False)
+        monkeypatch.setattr(lookalike_module, "_compiled_lookalike", lambda *tensors: False)
         reference = lookalike_disagreement(grey, std, d)
         torch.testing.assert_close(compiled, reference, atol=1e-6, rtol=0)
 
     def test_lookalike_kernel_takes_only_float32_cpu_tensors_outside_autograd(self):
         grey = torch.rand(1, 1, 8, 8)
-        assert cues_module._compiled_lookalike(grey, grey, grey)
-        assert not cues_module._compiled_lookalike(grey.double(), grey.double(), grey.double())
-        assert not cues_module._compiled_lookalike(grey.requires_grad_(), grey, grey)
+        assert lookalike_module._compiled_lookalike(grey, grey, grey)
+        assert not lookalike_module._compiled_lookalike(grey.double(), grey.double(), grey.double())
+        assert not lookalike_module._compiled_lookalike(grey.requires_grad_(), grey, grey)
         std = window_moments(grey, 3)[1]
         lookalike_disagreement(grey, std, torch.zeros(1, 1, 8, 8)).sum().backward()  # torch form: differentiable
         assert grey.grad is not None and torch.isfinite(grey.grad).all()
