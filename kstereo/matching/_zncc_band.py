@@ -131,15 +131,14 @@ def _inverse_std(var, out):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _segment_scores(
-    left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, mean_l, var_l, mean_r, var_r, inv_std, prods, scores
-):
+def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, prods, scores):
     """``scores[d - dlo, x - x0]``: the fast-path ZNCC of pixels ``x0..x1`` at ``dlo..dhi``
     where ``x - d - half >= 0`` (other entries are left as they are).
 
     Loops run along the row with unsigned indices (no negative-index wraparound): they vectorise.
     """
     channels = left.shape[0]
+    mean_l, var_l, mean_r, var_r = stats
     a0 = uintp(x0 - half)
     for d in range(dlo, dhi + 1):
         k = uintp(d - dlo)
@@ -278,25 +277,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
             while x0 < width:
                 x1, dlo, dhi = _segment_end(lo, top, x0, width, cap)
                 if dhi >= dlo:
-                    _segment_scores(
-                        left,
-                        right,
-                        y,
-                        half,
-                        x0,
-                        x1,
-                        dlo,
-                        dhi,
-                        inv_n,
-                        eps,
-                        mean_l,
-                        var_l,
-                        mean_r,
-                        var_r,
-                        inv_std,
-                        prods,
-                        scores,
-                    )
+                    _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, prods, scores)
                 for x in range(x0, x1):
                     c = center[y, x]
                     if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
