@@ -156,3 +156,15 @@ def test_exception():
         fused(d.double(), v.double(), s.double())
     with pytest.raises(ValueError, match="share B, H and W"):
         fused(d[..., :5], v, s)
+
+
+def test_products_are_padded_to_whole_lanes_with_the_same_result():
+    from kstereo.models._fused_steps import _padded, _run
+
+    w1, b1, w2, b2 = torch.randn(25, 10), torch.randn(25), torch.randn(1, 25), torch.randn(1)
+    steps = [("linear", (w1, b1)), ("leaky_relu", 0.1), ("linear", (w2, b2))]
+    padded = _padded(steps)
+    assert padded[0][1][0].shape == (32, 10) and padded[0][1][1].shape == (32,)
+    assert padded[2][1][0].shape == (1, 32)  # the last product keeps its one output
+    x = torch.randn(50, 10)
+    torch.testing.assert_close(_run(padded, x), _run(steps, x))
