@@ -81,8 +81,10 @@ class FusedRefiner(nn.Module):
     Args:
         refiner: the model to run.
         band_rows: rows per band; a positive multiple of the largest pool window. Memory of
-            the per-band work grows with it.
-        chunk_pixels: pixels per matrix product (4096 keeps a chunk's activations in L2).
+            the per-band work grows with it. At 640x480 on 2 threads, 256 rows (8192 pixels a
+            product) took 174-178 ms against 188-191 ms for 64 (4096), for 71-76 MB of peak
+            memory against 50-55 MB: fewer bands upsample fewer halo rows of each level.
+        chunk_pixels: pixels per matrix product.
 
     Shape:
         - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`
@@ -96,7 +98,7 @@ class FusedRefiner(nn.Module):
         True
     """
 
-    def __init__(self, refiner: BayesianRefiner, band_rows: int = 64, chunk_pixels: int = 4096) -> None:
+    def __init__(self, refiner: BayesianRefiner, band_rows: int = 256, chunk_pixels: int = 8192) -> None:
         super().__init__()
         if not isinstance(refiner, BayesianRefiner):
             raise TypeError(f"refiner must be a BayesianRefiner, got {type(refiner).__name__}")
