@@ -81,8 +81,9 @@ class FusedRefiner(nn.Module):
     Args:
         refiner: the model to run.
         band_rows: rows per band; a positive multiple of the largest pool window. Memory of
-            the per-band work grows with it. At 640x480 on 2 threads, 256 rows (8192 pixels a
-            product) took 174-178 ms against 188-191 ms for 64 (4096), for 71-76 MB of peak
+            the per-band work grows with it. At 640x480 on 2 threads, 128 rows with 8192 pixels
+            a product took 176-181 ms against 188-191 ms for 64 rows with 4096 (in the pipeline:
+            255-273 against 268-272 ms, runs differing by up to 8 ms), for 60-64 MB of peak
             memory against 50-55 MB: fewer bands upsample fewer halo rows of each level.
         chunk_pixels: pixels per matrix product.
 
@@ -98,7 +99,7 @@ class FusedRefiner(nn.Module):
         True
     """
 
-    def __init__(self, refiner: BayesianRefiner, band_rows: int = 256, chunk_pixels: int = 8192) -> None:
+    def __init__(self, refiner: BayesianRefiner, band_rows: int = 128, chunk_pixels: int = 8192) -> None:
         super().__init__()
         if not isinstance(refiner, BayesianRefiner):
             raise TypeError(f"refiner must be a BayesianRefiner, got {type(refiner).__name__}")
