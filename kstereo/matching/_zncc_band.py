@@ -4,7 +4,10 @@ For one row, every column's products ``sum_rows left(., xc) * right(., xc - d)``
 once for a run of consecutive disparities ``d`` starting at the lowest candidate of the pixels
 whose windows hold that column: the run is contiguous in memory, so the products vectorise and
 every column is shared by the ``2 * half + 1`` pixels whose windows hold it. A pixel's window
-sum is then ``2 * half + 1`` additions, and its ZNCC the float64 formula of
+sum is then ``2 * half + 1`` additions. A row whose pixels search the same bands as the row
+before (a finer level's pairs of rows share their centres; every row of the coarsest full
+search does) slides those products down, two per column instead of ``2 * half + 1`` (2.6 ms less
+at 640x480x160, 4.6 ms on Motorcycle's full resolution). Its ZNCC is the float64 formula of
 :func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path with the inverse window standard
 deviations precomputed (a product per score instead of a square root and a division; equal to
 float64 rounding, 3 ms less at 640x480x160).
@@ -131,33 +134,48 @@ def _inverse_std(var, out):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, prods, scores):
+def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, rows, scores):
     """``scores[d - dlo, x - x0]``: the fast-path ZNCC of pixels ``x0..x1`` at ``dlo..dhi``
     where ``x - d - half >= 0`` (other entries are left as they are).
 
-    Loops run along the row with unsigned indices (no negative-index wraparound): they vectorise.
+    ``rows = (prods, done, slide)``: ``prods[d, xc + half]`` holds the column products, slid
+    from the previous row's when ``slide`` (the row before searched the same bands, so it left
+    every product this one needs); ``done[d]`` is the column up to which this row has them (the
+    segments' halos overlap: a product is slid once). Loops run along the row with unsigned
+    indices (no negative-index wraparound): they vectorise.
     """
     channels = left.shape[0]
     mean_l, var_l, mean_r, var_r = stats
-    a0 = uintp(x0 - half)
+    prods, done, slide = rows
+    uh = uintp(half)
     for d in range(dlo, dhi + 1):
         k = uintp(d - dlo)
         ud = uintp(d)
+        col = prods[d]
         first = uintp(max(x0 - half, d))  # right(xc - d) inside the image
-        end = uintp(x1 + half)
-        for xc in range(first, end):
-            prods[k, xc - a0] = 0.0
-        for c in range(channels):
-            for i in range(-half, half + 1):
-                row = uintp(y + i)
-                for xc in range(first, end):  # float32 products, summed as the reference sums them
-                    prods[k, xc - a0] += left[uintp(c), row, xc] * right[uintp(c), row, xc - ud]
+        end = uintp(min(x1 + half, left.shape[2]))  # columns past the image serve no full window
+        if slide:  # two products a column: the row entering the window and the one leaving it
+            first = max(first, uintp(done[d]))
+            for c in range(channels):
+                new_l, new_r = left[uintp(c), uintp(y + half)], right[uintp(c), uintp(y + half)]
+                old_l, old_r = left[uintp(c), uintp(y - half - 1)], right[uintp(c), uintp(y - half - 1)]
+                for xc in range(first, end):
+                    col[xc + uh] += np.float64(new_l[xc] * new_r[xc - ud]) - np.float64(old_l[xc] * old_r[xc - ud])
+        else:
+            for xc in range(first, end):
+                col[xc + uh] = 0.0
+            for c in range(channels):
+                for i in range(-half, half + 1):
+                    row = uintp(y + i)
+                    for xc in range(first, end):  # float32 products, summed as the reference sums them
+                        col[xc + uh] += left[uintp(c), row, xc] * right[uintp(c), row, xc - ud]
+        done[d] = max(done[d], int(end))
         start = uintp(max(x0, d + half))  # the window inside the right image
         for x in range(start, uintp(x1)):
             scores[k, x - uintp(x0)] = 0.0
         for j in range(2 * half + 1):
             for x in range(start, uintp(x1)):
-                scores[k, x - uintp(x0)] += prods[k, x - a0 + uintp(j) - uintp(half)]
+                scores[k, x - uintp(x0)] += col[x + uintp(j)]
         row = uintp(y)
         inv_l, inv_r = inv_std
         for x in range(start, uintp(x1)):
@@ -257,10 +275,12 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     setup = (left, right, radius, reach, d_max, half, eps)
     out = (best, margin, volume, support)
     for chunk in prange(n_chunks):
-        prods = np.empty((cap, SEGMENT + 2 * half), np.float64)
+        prods = np.zeros((d_max + 1, width + 2 * half), np.float64)  # by disparity and column + half
+        done = np.zeros(d_max + 1, np.int64)
         scores = np.empty((cap, SEGMENT), np.float64)
-        lo = np.empty(width, np.int64)
-        top = np.empty(width, np.int64)
+        lo = np.full(width, -1, np.int64)
+        top = np.full(width, -1, np.int64)
+        prev_lo, prev_top = lo.copy(), top.copy()
         zcol = np.empty((lanes, 1), np.float64)
         columns = np.empty((4, width), np.float64)
         partial = (columns, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int64))
@@ -273,11 +293,16 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                 # fast lanes: the window inside both images (others are computed one by one)
                 inner = inner_row and half <= x < width - half
                 top[x] = min(c + reach, d_max, x - half) if inner else -1
+            # the row before searched the same bands (a finer level's pairs of rows share their
+            # centres): slide its column products down instead of summing the window's rows
+            slide = y > chunk * height // n_chunks and (lo == prev_lo).all() and (top == prev_top).all()
+            done[:] = 0
             x0 = 0
             while x0 < width:
                 x1, dlo, dhi = _segment_end(lo, top, x0, width, cap)
                 if dhi >= dlo:
-                    _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, prods, scores)
+                    rows = (prods, done, slide)
+                    _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, inv_std, rows, scores)
                 for x in range(x0, x1):
                     c = center[y, x]
                     if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
@@ -285,6 +310,8 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                     else:
                         _slow_pixel(y, x, c, lo[x], top[x], dlo, x0, scores, zcol, truncate, setup, stats, out, partial)
                 x0 = x1
+            prev_lo[:] = lo
+            prev_top[:] = top
     return best, volume, support, margin
 
 

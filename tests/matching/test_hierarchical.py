@@ -113,6 +113,30 @@ class TestHierarchicalZNCCMatcher:
         np.testing.assert_allclose(volume, np.where(support, want, 0), atol=1e-6, rtol=0)
         assert (margin >= 0).all() and (margin <= 2).all()
 
+    def test_band_search_slides_rows_that_share_their_bands(self):
+        """Rows with the same centres as the row before (a finer level's pairs of rows, every row
+        of the coarsest full search) slide their column products down: the same scores as the
+        per-candidate kernel's."""
+        import numpy as np
+
+        from kstereo.matching._zncc_band import band_search
+        from kstereo.matching._zncc_kernel import window_stats, zncc_at_candidates
+
+        left, right = (t[0].numpy() for t in shifted_pair(height=40, width=96, disparity=12, channels=1))
+        stats = (*window_stats(left, 2), *window_stats(right, 2))
+        rng = np.random.default_rng(2)
+        pairs = (12 + rng.integers(-3, 4, (20, 48))).repeat(2, 0).repeat(2, 1)  # pairs of equal rows
+        for center in (pairs, np.full((40, 96), 20)):
+            radius = 2 if center is pairs else 20
+            best, volume, support, _ = band_search(left, right, center, radius, 40, 2, 1e-8, *stats, True, 3)
+            band = center[None] + np.arange(-radius, radius + 1)[:, None, None]
+            scores, _ = zncc_at_candidates(left, right, np.ascontiguousarray(band.clip(0, 40)), 2, 1e-8, *stats, 1)
+            scores = np.where((band >= 0) & (band <= 40), scores, -np.inf)
+            np.testing.assert_array_equal(best, np.take_along_axis(band, scores.argmax(0)[None], 0)[0])
+            taps = best[None] + np.arange(-radius, radius + 1)[:, None, None]
+            want, _ = zncc_at_candidates(left, right, np.ascontiguousarray(taps.clip(0, 40)), 2, 1e-8, *stats, 1)
+            np.testing.assert_allclose(volume, np.where(support, want, 0), atol=1e-6, rtol=0)
+
     @pytest.mark.parametrize("channels", [1, 3])
     def test_partial_windows_equal_the_overlap_reference(self, channels):
         """Every window that leaves an image (borders, right windows past the right image's left
