@@ -64,7 +64,7 @@ class StereoPipeline(nn.Module):
             search missed the range's best match). The default, 0
             (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
             match; ``None`` skips the check. It costs a full-range search at full resolution:
-            35 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 236-238 to 267-273 ms).
+            35 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 225-231 to 269-272 ms).
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
