@@ -52,6 +52,10 @@ def box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
 def box_mean(x: torch.Tensor, window: int) -> torch.Tensor:
     r"""Mean of every full ``window x window`` neighbourhood: :func:`box_sum` over ``window**2``.
 
+    Args:
+        x: the input; its last two dimensions are the image.
+        window: the side of the square window, at most the image's height and width.
+
     Shape:
         - Input: :math:`(*, H, W)`
         - Output: :math:`(*, H - w + 1, W - w + 1)`

@@ -39,14 +39,24 @@ def _prepared(steps: list[_Step]) -> list[_Step]:
     for i, (kind, arg) in enumerate(steps):
         if kind == "linear":
             weight, bias = _linear_weights(arg)
-            arg, scale_next = (weight * scale_next, bias), 1.0
-            if i + 2 < len(steps) and steps[i + 1][0] == "leaky_hardswish" and steps[i + 2][0] == "linear":
-                arg = (arg[0] * 3.0, arg[1] * 3.0)
-        elif kind == "leaky_hardswish" and i >= 1 and steps[i - 1][0] == "linear" and i + 1 < len(steps):
-            if steps[i + 1][0] == "linear":
-                kind, scale_next = "hardswish_scaled", 1.0 / 3.0
+            weight, scale_next = weight * scale_next, 1.0
+            if _folded(steps, i + 1):
+                weight, bias = weight * 3.0, bias * 3.0
+            arg = (weight, bias)
+        elif _folded(steps, i):
+            kind, scale_next = "hardswish_scaled", 1.0 / 3.0
         out.append((kind, arg))
     return _padded(out)
+
+
+def _folded(steps: list[_Step], i: int) -> bool:
+    """Whether step ``i`` is a leaky hardswish between two products, the one :func:`_prepared` folds."""
+    return (
+        0 < i < len(steps) - 1
+        and steps[i][0] == "leaky_hardswish"
+        and steps[i - 1][0] == "linear"
+        and steps[i + 1][0] == "linear"
+    )
 
 
 def _padded(steps: list[_Step]) -> list[_Step]:
