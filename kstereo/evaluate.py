@@ -119,6 +119,7 @@ def _evaluate(args, parser, refiners):
         propagation=args.propagation,
         min_peak_margin=args.min_peak_margin,
         min_full_search_margin=args.min_full_search_margin,
+        full_search_reach=args.full_search_reach,
     )
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
@@ -134,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--discontinuity-margin must be >= 0, got {args.discontinuity_margin}")
     if not args.min_peak_margin >= 0:
         parser.error(f"--min-peak-margin must be >= 0, got {args.min_peak_margin}")
+    if args.full_search_reach and args.min_full_search_margin is None:
+        parser.error("--full-search-reach needs the full-search check: drop --min-full-search-margin off")
     if args.propagation < 0:
         parser.error(f"--propagation must be >= 0, got {args.propagation}")
     if args.count < 1:
@@ -161,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
                 propagation=args.propagation,
                 min_peak_margin=args.min_peak_margin,
                 min_full_search_margin=args.min_full_search_margin,
+                full_search_reach=args.full_search_reach,
             )
         else:
             path = _evaluate(args, parser, refiners)

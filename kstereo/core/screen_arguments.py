@@ -1,8 +1,8 @@
 """The semi-dense map's screens as command-line options, shared by ``refine`` and ``evaluate``.
 
 Plain argparse and literals only: the command lines parse their arguments before importing
-torch. The defaults equal the library's (``MIN_PEAK_MARGIN`` in
-:mod:`kstereo.matching.discontinuities`, ``MIN_FULL_SEARCH_MARGIN`` in
+torch. The defaults equal the library's (``MIN_PEAK_MARGIN`` and
+``FULL_SEARCH_REACH`` in :mod:`kstereo.matching.discontinuities`, ``MIN_FULL_SEARCH_MARGIN`` in
 :mod:`kstereo.matching.verification`; the tests check that they agree).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["add_screen_arguments", "full_search_margin_setting"]
+__all__ = ["add_screen_arguments", "full_search_margin_setting", "full_search_reach_setting"]
 
 
 def full_search_margin_setting(text: str) -> float | None:
@@ -31,15 +31,32 @@ def full_search_margin_setting(text: str) -> float | None:
     return value
 
 
+def full_search_reach_setting(text: str) -> int:
+    """``--full-search-reach``'s value: a whole number of pixels, at least 0.
+
+    Example:
+        >>> full_search_reach_setting("3")
+        3
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of pixels, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"the reach must be at least 0 px, got {value}")
+    return value
+
+
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--min-peak-margin`` and ``--min-full-search-margin``, with the library's defaults.
+    """``--min-peak-margin``, ``--min-full-search-margin`` and ``--full-search-reach``, with the
+    library's defaults.
 
     Example:
         >>> parser = argparse.ArgumentParser()
         >>> add_screen_arguments(parser)
         >>> args = parser.parse_args(["--min-full-search-margin", "off"])
-        >>> args.min_peak_margin, args.min_full_search_margin
-        (0.2, None)
+        >>> args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
+        (0.2, None, 0)
     """
     parser.add_argument(
         "--min-peak-margin",
@@ -55,4 +72,12 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         help="never validate pixels that another disparity of the whole range matches better than this "
         "margin at full resolution (kstereo.matching.verification; default 0: the raw disparity must be "
         "the range's best); 'off': no such check (35 ms faster a 640x480 frame)",
+    )
+    parser.add_argument(
+        "--full-search-reach",
+        type=full_search_reach_setting,
+        default=0,
+        help="never validate pixels within this many px of one the full-search check refuses (window "
+        "fattening beside a wrong raw surface; 3, half the matcher's window, for data far from the renders: "
+        "fewer gross errors, less density); default 0: the refused pixels alone",
     )

@@ -12,7 +12,7 @@ from pathlib import Path
 from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
 from kstereo.evaluation.report import write_report
 from kstereo.evaluation.runner import evaluate_pairs
-from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
 from kstereo.models import BayesianRefiner
@@ -67,13 +67,14 @@ def domain_matrix(
     propagation: int = 0,
     min_peak_margin: float = MIN_PEAK_MARGIN,
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
+    full_search_reach: int = FULL_SEARCH_REACH,
 ) -> Path:
     """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
-    ``discontinuity_margin``, ``propagation``, ``min_peak_margin`` and ``min_full_search_margin``
-    go to :func:`~kstereo.evaluation.evaluate_pairs`.
+    ``discontinuity_margin``, ``propagation``, ``min_peak_margin``, ``min_full_search_margin`` and
+    ``full_search_reach`` go to :func:`~kstereo.evaluation.evaluate_pairs`.
     """
     import json
 
@@ -95,6 +96,7 @@ def domain_matrix(
             propagation=propagation,
             min_peak_margin=min_peak_margin,
             min_full_search_margin=min_full_search_margin,
+            full_search_reach=full_search_reach,
         )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
@@ -114,6 +116,7 @@ def domain_matrix(
         + (f", more than {margin} px from a step of the raw disparity" if margin else "")
         + (f", coarsest-level peak margin >= {min_peak_margin}" if min_peak_margin else "")
         + (f", full-search margin >= {min_full_search_margin}" if min_full_search_margin is not None else "")
+        + (f" within {full_search_reach} px" if full_search_reach and min_full_search_margin is not None else "")
         + ".",
         "",
         *domain_table(rows),

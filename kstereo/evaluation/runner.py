@@ -14,7 +14,7 @@ from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, spa
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import cue_map
-from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
@@ -231,6 +231,7 @@ def evaluate_pairs(
     propagation: int = 0,
     min_peak_margin: float = MIN_PEAK_MARGIN,
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
+    full_search_reach: int = FULL_SEARCH_REACH,
 ) -> Evaluation:
     """Run every method on every pair; metrics pooled over all pixels of the set, and per image.
 
@@ -261,6 +262,8 @@ def evaluate_pairs(
             against the range's best other disparity at full resolution are never validated
             (:func:`~kstereo.matching.verification.full_search_margin`, the pipeline's default
             0); ``None``: no such check.
+        full_search_reach: pixels within this many px of one the full-search check refuses are
+            never validated either (the pipeline's ``full_search_reach``, default 0).
         propagation: rounds of hypothesis propagation after matching
             (:func:`~kstereo.matching.propagation.propagate_match`); every method then starts
             from the propagated raw map.
@@ -276,6 +279,8 @@ def evaluate_pairs(
         (2, ['ause', 'density', 'ece'])
     """
     check_probability(threshold, "threshold")
+    if full_search_reach and min_full_search_margin is None:  # before the first pair's work
+        raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
     margin = discontinuity_margin_for(discontinuity_margin, window)
     radius = next(iter(refiners.values())).radius if refiners else 3
     tools = _Tools(window, levels, radius, propagation)
@@ -298,7 +303,9 @@ def evaluate_pairs(
             pooled.add(pooled.errors, method, error)
             per_method.setdefault(method, []).append(method_row(name, error, known, scale))
         for ref_name, p in p_outs.items():
-            screened = screen_p_out(p, match.disparity, margin, peak, min_peak_margin, full, min_full_search_margin)
+            screened = screen_p_out(
+                p, match.disparity, margin, peak, min_peak_margin, full, min_full_search_margin, full_search_reach
+            )
             pooled.add(pooled.p_out, ref_name, p)
             pooled.add(pooled.p_screened, ref_name, screened)
             row = image_row(name, errors, ref_name, screened, known, scale, threshold)
@@ -312,4 +319,5 @@ def evaluate_pairs(
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
     results = _summarise(pooled, per_image, per_method, threshold)
     screens = {"discontinuity_margin": margin, "min_peak_margin": min_peak_margin}
-    return Evaluation({**results, **screens, "min_full_search_margin": min_full_search_margin}, maps)
+    screens["min_full_search_margin"], screens["full_search_reach"] = min_full_search_margin, full_search_reach
+    return Evaluation({**results, **screens}, maps)

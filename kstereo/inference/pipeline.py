@@ -15,7 +15,7 @@ from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import cue_map
-from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
@@ -65,6 +65,11 @@ class StereoPipeline(nn.Module):
             (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
             match; ``None`` skips the check. It costs a full-range search at full resolution:
             35 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 225-231 to 269-272 ms).
+        full_search_reach: pixels within this many px of one the full-search check refuses are
+            not validated either: window fattening beside a wrong raw surface
+            (:func:`~kstereo.matching.discontinuities.screen_p_out`). The default 0 refuses the
+            checked pixels alone; ``window // 2`` (3) trades density on the renders (``active``
+            54% instead of 65% on validation scenes) for fewer gross errors on real scenes.
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. On a CPU it
@@ -98,11 +103,16 @@ class StereoPipeline(nn.Module):
         propagation: int = 0,
         min_peak_margin: float = MIN_PEAK_MARGIN,
         min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
+        full_search_reach: int = FULL_SEARCH_REACH,
     ) -> None:
         super().__init__()
         if min_full_search_margin is not None:
             check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
+        check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
+        if full_search_reach and min_full_search_margin is None:
+            raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
         self.min_full_search_margin = min_full_search_margin
+        self.full_search_reach = full_search_reach
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
         check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
         self.propagation = propagation
@@ -188,7 +198,14 @@ class StereoPipeline(nn.Module):
             out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
         screened = screen_p_out(
-            p_out, raw, self.discontinuity_margin, peak, self.min_peak_margin, full, self.min_full_search_margin
+            p_out,
+            raw,
+            self.discontinuity_margin,
+            peak,
+            self.min_peak_margin,
+            full,
+            self.min_full_search_margin,
+            self.full_search_reach,
         )
         validated = screened <= self.threshold
         return PipelineResult(disparity, p_out, raw, validated)
@@ -255,7 +272,8 @@ def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
 def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
     """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights),
     ``--threshold``, ``--device``, ``--tile``, ``--propagation``, ``--min-peak-margin`` and
-    ``--min-full-search-margin`` (``args`` is their :class:`argparse.Namespace`; the last may be absent).
+    ``--min-full-search-margin`` and ``--full-search-reach`` (``args`` is their
+    :class:`argparse.Namespace`; the last two may be absent).
 
     Example:
         >>> from argparse import Namespace
@@ -270,6 +288,7 @@ def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
         "propagation": args.propagation,
         "min_peak_margin": args.min_peak_margin,
         "min_full_search_margin": getattr(args, "min_full_search_margin", MIN_FULL_SEARCH_MARGIN),
+        "full_search_reach": getattr(args, "full_search_reach", FULL_SEARCH_REACH),
     }
     if args.checkpoint:
         return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)

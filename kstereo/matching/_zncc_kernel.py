@@ -14,37 +14,64 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True, parallel=True)
+#: Rows of :func:`window_stats`' parallel chunks: each slides its column sums down its rows.
+_STATS_ROWS = 32
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _slide_columns(image, y, half, col_s, col_ss):
+    """Move the column sums of rows ``y - 1 +- half`` down one row (to ``y +- half``)."""
+    for c in range(image.shape[0]):
+        new, old = image[c, y + half], image[c, y - half - 1]
+        for x in range(image.shape[2]):
+            a, b = new[x], old[x]
+            col_s[x] += np.float64(a) - np.float64(b)
+            col_ss[x] += np.float64(a * a) - np.float64(b * b)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
 def window_stats(image: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of every full ``(2*half+1)^2`` window over all channels.
 
     Only entries whose window lies inside the image are filled (and used by the kernels).
+    Each chunk of rows slides its column sums down (two rows a step, not ``2 * half + 1``)
+    and adds ``2 * half + 1`` columns along the row, a loop that vectorises; squares are
+    rounded to float32 and everything is summed in float64.
     """
     channels, height, width = image.shape
-    n = channels * (2 * half + 1) ** 2
+    k = 2 * half + 1
+    n = channels * k * k
     mean = np.zeros((height, width), np.float64)
     var = np.zeros((height, width), np.float64)
-    for y in prange(half, height - half):
+    rows, cols = height - 2 * half, width - 2 * half
+    if rows <= 0 or cols <= 0:
+        return mean, var
+    n_chunks = (rows + _STATS_ROWS - 1) // _STATS_ROWS
+    for chunk in prange(n_chunks):
+        y0, y1 = half + chunk * _STATS_ROWS, min(half + (chunk + 1) * _STATS_ROWS, height - half)
         col_s = np.zeros(width, np.float64)
         col_ss = np.zeros(width, np.float64)
+        s = np.empty(cols, np.float64)
+        ss = np.empty(cols, np.float64)
         for c in range(channels):
-            for i in range(-half, half + 1):
+            for yy in range(y0 - half, y0 + half + 1):
                 for x in range(width):
-                    v = image[c, y + i, x]
+                    v = image[c, yy, x]
                     col_s[x] += v
                     col_ss[x] += v * v
-        s = 0.0
-        ss = 0.0
-        for x in range(width):  # running sum over 2*half+1 columns
-            s += col_s[x]
-            ss += col_ss[x]
-            if x >= 2 * half + 1:
-                s -= col_s[x - 2 * half - 1]
-                ss -= col_ss[x - 2 * half - 1]
-            if x >= 2 * half:
-                m = s / n
-                mean[y, x - half] = m
-                var[y, x - half] = max(ss / n - m * m, 0.0)
+        for y in range(y0, y1):
+            if y > y0:
+                _slide_columns(image, y, half, col_s, col_ss)
+            s[:] = 0.0
+            ss[:] = 0.0
+            for j in range(k):
+                for x in range(cols):
+                    s[x] += col_s[x + j]
+                    ss[x] += col_ss[x + j]
+            for x in range(cols):
+                m = s[x] / n
+                mean[y, x + half] = m
+                var[y, x + half] = max(ss[x] / n - m * m, 0.0)
     return mean, var
 
 

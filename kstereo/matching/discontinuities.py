@@ -27,10 +27,18 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
-__all__ = ["MIN_PEAK_MARGIN", "NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
+__all__ = ["FULL_SEARCH_REACH", "MIN_PEAK_MARGIN", "NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
 
 #: Pixels whose coarsest-level peak margin is below this are never validated (see above).
 MIN_PEAK_MARGIN = 0.2
+
+#: The pipeline's default reach of the full-search check's refusals (:func:`screen_p_out`): 0,
+#: the refused pixels alone. ``window // 2`` (3 px) refuses their fattening reach too. On 4
+#: validation scenes of each render profile (640x480, the shipped refiner) it took density from
+#: 64.7% to 54.0% on ``active`` and 36.2% to 23.1% on ``sparse``, for gross shares that were
+#: already below 0.4% (``passive`` 0.33% to 0%, the training mixture 0.19% to 0.06%), so it is
+#: opt-in: for data far from the renders, where the fattening reaches the semi-dense map.
+FULL_SEARCH_REACH = 0
 
 
 def discontinuity_margin(margin: int | None, window: int) -> int:
@@ -136,11 +144,20 @@ def screen_p_out(
     min_peak_margin: float = 0.0,
     full_search_margin: torch.Tensor | None = None,
     min_full_search_margin: float | None = None,
+    full_search_reach: int = 0,
 ) -> torch.Tensor:
     """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step,
     with ``peak_margin`` where it is below ``min_peak_margin`` (an ambiguous match) and, with
     ``full_search_margin`` (:func:`~kstereo.matching.verification.full_search_margin`), where
-    it is below ``min_full_search_margin`` (another disparity of the range matches better).
+    it is below ``min_full_search_margin`` (another disparity of the range matches better) or,
+    with ``full_search_reach``, within that many px of such a pixel.
+
+    The reach screens window fattening beside a wrong raw surface: where the coarse-to-fine
+    search carried a foreground's disparity over the background, the full-resolution check
+    refuses the background pixels whose windows see the background alone, but the ones within
+    half a window of the true edge still match the foreground best and pass it. They lie within
+    ``window // 2`` of a refused pixel, with no step of the raw map nearby (the step is where
+    the fattening stops, further out). See :data:`FULL_SEARCH_REACH` for what it costs.
 
     ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0``,
     ``min_peak_margin=0`` and ``min_full_search_margin=None`` return ``p_out``.
@@ -160,8 +177,13 @@ def screen_p_out(
         >>> p = torch.zeros_like(d)
         >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0)[0, 0, 0].tolist()
         [inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=2)[0, 0, 0].tolist()
+        [inf, inf, inf, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
+    check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
+    if full_search_reach and min_full_search_margin is None:
+        raise ValueError("full_search_reach > 0 needs the full-search check (min_full_search_margin is None)")
     refused = near_discontinuity(disparity, margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
@@ -175,6 +197,8 @@ def screen_p_out(
             raise ValueError("min_full_search_margin needs the full_search_margin map (kstereo.matching.verification)")
         _check_map(full_search_margin, "full_search_margin", p_out)
         beaten = full_search_margin < min_full_search_margin
+        if full_search_reach:
+            beaten = _dilate(beaten, full_search_reach)
         refused = beaten if refused is None else refused | beaten
     if refused is None:
         return p_out

@@ -92,13 +92,14 @@ def test_evaluate_cli_with_propagation(tmp_path, weights):
 
 def test_cli_defaults_are_the_library_constant():
     from kstereo.evaluate import _parser
-    from kstereo.matching.discontinuities import MIN_PEAK_MARGIN
+    from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN
     from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
     from kstereo.refine import _parser as refine_parser
 
     for args in (_parser().parse_args([]), refine_parser().parse_args(["l.png", "r.png", "--output", "o"])):
         assert args.min_peak_margin == MIN_PEAK_MARGIN
         assert args.min_full_search_margin == MIN_FULL_SEARCH_MARGIN
+        assert args.full_search_reach == FULL_SEARCH_REACH
 
 
 def test_full_search_check_can_be_switched_off_and_rejects_bad_margins(capsys):
@@ -110,3 +111,13 @@ def test_full_search_check_can_be_switched_off_and_rejects_bad_margins(capsys):
         with pytest.raises(SystemExit):
             _parser().parse_args(["--min-full-search-margin", bad])
         assert message in capsys.readouterr().err
+    assert _parser().parse_args(["--full-search-reach", "3"]).full_search_reach == 3
+    for bad, message in (("-1", "at least 0 px"), ("2.5", "whole number of pixels")):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["--full-search-reach", bad])
+        assert message in capsys.readouterr().err
+    from kstereo.evaluate import main
+
+    with pytest.raises(SystemExit):  # a reach without the check it reaches from
+        main(["--full-search-reach", "3", "--min-full-search-margin", "off"])
+    assert "--full-search-reach needs the full-search check" in capsys.readouterr().err

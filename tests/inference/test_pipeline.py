@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from kstereo.inference import StereoPipeline
-from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, near_discontinuity
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, near_discontinuity
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
 from kstereo.models import BayesianRefiner
 
@@ -227,6 +227,27 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
         StereoPipeline(refiner, 24, min_full_search_margin=-3.0)
 
 
+def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():
+        refiner.head.reduce.bias.fill_(-20.0)
+    options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
+    checked = StereoPipeline(refiner, 24, **options)(left, right)
+    reached = StereoPipeline(refiner, 24, full_search_reach=2, **options)(left, right)
+    beaten = full_search_margin(left, right, checked.raw_disparity, 24) < 0
+    near = torch.nn.functional.max_pool2d(beaten.float(), 5, stride=1, padding=2) > 0
+    assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
+    assert torch.equal(reached.validated, checked.validated & ~near)
+    assert torch.equal(reached.p_out, checked.p_out) and torch.equal(reached.disparity, checked.disparity)
+    assert StereoPipeline(refiner, 24).full_search_reach == FULL_SEARCH_REACH == 0
+    with pytest.raises(ValueError, match="full_search_reach > 0 needs the full-search check"):
+        StereoPipeline(refiner, 24, min_full_search_margin=None, full_search_reach=3)
+    with pytest.raises(ValueError, match="full_search_reach"):
+        StereoPipeline(refiner, 24, full_search_reach=-1)
+
+
 def test_pipeline_from_args_takes_every_cli_setting():
     from argparse import Namespace
 
@@ -236,5 +257,8 @@ def test_pipeline_from_args_takes_every_cli_setting():
     pipe = pipeline_from_args(args, 48)
     assert (pipe.threshold, pipe.propagation, pipe.min_peak_margin, pipe.matcher.max_disparity) == (0.1, 2, 0.3, 48)
     assert pipe.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
-    args.min_full_search_margin = None
+    assert pipe.full_search_reach == FULL_SEARCH_REACH
+    args.full_search_reach = 3
+    assert pipeline_from_args(args, 48).full_search_reach == 3
+    args.min_full_search_margin, args.full_search_reach = None, 0
     assert pipeline_from_args(args, 48).min_full_search_margin is None

@@ -106,6 +106,32 @@ def test_screen_p_out_refuses_pixels_the_full_search_beats():
         screen_p_out(p, d, 0, full_search_margin=full[..., :1, :], min_full_search_margin=0.0)
 
 
+@pytest.mark.parametrize("reach", [1, 3])
+def test_full_search_reach_refuses_the_square_around_each_beaten_pixel(reach):
+    """Every pixel within ``reach`` (Chebyshev) of a refused one, and no other."""
+    torch.manual_seed(reach)
+    d = torch.zeros(2, 1, 17, 23)
+    p = torch.full_like(d, 0.01)
+    full = torch.rand_like(d) * 2 - 0.05  # about 2.5% beaten, scattered
+    beaten = full < 0
+    screened = screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=reach)
+    want = torch.nn.functional.max_pool2d(beaten.float(), 2 * reach + 1, stride=1, padding=reach) > 0
+    assert beaten.any() and torch.equal(screened.isinf(), want)
+    assert torch.equal(screened[~want], p[~want])  # p_out itself untouched elsewhere
+    plain = screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=0)
+    assert torch.equal(plain.isinf(), beaten)
+
+
+def test_full_search_reach_needs_the_check_and_a_whole_reach():
+    d = torch.zeros(1, 1, 4, 6)
+    p, full = torch.full_like(d, 0.01), torch.zeros_like(d)
+    with pytest.raises(ValueError, match="full_search_reach > 0 needs the full-search check"):
+        screen_p_out(p, d, 0, full_search_margin=full, full_search_reach=2)
+    for bad, error in ((-1, ValueError), (1.5, TypeError)):
+        with pytest.raises(error, match="full_search_reach"):
+            screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=bad)
+
+
 @pytest.mark.parametrize("margin", [1, 3, 5])
 def test_near_discontinuity_equals_a_square_max_pooling(margin):
     torch.manual_seed(margin)
