@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-
 #: Rows of :func:`window_stats`' parallel chunks: each slides its column sums down its rows.
 _STATS_ROWS = 32
 

@@ -27,7 +27,14 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
-__all__ = ["FULL_SEARCH_REACH", "MIN_PEAK_MARGIN", "NearDiscontinuity", "discontinuity_margin", "near_discontinuity", "screen_p_out"]
+__all__ = [
+    "FULL_SEARCH_REACH",
+    "MIN_PEAK_MARGIN",
+    "NearDiscontinuity",
+    "discontinuity_margin",
+    "near_discontinuity",
+    "screen_p_out",
+]
 
 #: Pixels whose coarsest-level peak margin is below this are never validated (see above).
 MIN_PEAK_MARGIN = 0.2
@@ -177,7 +184,8 @@ def screen_p_out(
         >>> p = torch.zeros_like(d)
         >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0)[0, 0, 0].tolist()
         [inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=2)[0, 0, 0].tolist()
+        >>> reach = {"full_search_margin": full, "min_full_search_margin": 0.0, "full_search_reach": 2}
+        >>> screen_p_out(p, d, 0, **reach)[0, 0, 0].tolist()
         [inf, inf, inf, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
