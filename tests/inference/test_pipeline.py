@@ -183,12 +183,18 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
         StereoPipeline(refiner, 24, discontinuity_margin=-1)
 
 
-def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
+def _confident_refiner_and_pair(pair):
+    """The pair's views and an untrained refiner whose p_out is ~0 everywhere: what the screens
+    leave validated is then their own doing."""
     _, scene = pair
-    left, right = scene["left"][None], scene["right"][None]
-    refiner = BayesianRefiner(radius=3).eval()  # no cues: the screen computes them itself
+    refiner = BayesianRefiner(radius=3).eval()
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)
+    return scene["left"][None], scene["right"][None], refiner
+
+
+def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
+    left, right, refiner = _confident_refiner_and_pair(pair)  # no cues: the screen computes them
     options = {"levels": 2, "discontinuity_margin": 0}
     plain = StereoPipeline(refiner, 24, min_peak_margin=0, **options)(left, right)
     screened = StereoPipeline(refiner, 24, min_peak_margin=0.3, **options)(left, right)
@@ -204,11 +210,7 @@ def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
 
 
 def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair):
-    _, scene = pair
-    left, right = scene["left"][None], scene["right"][None]
-    refiner = BayesianRefiner(radius=3).eval()
-    with torch.no_grad():
-        refiner.head.reduce.bias.fill_(-20.0)
+    left, right, refiner = _confident_refiner_and_pair(pair)
     options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
     plain = StereoPipeline(refiner, 24, min_full_search_margin=None, **options)(left, right)
     checked = StereoPipeline(refiner, 24, **options)(left, right)  # the default: the range's best
@@ -228,11 +230,7 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
 
 
 def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
-    _, scene = pair
-    left, right = scene["left"][None], scene["right"][None]
-    refiner = BayesianRefiner(radius=3).eval()
-    with torch.no_grad():
-        refiner.head.reduce.bias.fill_(-20.0)
+    left, right, refiner = _confident_refiner_and_pair(pair)
     options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
     checked = StereoPipeline(refiner, 24, **options)(left, right)
     reached = StereoPipeline(refiner, 24, full_search_reach=2, **options)(left, right)
