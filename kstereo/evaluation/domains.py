@@ -116,7 +116,7 @@ def domain_matrix(
         + (f", more than {margin} px from a step of the raw disparity" if margin else "")
         + (f", coarsest-level peak margin >= {min_peak_margin}" if min_peak_margin else "")
         + (f", full-search margin >= {min_full_search_margin}" if min_full_search_margin is not None else "")
-        + (f" within {full_search_reach} px" if full_search_reach and min_full_search_margin is not None else "")
+        + (f" within {full_search_reach} px" if full_search_reach else "")  # evaluate_pairs checked it
         + ".",
         "",
         *domain_table(rows),

@@ -14,7 +14,7 @@ from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, spa
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import cue_map
-from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, screen_p_out
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
@@ -279,8 +279,7 @@ def evaluate_pairs(
         (2, ['ause', 'density', 'ece'])
     """
     check_probability(threshold, "threshold")
-    if full_search_reach and min_full_search_margin is None:  # before the first pair's work
-        raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
+    check_screens(min_peak_margin, min_full_search_margin, full_search_reach)  # before the first pair's work
     margin = discontinuity_margin_for(discontinuity_margin, window)
     radius = next(iter(refiners.values())).radius if refiners else 3
     tools = _Tools(window, levels, radius, propagation)
@@ -318,6 +317,10 @@ def evaluate_pairs(
         if len(maps) < MAPS_KEPT:
             maps.append(_pair_maps(name, pair["left"][0], gt, preds, p_outs))
     results = _summarise(pooled, per_image, per_method, threshold)
-    screens = {"discontinuity_margin": margin, "min_peak_margin": min_peak_margin}
-    screens["min_full_search_margin"], screens["full_search_reach"] = min_full_search_margin, full_search_reach
+    screens = {
+        "discontinuity_margin": margin,
+        "min_peak_margin": min_peak_margin,
+        "min_full_search_margin": min_full_search_margin,
+        "full_search_reach": full_search_reach,
+    }
     return Evaluation({**results, **screens}, maps)

@@ -15,7 +15,7 @@ from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import cue_map
-from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, screen_p_out
+from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
@@ -106,15 +106,10 @@ class StereoPipeline(nn.Module):
         full_search_reach: int = FULL_SEARCH_REACH,
     ) -> None:
         super().__init__()
-        if min_full_search_margin is not None:
-            check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
-        check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
-        if full_search_reach and min_full_search_margin is None:
-            raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
+        check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
         self.min_full_search_margin = min_full_search_margin
         self.full_search_reach = full_search_reach
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
-        check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
         self.propagation = propagation
         self.min_peak_margin = float(min_peak_margin)
         check_probability(threshold, "threshold")

@@ -31,6 +31,7 @@ __all__ = [
     "FULL_SEARCH_REACH",
     "MIN_PEAK_MARGIN",
     "NearDiscontinuity",
+    "check_screens",
     "discontinuity_margin",
     "near_discontinuity",
     "screen_p_out",
@@ -137,6 +138,26 @@ class NearDiscontinuity(nn.Module):
         return f"margin={self.margin}, jump={self.jump}"
 
 
+def check_screens(min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int) -> None:
+    """Check the settings of :func:`screen_p_out`'s screens, as the pipeline and the evaluation
+    take them: a peak margin of at least 0, a full-search margin in [-2, 2] (ZNCC differences) or
+    ``None`` (no check), and a whole reach of at least 0 px that needs the check.
+
+    Example:
+        >>> check_screens(0.2, 0.0, 3)
+        >>> check_screens(0.2, None, 3)
+        Traceback (most recent call last):
+        ...
+        ValueError: full_search_reach > 0 needs the full-search check: min_full_search_margin is None
+    """
+    check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
+    if min_full_search_margin is not None:
+        check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
+    check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
+    if full_search_reach and min_full_search_margin is None:
+        raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
+
+
 def _check_map(x: torch.Tensor, name: str, like: torch.Tensor) -> None:
     check_shape(x, name, ["B", "1", "H", "W"])
     if x.shape != like.shape:
@@ -188,10 +209,7 @@ def screen_p_out(
         >>> screen_p_out(p, d, 0, **reach)[0, 0, 0].tolist()
         [inf, inf, inf, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
-    check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
-    check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
-    if full_search_reach and min_full_search_margin is None:
-        raise ValueError("full_search_reach > 0 needs the full-search check (min_full_search_margin is None)")
+    check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
     refused = near_discontinuity(disparity, margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
@@ -200,7 +218,6 @@ def screen_p_out(
         ambiguous = peak_margin < min_peak_margin
         refused = ambiguous if refused is None else refused | ambiguous
     if min_full_search_margin is not None:
-        check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
         if full_search_margin is None:
             raise ValueError("min_full_search_margin needs the full_search_margin map (kstereo.matching.verification)")
         _check_map(full_search_margin, "full_search_margin", p_out)

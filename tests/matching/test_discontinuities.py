@@ -1,7 +1,15 @@
+import re
+
 import pytest
 import torch
 
-from kstereo.matching.discontinuities import NearDiscontinuity, discontinuity_margin, near_discontinuity, screen_p_out
+from kstereo.matching.discontinuities import (
+    NearDiscontinuity,
+    check_screens,
+    discontinuity_margin,
+    near_discontinuity,
+    screen_p_out,
+)
 
 
 def step(height=6, width=20, at=10, low=5.0, high=9.0):
@@ -120,6 +128,21 @@ def test_full_search_reach_refuses_the_square_around_each_beaten_pixel(reach):
     assert torch.equal(screened[~want], p[~want])  # p_out itself untouched elsewhere
     plain = screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0, full_search_reach=0)
     assert torch.equal(plain.isinf(), beaten)
+
+
+def test_check_screens_names_each_bad_setting():
+    check_screens(0.0, None, 0)
+    check_screens(0.2, -2.0, 3)
+    for args, error, message in (
+        ((-0.1, 0.0, 0), ValueError, "min_peak_margin must be >= 0.0"),
+        ((0.2, 2.5, 0), ValueError, "min_full_search_margin must be <= 2.0, got 2.5"),
+        ((0.2, float("nan"), 0), ValueError, "min_full_search_margin must be a finite number"),
+        ((0.2, 0.0, -1), ValueError, "full_search_reach must be >= 0"),
+        ((0.2, 0.0, 1.5), TypeError, "full_search_reach must be an integer"),
+        ((0.2, None, 3), ValueError, "full_search_reach > 0 needs the full-search check"),
+    ):
+        with pytest.raises(error, match=re.escape(message)):
+            check_screens(*args)
 
 
 def test_full_search_reach_needs_the_check_and_a_whole_reach():
