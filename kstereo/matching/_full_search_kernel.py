@@ -3,11 +3,17 @@
 Rows are split into a few chunks, one per thread. Within a chunk, each disparity's column
 products ``sum_rows left(., xc) * right(., xc - d)`` slide down the image: the next row adds
 the product of the row entering the window and subtracts the one leaving it, two
-multiply-adds per column instead of ``2 * half + 1``. Along a row, a window's sum is
-``2 * half + 1`` of those columns, and the scores and running maxima are plain loops over
-contiguous float32 arrays (they vectorise), two disparities a pass. The ZNCC is compared
+multiply-adds per column instead of ``2 * half + 1``. A chunk walks its rows
+:data:`_ROWS` at a time, disparity by disparity, so a disparity's row of products is read from
+memory once for those rows and slid down them in L1.
+
+Along a row, a window's sum is ``2 * half + 1`` of those columns: one loop that loads them all
+for the default 7 px window, a pass per column otherwise (the same additions in the same
+order, so the same numbers). The scores and the running maxima are plain loops over
+contiguous float32 arrays (they vectorise), two disparities a loop. The ZNCC is compared
 without its left factor ``1 / sigma_L``, which is the same for every disparity of a pixel and
 applied once at the end.
+
 It computes what :func:`kstereo.matching.verification._margin_torch` computes from the full
 volume, in float32 (the two agree to float rounding, not bit for bit).
 """
@@ -17,90 +23,110 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange, uintp
 
+from kstereo.matching._zncc_kernel import row_window_sums
+
 #: Below every score: "no candidate yet".
 _NONE = np.float32(-1e30)
 
-
-@njit(cache=True, error_model="numpy")
-def _slide_columns(left, right, y, half, max_disparity, cols, first):
-    """``cols[d, xc]``: the column products of row ``y``'s window, from row ``y - 1``'s unless
-    ``first`` (then summed over the whole window)."""
-    channels, _, width = left.shape
-    for d in range(max_disparity + 1):
-        ud = uintp(d)
-        col = cols[d]
-        if first:
-            for xc in range(ud, uintp(width)):
-                col[xc] = 0.0
-            for c in range(channels):
-                for i in range(-half, half + 1):
-                    lr, rr = left[c, y + i], right[c, y + i]
-                    for xc in range(ud, uintp(width)):
-                        col[xc] += lr[xc] * rr[xc - ud]
-        else:
-            for c in range(channels):
-                new_l, new_r = left[c, y + half], right[c, y + half]
-                old_l, old_r = left[c, y - half - 1], right[c, y - half - 1]
-                for xc in range(ud, uintp(width)):
-                    col[xc] += new_l[xc] * new_r[xc - ud] - old_l[xc] * old_r[xc - ud]
+#: Rows a chunk slides each disparity's column products down before the next disparity.
+_ROWS = 8
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _scores(cols, d, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums):
-    """``sums[x]``: disparity ``d``'s scores along the row (``_NONE`` for textureless pairs)."""
-    x_start = uintp(max(half, d + half))  # the right window inside the image
+def _slide(left, right, y, half, d, col, fresh):
+    """``col[xc]``: disparity ``d``'s column products of row ``y``'s window, from row
+    ``y - 1``'s unless ``fresh`` (then summed over the whole window)."""
+    channels, _, width = left.shape
     ud = uintp(d)
-    col = cols[d]
-    for x in range(x_start, x_end):
-        sums[x] = 0.0
-    for j in range(2 * half + 1):
-        for x in range(x_start, x_end):
-            sums[x] += col[x - uintp(half) + uintp(j)]
-    for x in range(x_start, x_end):
-        # n * cov / sigma_R: the ZNCC times n * sigma_L, the same factor for every d of x
-        score = (sums[x] - n_mean_l[x] * mean_r[x - ud]) * inv_r[x - ud]
-        sums[x] = score if var_r[x - ud] > floor_l[x] else _NONE
+    if fresh:
+        for xc in range(ud, uintp(width)):
+            col[xc] = 0.0
+        for c in range(channels):
+            for i in range(-half, half + 1):
+                lr, rr = left[c, y + i], right[c, y + i]
+                for xc in range(ud, uintp(width)):
+                    col[xc] += lr[xc] * rr[xc - ud]
+    else:
+        for c in range(channels):
+            new_l, new_r = left[c, y + half], right[c, y + half]
+            old_l, old_r = left[c, y - half - 1], right[c, y - half - 1]
+            for xc in range(ud, uintp(width)):
+                col[xc] += new_l[xc] * new_r[xc - ud] - old_l[xc] * old_r[xc - ud]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _score(total, x, ud, n_mean_l, floor_l, mean_r, inv_r, var_r):
+    """``n * cov / sigma_R`` at pixel ``x`` and disparity ``ud`` (the ZNCC times ``n * sigma_L``,
+    the same factor for every disparity of the pixel); ``_NONE`` for a textureless pair."""
+    score = (total - n_mean_l[x] * mean_r[x - ud]) * inv_r[x - ud]
+    return score if var_r[x - ud] > floor_l[x] else _NONE
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _keep(x, a, b, d_raw, d, own, rival):
+    """Fold disparity ``d``'s score ``a`` and ``d + 1``'s ``b`` into pixel ``x``'s running maxima:
+    ``own`` within 1 px of the raw disparity, ``rival`` farther (selects, not ``max()``, which
+    branches and keeps the loop scalar)."""
+    ra, rb = np.float32(d) - d_raw[x], np.float32(d + 1) - d_raw[x]
+    near_a, near_b = ra * ra <= 1.0, rb * rb <= 1.0
+    o = own[x]
+    o = a if (a > o) & near_a else o
+    own[x] = b if (b > o) & near_b else o
+    r = rival[x]
+    r = a if (a > r) & (not near_a) else r
+    rival[x] = b if (b > r) & (not near_b) else r
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pair(d, with_b, half, x_end, left_stats, right_stats, d_raw, sums, maxima):
+    """Disparities ``d`` and, ``with_b``, ``d + 1``: their scores from the window sums
+    ``sums[0]`` and ``sums[1]``, folded into the row's running maxima ``(own, rival)``."""
+    n_mean_l, floor_l = left_stats
+    mean_r, inv_r, var_r = right_stats
+    own, rival = maxima
+    ua, ub = uintp(d), uintp(d + 1)
+    x_start = uintp(d + half)  # the right window inside the image
+    if x_start >= x_end:
+        return
+    # the first pixel sees d only: d + 1's right window leaves the image there
+    a = _score(sums[0, x_start], x_start, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
+    _keep(x_start, a, _NONE, d_raw, d, own, rival)
+    for x in range(x_start + uintp(1), x_end):
+        a = _score(sums[0, x], x, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
+        b = _score(sums[1, x], x, ub, n_mean_l, floor_l, mean_r, inv_r, var_r)
+        _keep(x, a, b if with_b else _NONE, d_raw, d, own, rival)
 
 
 @njit(cache=True, error_model="numpy")
-def _row_margin(y, half, max_disparity, cols, d_raw, left_stats, right_stats, out, buffers):
-    """Row ``y``'s margins from its column products (see :func:`full_search_margin`)."""
-    n_mean_l, inv_l, floor_l = left_stats
-    mean_r, inv_r, var_r = right_stats
+def _sweep(y, rows, fresh, images, half, max_disparity, cols, disparity, stats, out, buffers):
+    """Rows ``y..y + rows - 1``'s margins (``fresh``: the chunk's first rows, no products yet)."""
+    left, right = images
+    n_mean_l, inv_l, floor_l, mean_r, inv_r, var_r = stats
     sums, own, rival = buffers
     width = cols.shape[1]
     x_end = uintp(width - half)
-    own[:] = _NONE
-    rival[:] = _NONE
+    for k in range(rows):
+        own[k, :] = _NONE
+        rival[k, :] = _NONE
     d_top = min(max_disparity, width - 2 * half - 1)  # the last disparity with a window inside
     for d in range(0, d_top + 1, 2):
         # two disparities a pass: the running maxima are read and written once for both
-        _scores(cols, d, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums[0])
-        if d + 1 <= d_top:
-            _scores(cols, d + 1, half, x_end, n_mean_l, floor_l, mean_r, inv_r, var_r, sums[1])
-        else:
-            sums[1][:] = _NONE
-        x_start = uintp(max(half, d + half))
-        if d + 1 + half > x_start:  # d + 1's first window starts a pixel later: no score there
-            sums[1][x_start] = _NONE
-        fa, fb = np.float32(d), np.float32(d + 1)
-        score_a, score_b = sums[0], sums[1]
-        for x in range(x_start, x_end):
-            ra, rb = fa - d_raw[x], fb - d_raw[x]
-            near_a, near_b = ra * ra <= 1.0, rb * rb <= 1.0
-            a, b = score_a[x], score_b[x]
-            # selects, not max(): numba's max() branches and keeps the loop scalar
-            o = own[x]
-            o = a if (a > o) & near_a else o
-            own[x] = b if (b > o) & near_b else o
-            r = rival[x]
-            r = a if (a > r) & (not near_a) else r
-            rival[x] = b if (b > r) & (not near_b) else r
-    for x in range(half, width - half):
-        if own[x] > _NONE and rival[x] > _NONE:
-            z_own = min(max(own[x] * inv_l[x], -1.0), 1.0)
-            z_rival = min(max(rival[x] * inv_l[x], -1.0), 1.0)
-            out[y, x] = z_own - z_rival
+        with_b = d + 1 <= d_top
+        for k in range(rows):
+            yk = y + k
+            for dd in range(d, d + 2 if with_b else d + 1):
+                _slide(left, right, yk, half, dd, cols[dd], fresh and k == 0)
+                row_window_sums(cols[dd], half, dd + half, x_end, half, 0, sums[dd - d])
+            left_stats = (n_mean_l[yk], floor_l[yk])
+            right_stats = (mean_r[yk], inv_r[yk], var_r[yk])
+            _pair(d, with_b, half, x_end, left_stats, right_stats, disparity[yk], sums, (own[k], rival[k]))
+    for k in range(rows):
+        yk = y + k
+        for x in range(half, width - half):
+            if own[k, x] > _NONE and rival[k, x] > _NONE:
+                z_own = min(max(own[k, x] * inv_l[yk, x], -1.0), 1.0)
+                z_rival = min(max(rival[k, x] * inv_l[yk, x], -1.0), 1.0)
+                out[yk, x] = z_own - z_rival
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -115,24 +141,24 @@ def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l,
         return out
     n_chunks = max(1, min(rows, n_chunks))
     # float32 statistics, once for the frame; textured: var_L * var_R > eps, i.e. var_R > eps / var_L
-    left_stats = (
+    stats = (
         (n * mean_l).astype(np.float32),
         (1.0 / (n * np.sqrt(np.maximum(var_l, 1e-30)))).astype(np.float32),
         np.where(var_l > 0, eps / np.maximum(var_l, 1e-300), np.inf).astype(np.float32),
-    )
-    right_stats = (
         mean_r.astype(np.float32),
         (1.0 / np.sqrt(np.maximum(var_r, 1e-30))).astype(np.float32),
         var_r.astype(np.float32),
     )
     for chunk in prange(n_chunks):
         cols = np.zeros((max_disparity + 1, width), np.float32)
-        buffers = (np.zeros((2, width), np.float32), np.zeros(width, np.float32), np.zeros(width, np.float32))
+        buffers = (
+            np.zeros((2, width), np.float32),
+            np.zeros((_ROWS, width), np.float32),
+            np.zeros((_ROWS, width), np.float32),
+        )
         y0 = half + chunk * rows // n_chunks
         y1 = half + (chunk + 1) * rows // n_chunks
-        for y in range(y0, y1):
-            _slide_columns(left, right, y, half, max_disparity, cols, y == y0)
-            row_left = (left_stats[0][y], left_stats[1][y], left_stats[2][y])
-            row_right = (right_stats[0][y], right_stats[1][y], right_stats[2][y])
-            _row_margin(y, half, max_disparity, cols, disparity[y], row_left, row_right, out, buffers)
+        for y in range(y0, y1, _ROWS):
+            rows_here = min(_ROWS, y1 - y)
+            _sweep(y, rows_here, y == y0, (left, right), half, max_disparity, cols, disparity, stats, out, buffers)
     return out

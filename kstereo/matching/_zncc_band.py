@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange, uintp
 
-from kstereo.matching._zncc_kernel import _column_product
+from kstereo.matching._zncc_kernel import _column_product, row_window_sums
 
 #: Pixels of a row segment: with a 7 px window's halo, 64 columns of products per disparity.
 SEGMENT = 58
@@ -171,11 +171,7 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, i
                         col[xc + uh] += left[uintp(c), row, xc] * right[uintp(c), row, xc - ud]
         done[d] = max(done[d], int(end))
         start = uintp(max(x0, d + half))  # the window inside the right image
-        for x in range(start, uintp(x1)):
-            scores[k, x - uintp(x0)] = 0.0
-        for j in range(2 * half + 1):
-            for x in range(start, uintp(x1)):
-                scores[k, x - uintp(x0)] += col[x + uintp(j)]
+        row_window_sums(col, half, start, x1, 0, x0, scores[k])  # col holds column xc at xc + half
         row = uintp(y)
         inv_l, inv_r = inv_std
         for x in range(start, uintp(x1)):

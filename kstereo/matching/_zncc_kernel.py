@@ -11,7 +11,7 @@ The band search itself, vectorised along rows, is in :mod:`kstereo.matching._znc
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uintp
 
 #: Rows of :func:`window_stats`' parallel chunks: each slides its column sums down its rows.
 _STATS_ROWS = 32
@@ -26,6 +26,31 @@ def _slide_columns(image, y, half, col_s, col_ss):
             a, b = new[x], old[x]
             col_s[x] += np.float64(a) - np.float64(b)
             col_ss[x] += np.float64(a * a) - np.float64(b * b)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def row_window_sums(col, half, start, stop, lead, shift, out):
+    """``out[x - shift] = col[x - lead] + ... + col[x - lead + 2 half]`` for ``x`` in
+    ``start..stop - 1`` (unsigned, ``start >= lead`` and ``start >= shift``): each window's
+    ``2 * half + 1`` column sums along a row, added from the left.
+
+    The default 7 px window gets one loop of seven loads a pixel; other windows a pass per
+    column, which loads and stores ``out`` each time. Both add in the same order: the same
+    numbers.
+    """
+    start, stop, lead, shift = uintp(start), uintp(stop), uintp(lead), uintp(shift)
+    if half == 3:
+        u1, u2, u3, u4, u5, u6 = uintp(1), uintp(2), uintp(3), uintp(4), uintp(5), uintp(6)
+        for x in range(start, stop):
+            i = x - lead
+            out[x - shift] = col[i] + col[i + u1] + col[i + u2] + col[i + u3] + col[i + u4] + col[i + u5] + col[i + u6]
+        return
+    for x in range(start, stop):
+        out[x - shift] = 0.0
+    for j in range(2 * half + 1):
+        step = uintp(j)
+        for x in range(start, stop):
+            out[x - shift] += col[x - lead + step]
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -61,12 +86,8 @@ def window_stats(image: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
         for y in range(y0, y1):
             if y > y0:
                 _slide_columns(image, y, half, col_s, col_ss)
-            s[:] = 0.0
-            ss[:] = 0.0
-            for j in range(k):
-                for x in range(cols):
-                    s[x] += col_s[x + j]
-                    ss[x] += col_ss[x + j]
+            row_window_sums(col_s, half, 0, cols, 0, 0, s)
+            row_window_sums(col_ss, half, 0, cols, 0, 0, ss)
             for x in range(cols):
                 m = s[x] / n
                 mean[y, x + half] = m
