@@ -195,23 +195,24 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
     first, last = max(c - radius, 0), min(c + radius, d_max)
     best_d = first
     best_z = scores[first - dlo, col]
-    for d in range(first + 1, last + 1):
+    for d in range(first + 1, last + 1):  # selects, not branches: which lane wins is unpredictable
         z = scores[d - dlo, col]
-        if z > best_z:
-            best_z = z
-            best_d = d
+        better = z > best_z
+        best_d = d if better else best_d
+        best_z = z if better else best_z
     rival = -np.inf
-    for d in range(first, last + 1):
-        if abs(d - best_d) > 1:
-            rival = max(rival, scores[d - dlo, col])
+    for d in range(first, best_d - 1):  # more than 1 px below the best...
+        z = scores[d - dlo, col]
+        rival = z if z > rival else rival
+    for d in range(best_d + 2, last + 1):  # ...and above it
+        z = scores[d - dlo, col]
+        rival = z if z > rival else rival
     best[y, x] = best_d
     margin[y, x] = min(best_z - rival, 2.0)
     if truncate:
-        for k in range(-radius, radius + 1):
-            d = best_d + k
-            if 0 <= d <= d_max:
-                volume[k + radius, y, x] = scores[d - dlo, col]
-                support[k + radius, y, x] = True
+        for k in range(max(-radius, -best_d), min(radius, d_max - best_d) + 1):  # taps inside [0, d_max]
+            volume[k + radius, y, x] = scores[best_d + k - dlo, col]
+            support[k + radius, y, x] = True
 
 
 @njit(cache=True, inline="always", error_model="numpy")
