@@ -78,22 +78,41 @@ def _keep(x, a, b, d_raw, d, own, rival):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _pair(d, with_b, half, x_end, left_stats, right_stats, d_raw, sums, maxima):
-    """Disparities ``d`` and, ``with_b``, ``d + 1``: their scores from the window sums
-    ``sums[0]`` and ``sums[1]``, folded into the row's running maxima ``(own, rival)``."""
+def _window_total(source, x, seven):
+    """Pixel ``x``'s window sum: added here from the seven column products around it (``seven``:
+    the default window, for which this loop vectorises), else read from the row's sums."""
+    if seven:
+        u1, u2, u3 = uintp(1), uintp(2), uintp(3)
+        return source[x - u3] + source[x - u2] + source[x - u1] + source[x] + source[x + u1] + source[x + u2] + source[x + u3]
+    return source[x]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pair(d, with_b, half, x_end, left_stats, right_stats, d_raw, sources, maxima):
+    """Disparities ``d`` and, ``with_b``, ``d + 1``: their scores from ``sources`` (the two
+    disparities' column products for a 7 px window, their window sums otherwise), folded into
+    the row's running maxima ``(own, rival)``."""
     n_mean_l, floor_l = left_stats
     mean_r, inv_r, var_r = right_stats
     own, rival = maxima
+    source_a, source_b = sources
+    seven = half == 3
     ua, ub = uintp(d), uintp(d + 1)
     x_start = uintp(d + half)  # the right window inside the image
     if x_start >= x_end:
         return
     # the first pixel sees d only: d + 1's right window leaves the image there
-    a = _score(sums[0, x_start], x_start, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
+    a = _score(_window_total(source_a, x_start, seven), x_start, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
     _keep(x_start, a, _NONE, d_raw, d, own, rival)
+    if seven:  # the same loop with a constant ``seven``: a branch inside it costs 5%
+        for x in range(x_start + uintp(1), x_end):
+            a = _score(_window_total(source_a, x, True), x, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
+            b = _score(_window_total(source_b, x, True), x, ub, n_mean_l, floor_l, mean_r, inv_r, var_r)
+            _keep(x, a, b if with_b else _NONE, d_raw, d, own, rival)
+        return
     for x in range(x_start + uintp(1), x_end):
-        a = _score(sums[0, x], x, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
-        b = _score(sums[1, x], x, ub, n_mean_l, floor_l, mean_r, inv_r, var_r)
+        a = _score(_window_total(source_a, x, False), x, ua, n_mean_l, floor_l, mean_r, inv_r, var_r)
+        b = _score(_window_total(source_b, x, False), x, ub, n_mean_l, floor_l, mean_r, inv_r, var_r)
         _keep(x, a, b if with_b else _NONE, d_raw, d, own, rival)
 
 
@@ -116,10 +135,12 @@ def _sweep(y, rows, fresh, images, half, max_disparity, cols, disparity, stats, 
             yk = y + k
             for dd in range(d, d + 2 if with_b else d + 1):
                 _slide(left, right, yk, half, dd, cols[dd], fresh and k == 0)
-                row_window_sums(cols[dd], half, dd + half, x_end, half, 0, sums[dd - d])
+                if half != 3:  # the 7 px window's sums are added where they are scored
+                    row_window_sums(cols[dd], half, dd + half, x_end, half, 0, sums[dd - d])
+            sources = (cols[d], cols[d + 1 if with_b else d]) if half == 3 else (sums[0], sums[1])
             left_stats = (n_mean_l[yk], floor_l[yk])
             right_stats = (mean_r[yk], inv_r[yk], var_r[yk])
-            _pair(d, with_b, half, x_end, left_stats, right_stats, disparity[yk], sums, (own[k], rival[k]))
+            _pair(d, with_b, half, x_end, left_stats, right_stats, disparity[yk], sources, (own[k], rival[k]))
     for k in range(rows):
         yk = y + k
         for x in range(half, width - half):
@@ -127,6 +148,24 @@ def _sweep(y, rows, fresh, images, half, max_disparity, cols, disparity, stats, 
                 z_own = min(max(own[k, x] * inv_l[yk, x], -1.0), 1.0)
                 z_rival = min(max(rival[k, x] * inv_l[yk, x], -1.0), 1.0)
                 out[yk, x] = z_own - z_rival
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _float32_stats(mean_l, var_l, mean_r, var_r, n, eps):
+    """The scores' float32 factors, once for the frame, a row a thread: ``n * mean_L``,
+    ``1 / (n sigma_L)``, the textured floor ``eps / var_L`` on ``var_R`` (``var_L * var_R > eps``),
+    ``mean_R``, ``1 / sigma_R`` and ``var_R``."""
+    height, width = mean_l.shape
+    stats = [np.empty((height, width), np.float32) for _ in range(6)]
+    for y in prange(height):
+        for x in range(width):
+            stats[0][y, x] = n * mean_l[y, x]
+            stats[1][y, x] = 1.0 / (n * np.sqrt(max(var_l[y, x], 1e-30)))
+            stats[2][y, x] = eps / max(var_l[y, x], 1e-300) if var_l[y, x] > 0 else np.inf
+            stats[3][y, x] = mean_r[y, x]
+            stats[4][y, x] = 1.0 / np.sqrt(max(var_r[y, x], 1e-30))
+            stats[5][y, x] = var_r[y, x]
+    return stats[0], stats[1], stats[2], stats[3], stats[4], stats[5]
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -140,15 +179,7 @@ def full_search_margin(left, right, disparity, max_disparity, half, eps, mean_l,
     if rows <= 0:
         return out
     n_chunks = max(1, min(rows, n_chunks))
-    # float32 statistics, once for the frame; textured: var_L * var_R > eps, i.e. var_R > eps / var_L
-    stats = (
-        (n * mean_l).astype(np.float32),
-        (1.0 / (n * np.sqrt(np.maximum(var_l, 1e-30)))).astype(np.float32),
-        np.where(var_l > 0, eps / np.maximum(var_l, 1e-300), np.inf).astype(np.float32),
-        mean_r.astype(np.float32),
-        (1.0 / np.sqrt(np.maximum(var_r, 1e-30))).astype(np.float32),
-        var_r.astype(np.float32),
-    )
+    stats = _float32_stats(mean_l, var_l, mean_r, var_r, n, eps)
     for chunk in prange(n_chunks):
         cols = np.zeros((max_disparity + 1, width), np.float32)
         buffers = (
