@@ -83,7 +83,8 @@ def _window_total(source, x, seven):
     the default window, for which this loop vectorises), else read from the row's sums."""
     if seven:
         u1, u2, u3 = uintp(1), uintp(2), uintp(3)
-        return source[x - u3] + source[x - u2] + source[x - u1] + source[x] + source[x + u1] + source[x + u2] + source[x + u3]
+        left_half = source[x - u3] + source[x - u2] + source[x - u1]
+        return left_half + source[x] + source[x + u1] + source[x + u2] + source[x + u3]
     return source[x]
 
 
