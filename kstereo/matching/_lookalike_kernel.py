@@ -50,6 +50,16 @@ def _accumulate(g, s, d, g_near, d_near, tolerance, behind, ahead, total, mantis
         total[x] += weight
 
 
+@njit(inline="always")
+def _padded_row(row, reach, out):
+    """``row`` replicated ``reach`` pixels past both ends, so every offset reads a slice."""
+    width = row.shape[0]
+    out[reach : reach + width] = row
+    for x in range(reach):
+        out[x] = row[0]
+        out[reach + width + x] = row[width - 1]
+
+
 @njit(cache=True, parallel=True)
 def lookalike_rows(
     grey: np.ndarray,
@@ -75,12 +85,13 @@ def lookalike_rows(
         exponent = np.empty(width, np.int32)
         g_near = np.empty(width + 2 * reach, np.float32)
         d_near = np.empty(width + 2 * reach, np.float32)
+        built = -1
         for k in range(dys.shape[0]):
             yy = min(max(y + dys[k], 0), height - 1)
-            # the neighbour row, replicated past both ends, so every offset reads a slice
-            for x in range(-reach, width + reach):
-                xx = min(max(x, 0), width - 1)
-                g_near[x + reach], d_near[x + reach] = grey[b, yy, xx], disparity[b, yy, xx]
+            if yy != built:  # consecutive offsets of one row share it
+                _padded_row(grey[b, yy], reach, g_near)
+                _padded_row(disparity[b, yy], reach, d_near)
+                built = yy
             lo = reach + dxs[k]
             _accumulate(
                 grey[b, y],
