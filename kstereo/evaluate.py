@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from kstereo.core.memory import reuse_freed_memory
 from kstereo.core.screen_arguments import add_screen_arguments
 
 
@@ -129,6 +130,7 @@ def _evaluate(args, parser, refiners):
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    reuse_freed_memory()  # frame after frame: reuse the buffers a frame frees (kstereo.core.memory)
     if not 0.0 <= args.threshold <= 1.0:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
     if args.discontinuity_margin < 0:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kstereo.core.memory import reuse_freed_memory
 from kstereo.core.screen_arguments import add_screen_arguments
 from kstereo.sources.cli import add_camera_arguments, dispatch
 
@@ -92,6 +93,7 @@ def _run_batch(pipeline, pairs, output: Path, calibration) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    reuse_freed_memory()  # frame after frame: reuse the buffers a frame frees (kstereo.core.memory)
     camera = dispatch(args, parser)  # the camera mode's exit code, or None for files
     if camera is not None:
         return camera

@@ -1,5 +1,6 @@
 """The pipeline at 640x480, 160 disparities, stage by stage, each beside its arithmetic bound,
-with OpenCV SGBM-3way in the same run and the streamed throughput."""
+with OpenCV SGBM-3way in the same run and the streamed throughput; end to end also after
+:func:`~kstereo.core.memory.reuse_freed_memory` (the streams run after it)."""
 
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ def bench_pipeline(
     """Per-stage medians (ms), each stage's bound (ms), SGBM-3way and frames/s over ``frames`` pairs."""
     import torch
 
+    from kstereo.core.memory import reuse_freed_memory
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.inference import StereoPipeline
     from kstereo.matching.cues import cue_channels
@@ -71,6 +73,12 @@ def bench_pipeline(
             "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
             "StereoPipeline without the full-search check": median_ms(lambda: unchecked(left, right), repeats),
         }
+        # glibc then keeps the blocks a frame frees for the next one (the CLIs and stream() do this)
+        if reuse_freed_memory():
+            ms["StereoPipeline, end to end, after reuse_freed_memory()"] = median_ms(lambda: pipe(left, right), repeats)
+            ms["StereoPipeline without the full-search check, after reuse_freed_memory()"] = median_ms(
+                lambda: unchecked(left, right), repeats
+            )
         ms.update(opencv_rows(left, right, threads, repeats, max_disparity))
         pairs = [(left, torch.roll(right, k % 3 - 1, dims=-2)) for k in range(frames)]
         fps = {

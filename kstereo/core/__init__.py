@@ -1,4 +1,5 @@
-"""Small shared utilities: input checks, atomic writes and temporary module modes."""
+"""Small shared utilities: input checks, atomic writes, temporary module modes and the reuse of
+freed memory between frames."""
 
 from kstereo.core.checks import (
     check_finite_number,
@@ -9,6 +10,7 @@ from kstereo.core.checks import (
     check_shape,
 )
 from kstereo.core.files import atomic_write
+from kstereo.core.memory import reuse_freed_memory
 from kstereo.core.modes import eval_mode
 
 __all__ = [
@@ -20,4 +22,5 @@ __all__ = [
     "check_same_shape",
     "check_shape",
     "eval_mode",
+    "reuse_freed_memory",
 ]

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_probability
+from kstereo.core.memory import reuse_freed_memory
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
@@ -213,7 +214,9 @@ class StereoPipeline(nn.Module):
 
         Each result equals ``self(left, right)``. At most two frames are in flight, so memory
         stays that of two frames whatever the length of ``pairs`` (any iterable: a generator
-        that reads files or a camera is consumed one pair ahead).
+        that reads files or a camera is consumed one pair ahead). It first calls
+        :func:`~kstereo.core.memory.reuse_freed_memory`, so that a frame's freed buffers serve
+        the next one instead of being faulted in afresh.
 
         Args:
             pairs: ``(left, right)`` tensors as for :meth:`forward`.
@@ -229,6 +232,7 @@ class StereoPipeline(nn.Module):
             (3, True)
         """
         errors = (ValueError, TypeError, OSError) if return_exceptions else ()
+        reuse_freed_memory()  # a frame's buffers serve the next one (kstereo.core.memory)
 
         def match(item) -> tuple:
             if isinstance(item, BaseException):

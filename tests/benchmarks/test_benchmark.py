@@ -52,6 +52,11 @@ def test_pipeline_benchmark_small():
         "StereoPipeline without the full-search check",
     } <= set(out["ms"])
     assert out["bounds"]["full-search"][0] == f"{41 * (2 + 7 + 6)} float32 ops/px"
+    # end to end again once freed memory is reused, where the C library allows it
+    from kstereo.core.memory import reuse_freed_memory
+
+    after = {"StereoPipeline, end to end, after reuse_freed_memory()"}
+    assert (after <= set(out["ms"])) == reuse_freed_memory()
 
 
 def test_roofline_counts():

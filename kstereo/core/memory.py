@@ -1,0 +1,60 @@
+"""Reuse of freed memory between frames (glibc's allocator).
+
+A 640x480 frame allocates about 57 MB of large buffers (the matcher's volumes, the cues, the
+refiner's bands) and frees them at its end. glibc serves each block over its mmap threshold
+(128 KB to 32 MB, adapting) with its own mapping and gives it back to the system when freed,
+so the next frame faults every page in again and the kernel zeroes it: about 14,000 minor page
+faults and 9 ms a frame at 640x480x160 on this project's 2-core CPU (232.7 against 242.3 ms a
+pipeline frame). :func:`reuse_freed_memory` asks glibc to keep such blocks in its heaps
+instead; the process then holds on to its peak working set, as a caching allocator does.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import platform
+
+__all__ = ["reuse_freed_memory"]
+
+#: ``mallopt`` parameters (``malloc.h``).
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+#: glibc's largest mmap threshold on 64-bit systems: blocks above it are still mapped.
+_MAX_MMAP_THRESHOLD = 32 * 1024 * 1024
+
+#: Free memory at the top of a heap that glibc keeps rather than returns to the system.
+_TRIM_THRESHOLD = 1024 * 1024 * 1024
+
+_applied = False
+
+
+def reuse_freed_memory() -> bool:
+    """Keep the large blocks that a frame frees for the next frame instead of giving them back
+    to the system (glibc's ``mallopt``: the mmap threshold at its 32 MB maximum, the trim
+    threshold at 1 GB). Process-wide and idempotent; the CLIs and
+    :meth:`~kstereo.inference.StereoPipeline.stream` call it, and so can any loop over frames.
+
+    Returns:
+        Whether the setting is in effect: ``False`` where the C library is not glibc (macOS,
+        Windows, musl), where nothing is changed.
+
+    Example:
+        >>> reuse_freed_memory() in (True, False)
+        True
+    """
+    global _applied
+    if _applied:
+        return True
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    # mallopt returns 1 on success
+    _applied = mallopt(_M_MMAP_THRESHOLD, _MAX_MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1
+    return _applied

@@ -1,0 +1,32 @@
+import platform
+import resource
+
+import numpy as np
+import pytest
+
+from kstereo.core import reuse_freed_memory
+
+GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+
+
+def _faults_of_a_fresh_block(megabytes: int = 8) -> int:
+    """Minor page faults of allocating, writing and freeing a large block."""
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    block = np.empty(megabytes * 1024 * 1024 // 8)
+    block[:] = 1.0  # touch every page
+    del block
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_applies_once_and_reports_it():
+    assert reuse_freed_memory() is GLIBC
+    assert reuse_freed_memory() is GLIBC  # idempotent
+
+
+@pytest.mark.skipif(not GLIBC, reason="mallopt is glibc's")
+def test_a_freed_block_is_reused_without_page_faults():
+    reuse_freed_memory()
+    _faults_of_a_fresh_block()  # the first one grows the heap
+    # glibc's default maps an 8 MB block afresh every time and unmaps it when freed: about 500
+    # faults each time on this project's machine (the kernel maps a few pages a fault)
+    assert _faults_of_a_fresh_block() < 100
