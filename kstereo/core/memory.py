@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import platform
+import os
 
 __all__ = ["reuse_freed_memory"]
 
@@ -27,7 +27,15 @@ _MAX_MMAP_THRESHOLD = 32 * 1024 * 1024
 #: Free memory at the top of a heap that glibc keeps rather than returns to the system.
 _TRIM_THRESHOLD = 1024 * 1024 * 1024
 
-_applied = False
+_applied: bool | None = None  # None: not tried yet
+
+
+def _is_glibc() -> bool:
+    """Whether the C library is glibc (``confstr`` names it; other C libraries have no such key)."""
+    try:
+        return os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+    except (AttributeError, ValueError, OSError):  # no confstr (Windows) or no such key (macOS, musl)
+        return False
 
 
 def reuse_freed_memory() -> bool:
@@ -45,16 +53,16 @@ def reuse_freed_memory() -> bool:
         True
     """
     global _applied
-    if _applied:
-        return True
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
-        return False
+    if _applied is None:
+        _applied = _is_glibc() and _set_thresholds()
+    return _applied
+
+
+def _set_thresholds() -> bool:
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     # mallopt returns 1 on success
-    _applied = mallopt(_M_MMAP_THRESHOLD, _MAX_MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1
-    return _applied
+    return mallopt(_M_MMAP_THRESHOLD, _MAX_MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1

@@ -1,12 +1,12 @@
-import platform
 import resource
 
 import numpy as np
 import pytest
 
 from kstereo.core import reuse_freed_memory
+from kstereo.core.memory import _is_glibc
 
-GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+GLIBC = _is_glibc()
 
 
 def _faults_of_a_fresh_block(megabytes: int = 8) -> int:
@@ -30,3 +30,12 @@ def test_a_freed_block_is_reused_without_page_faults():
     # glibc's default maps an 8 MB block afresh every time and unmaps it when freed: about 500
     # faults each time on this project's machine (the kernel maps a few pages a fault)
     assert _faults_of_a_fresh_block() < 100
+
+
+def test_elsewhere_nothing_is_changed(monkeypatch):
+    from kstereo.core import memory
+
+    monkeypatch.setattr(memory, "_applied", None)
+    monkeypatch.setattr(memory, "_is_glibc", lambda: False)
+    monkeypatch.setattr(memory, "_set_thresholds", lambda: pytest.fail("mallopt called off glibc"))
+    assert memory.reuse_freed_memory() is False
