@@ -1,6 +1,7 @@
 """The pipeline at 640x480, 160 disparities, stage by stage, each beside its arithmetic bound,
 with OpenCV SGBM-3way in the same run and the streamed throughput; end to end also after
-:func:`~kstereo.core.memory.reuse_freed_memory` (the streams run after it)."""
+:func:`~kstereo.core.memory.reuse_freed_memory`, which ``python -m kstereo.benchmark`` has not
+called before (the streams run after it)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ def bench_pipeline(
     """Per-stage medians (ms), each stage's bound (ms), SGBM-3way and frames/s over ``frames`` pairs."""
     import torch
 
-    from kstereo.core.memory import reuse_freed_memory
+    from kstereo.core.memory import freed_memory_reused, reuse_freed_memory
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.inference import StereoPipeline
     from kstereo.matching.cues import cue_channels
@@ -73,8 +74,9 @@ def bench_pipeline(
             "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
             "StereoPipeline without the full-search check": median_ms(lambda: unchecked(left, right), repeats),
         }
-        # glibc then keeps the blocks a frame frees for the next one (the CLIs and stream() do this)
-        if reuse_freed_memory():
+        # glibc then keeps the blocks a frame frees for the next one (the CLIs do this); the rows
+        # above had glibc's defaults unless this process had already asked for it
+        if not freed_memory_reused() and reuse_freed_memory():
             ms["StereoPipeline, end to end, after reuse_freed_memory()"] = median_ms(lambda: pipe(left, right), repeats)
             ms["StereoPipeline without the full-search check, after reuse_freed_memory()"] = median_ms(
                 lambda: unchecked(left, right), repeats

@@ -10,7 +10,7 @@ from kstereo.core.checks import (
     check_shape,
 )
 from kstereo.core.files import atomic_write
-from kstereo.core.memory import reuse_freed_memory
+from kstereo.core.memory import freed_memory_reused, reuse_freed_memory
 from kstereo.core.modes import eval_mode
 
 __all__ = [
@@ -22,5 +22,6 @@ __all__ = [
     "check_same_shape",
     "check_shape",
     "eval_mode",
+    "freed_memory_reused",
     "reuse_freed_memory",
 ]

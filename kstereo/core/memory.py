@@ -7,6 +7,10 @@ so the next frame faults every page in again and the kernel zeroes it: about 14,
 faults and 9 ms a frame at 640x480x160 on this project's 2-core CPU (232.7 against 242.3 ms a
 pipeline frame). :func:`reuse_freed_memory` asks glibc to keep such blocks in its heaps
 instead; the process then holds on to its peak working set, as a caching allocator does.
+
+It changes the whole process, so the library never calls it on its own: the command lines
+(``kstereo.refine``, ``kstereo.evaluate``, ``kstereo.benchmark pipeline``), which own their
+process, do; a program that runs frames in a loop calls it once.
 """
 
 from __future__ import annotations
@@ -15,14 +19,15 @@ import ctypes
 import ctypes.util
 import os
 
-__all__ = ["reuse_freed_memory"]
+__all__ = ["freed_memory_reused", "reuse_freed_memory"]
 
 #: ``mallopt`` parameters (``malloc.h``).
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
-#: glibc's largest mmap threshold on 64-bit systems: blocks above it are still mapped.
-_MAX_MMAP_THRESHOLD = 32 * 1024 * 1024
+#: Blocks up to this size come from the heaps (32 MB: the most glibc's own adaptive threshold
+#: grows to on 64-bit systems); larger ones are still mapped on their own.
+_MMAP_THRESHOLD = 32 * 1024 * 1024
 
 #: Free memory at the top of a heap that glibc keeps rather than returns to the system.
 _TRIM_THRESHOLD = 1024 * 1024 * 1024
@@ -40,13 +45,14 @@ def _is_glibc() -> bool:
 
 def reuse_freed_memory() -> bool:
     """Keep the large blocks that a frame frees for the next frame instead of giving them back
-    to the system (glibc's ``mallopt``: the mmap threshold at its 32 MB maximum, the trim
-    threshold at 1 GB). Process-wide and idempotent; the CLIs and
-    :meth:`~kstereo.inference.StereoPipeline.stream` call it, and so can any loop over frames.
+    to the system (glibc's ``mallopt``: the mmap threshold at 32 MB, the trim threshold at
+    1 GB). Process-wide and idempotent; the command lines call it, and so can any program that
+    runs frames in a loop (once, before the loop).
 
     Returns:
-        Whether the setting is in effect: ``False`` where the C library is not glibc (macOS,
-        Windows, musl), where nothing is changed.
+        Whether glibc accepted both settings: ``False`` where the C library is not glibc (macOS,
+        Windows, musl), where nothing is changed. Under a preloaded allocator (jemalloc,
+        tcmalloc) glibc's settings have no effect; those keep freed memory for reuse anyway.
 
     Example:
         >>> reuse_freed_memory() in (True, False)
@@ -65,4 +71,16 @@ def _set_thresholds() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     # mallopt returns 1 on success
-    return mallopt(_M_MMAP_THRESHOLD, _MAX_MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1
+    mapped = mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD) == 1
+    trimmed = mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1
+    return mapped and trimmed
+
+
+def freed_memory_reused() -> bool:
+    """Whether :func:`reuse_freed_memory` has been called in this process and took effect.
+
+    Example:
+        >>> freed_memory_reused() in (True, False)
+        True
+    """
+    return bool(_applied)

@@ -11,7 +11,6 @@ import torch
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_probability
-from kstereo.core.memory import reuse_freed_memory
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
 from kstereo.matching import HierarchicalZNCCMatcher
@@ -214,9 +213,10 @@ class StereoPipeline(nn.Module):
 
         Each result equals ``self(left, right)``. At most two frames are in flight, so memory
         stays that of two frames whatever the length of ``pairs`` (any iterable: a generator
-        that reads files or a camera is consumed one pair ahead). It first calls
-        :func:`~kstereo.core.memory.reuse_freed_memory`, so that a frame's freed buffers serve
-        the next one instead of being faulted in afresh.
+        that reads files or a camera is consumed one pair ahead). Call
+        :func:`~kstereo.core.memory.reuse_freed_memory` once beforehand so that a frame's freed
+        buffers serve the next one instead of being faulted in afresh (it changes the whole
+        process, so the pipeline does not do it for you).
 
         Args:
             pairs: ``(left, right)`` tensors as for :meth:`forward`.
@@ -232,7 +232,6 @@ class StereoPipeline(nn.Module):
             (3, True)
         """
         errors = (ValueError, TypeError, OSError) if return_exceptions else ()
-        reuse_freed_memory()  # a frame's buffers serve the next one (kstereo.core.memory)
 
         def match(item) -> tuple:
             if isinstance(item, BaseException):

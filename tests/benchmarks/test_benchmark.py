@@ -32,7 +32,9 @@ def test_refiner_benchmark_prints_every_row(capsys):
 
 def test_pipeline_benchmark_small():
     from kstereo.benchmarks import bench_pipeline, cpu_peak
+    from kstereo.core.memory import freed_memory_reused, reuse_freed_memory
 
+    already = freed_memory_reused()  # another test of this process may have asked for it
     out = bench_pipeline(repeats=1, height=96, width=128, max_disparity=40, frames=3)
     assert "OpenCV StereoSGBM 3-way" in out["ms"] and "StereoPipeline, end to end" in out["ms"]
     assert all(math.isfinite(v) and v > 0 for v in out["ms"].values()), out["ms"]
@@ -52,11 +54,10 @@ def test_pipeline_benchmark_small():
         "StereoPipeline without the full-search check",
     } <= set(out["ms"])
     assert out["bounds"]["full-search"][0] == f"{41 * (2 + 7 + 6)} float32 ops/px"
-    # end to end again once freed memory is reused, where the C library allows it
-    from kstereo.core.memory import reuse_freed_memory
-
+    # end to end again once freed memory is reused, where the C library allows it and the
+    # process had not asked for it before
     after = {"StereoPipeline, end to end, after reuse_freed_memory()"}
-    assert (after <= set(out["ms"])) == reuse_freed_memory()
+    assert (after <= set(out["ms"])) == (not already and reuse_freed_memory())
 
 
 def test_roofline_counts():

@@ -3,7 +3,7 @@ import resource
 import numpy as np
 import pytest
 
-from kstereo.core import reuse_freed_memory
+from kstereo.core import freed_memory_reused, reuse_freed_memory
 from kstereo.core.memory import _is_glibc
 
 GLIBC = _is_glibc()
@@ -21,6 +21,7 @@ def _faults_of_a_fresh_block(megabytes: int = 8) -> int:
 def test_applies_once_and_reports_it():
     assert reuse_freed_memory() is GLIBC
     assert reuse_freed_memory() is GLIBC  # idempotent
+    assert freed_memory_reused() is GLIBC
 
 
 @pytest.mark.skipif(not GLIBC, reason="mallopt is glibc's")
@@ -39,3 +40,4 @@ def test_elsewhere_nothing_is_changed(monkeypatch):
     monkeypatch.setattr(memory, "_is_glibc", lambda: False)
     monkeypatch.setattr(memory, "_set_thresholds", lambda: pytest.fail("mallopt called off glibc"))
     assert memory.reuse_freed_memory() is False
+    assert memory.freed_memory_reused() is False
