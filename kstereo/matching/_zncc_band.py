@@ -186,7 +186,7 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, i
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support):
+def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume):
     """Search, margin and volume taps of a pixel whose candidates are all in ``scores`` (rows
     from disparity ``dlo``, columns from pixel ``x0``): the band ``c +- radius`` clipped to
     ``[0, d_max]``, its first best score, and the best score minus the best one more than
@@ -212,7 +212,6 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
     if truncate:
         for k in range(max(-radius, -best_d), min(radius, d_max - best_d) + 1):  # taps inside [0, d_max]
             volume[k + radius, y, x] = scores[best_d + k - dlo, col]
-            support[k + radius, y, x] = True
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -222,7 +221,7 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
     image), then searched as :func:`_fast_pixel` does."""
     left, right, radius, reach, d_max, half, eps = setup
     mean_l, var_l, mean_r, var_r = stats
-    best, margin, volume, support = out
+    best, margin, volume = out
     if c - radius > d_max or c + radius < 0:  # empty band (centre far outside the range): d = 0
         best[y, x] = 0
         margin[y, x] = 0.0
@@ -230,7 +229,6 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
             volume[k + radius, y, x] = _zncc_direct(
                 left, right, mean_l, var_l, mean_r, var_r, y, x, k, half, eps, partial
             )
-            support[k + radius, y, x] = True
         return
     for d in range(low, min(c + reach, d_max) + 1):
         if d <= top:
@@ -240,7 +238,19 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
         else:
             z = _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, partial)
         zcol[d - low, 0] = z
-    _fast_pixel(y, x, c, radius, d_max, low, x, zcol, truncate, best, margin, volume, support)
+    _fast_pixel(y, x, c, radius, d_max, low, x, zcol, truncate, best, margin, volume)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _row_support(best, radius, d_max, support, y):
+    """Row ``y``'s support mask, tap by tap along the row (contiguous stores that vectorise,
+    not seven scattered ones a pixel): ``0 <= best + k <= d_max``, which is where the volume
+    has taps."""
+    for k in range(2 * radius + 1):
+        row = support[k, y]
+        for x in range(best.shape[0]):
+            d = best[x] + (k - radius)
+            row[x] = np.float32(1.0) if (d >= 0) & (d <= d_max) else np.float32(0.0)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -248,7 +258,8 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     """Best disparity in ``center +- radius`` (clipped to ``[0, d_max]``) at every pixel.
 
     With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
-    (0 outside ``[0, d_max]``) and the support mask, reusing the search's evaluations.
+    (0 outside ``[0, d_max]``), reusing the search's evaluations, and the support mask
+    (``0 <= best + k <= d_max``, written a row at a time once the row's disparities are known).
     ``margin`` is the best score minus the best one more than 1 px from it among the
     candidates (2 where there is none): at a full search, the distinctiveness of the match.
     Rows are split into ``n_chunks`` parallel chunks, each with its own buffers.
@@ -262,7 +273,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     best = np.zeros((height, width), np.int64)
     margin = np.zeros((height, width), np.float32)
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
-    support = np.zeros((taps if truncate else 0, height, width), np.bool_)
+    support = np.empty((taps if truncate else 0, height, width), np.float32)  # every entry is written
     n_chunks = max(1, min(height, n_chunks))
     inv_std = (np.empty((height, width)), np.empty((height, width)))
     for y in prange(height):  # 1 / sigma of each window, 0 where flat: a product per score, not sqrt and division
@@ -270,7 +281,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
         _inverse_std(var_r[y], inv_std[1][y])
     stats = (mean_l, var_l, mean_r, var_r)
     setup = (left, right, radius, reach, d_max, half, eps)
-    out = (best, margin, volume, support)
+    out = (best, margin, volume)
     for chunk in prange(n_chunks):
         prods = np.zeros((d_max + 1, width + 2 * half), np.float64)  # by disparity and column + half
         done = np.zeros(d_max + 1, np.int64)
@@ -303,10 +314,12 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
                 for x in range(x0, x1):
                     c = center[y, x]
                     if top[x] == min(c + reach, d_max) and c - radius <= d_max and c + radius >= 0:
-                        _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume, support)
+                        _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume)
                     else:
                         _slow_pixel(y, x, c, lo[x], top[x], dlo, x0, scores, zcol, truncate, setup, stats, out, partial)
                 x0 = x1
+            if truncate:
+                _row_support(best[y], radius, d_max, support, y)
             prev_lo[:] = lo
             prev_top[:] = top
     return best, volume, support, margin
