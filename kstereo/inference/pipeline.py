@@ -18,7 +18,7 @@ from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, _full_search_margin
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained"]
@@ -174,8 +174,8 @@ class StereoPipeline(nn.Module):
         if self.propagation:
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         full = None
-        if self.min_full_search_margin is not None:  # verifies the final raw map
-            full = full_search_margin(left, right, match.disparity, self.matcher.max_disparity, self.matcher.window)
+        if self.min_full_search_margin is not None:  # verifies the final raw map (the matcher checked the pair)
+            full = _full_search_margin(left, right, match.disparity, self.matcher.max_disparity, self.matcher.window)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
         peak = None if cues is None else cue_map(cues, "peak_margin")

@@ -135,6 +135,19 @@ def full_search_margin(
     check_odd(window, "window")
     check_finite_number(eps, "eps", minimum=0.0, strict=True)
     _check_settings(max_disparity, window, left.shape[-1])
+    return _full_search_margin(left, right, disparity, max_disparity, window, eps)
+
+
+def _full_search_margin(
+    left: torch.Tensor,
+    right: torch.Tensor,
+    disparity: torch.Tensor,
+    max_disparity: int,
+    window: int = 7,
+    eps: float = DEFAULT_EPS,
+) -> torch.Tensor:
+    """:func:`full_search_margin` without its input checks, for callers whose pair and raw
+    disparity are the matcher's own, already checked (the pipeline: 1.3 ms a 640x480 frame)."""
     left, right = _center(left), _center(right)
     with torch.no_grad():
         if compiled_kernels_apply(left, right, disparity):
