@@ -138,14 +138,7 @@ def full_search_margin(
     return _full_search_margin(left, right, disparity, max_disparity, window, eps)
 
 
-def _full_search_margin(
-    left: torch.Tensor,
-    right: torch.Tensor,
-    disparity: torch.Tensor,
-    max_disparity: int,
-    window: int = 7,
-    eps: float = DEFAULT_EPS,
-) -> torch.Tensor:
+def _full_search_margin(left, right, disparity, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS):
     """:func:`full_search_margin` without its input checks, for callers whose pair and raw
     disparity are the matcher's own, already checked (the pipeline: 1.3 ms a 640x480 frame)."""
     left, right = _center(left), _center(right)
