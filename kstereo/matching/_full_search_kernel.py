@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange, uintp
 
-from kstereo.matching._zncc_kernel import row_window_sums
+from kstereo.matching._zncc_kernel import row_window_sums, seven_column_sum
 
 #: Below every score: "no candidate yet".
 _NONE = np.float32(-1e30)
@@ -81,23 +81,18 @@ def _keep(x, a, b, d_raw, d, own, rival):
 def _window_total(source, x, seven):
     """Pixel ``x``'s window sum: added here from the seven column products around it (``seven``:
     the default window, for which this loop vectorises), else read from the row's sums."""
-    if seven:
-        u1, u2, u3 = uintp(1), uintp(2), uintp(3)
-        left_half = source[x - u3] + source[x - u2] + source[x - u1]
-        return left_half + source[x] + source[x + u1] + source[x + u2] + source[x + u3]
-    return source[x]
+    return seven_column_sum(source, x - uintp(3)) if seven else source[x]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _pair(d, with_b, half, x_end, left_stats, right_stats, d_raw, sources, maxima):
+def _pair(d, with_b, half, seven, x_end, left_stats, right_stats, d_raw, sources, maxima):
     """Disparities ``d`` and, ``with_b``, ``d + 1``: their scores from ``sources`` (the two
-    disparities' column products for a 7 px window, their window sums otherwise), folded into
-    the row's running maxima ``(own, rival)``."""
+    disparities' column products for a 7 px window, ``seven``, their window sums otherwise),
+    folded into the row's running maxima ``(own, rival)``."""
     n_mean_l, floor_l = left_stats
     mean_r, inv_r, var_r = right_stats
     own, rival = maxima
     source_a, source_b = sources
-    seven = half == 3
     ua, ub = uintp(d), uintp(d + 1)
     x_start = uintp(d + half)  # the right window inside the image
     if x_start >= x_end:
@@ -129,6 +124,7 @@ def _sweep(y, rows, fresh, images, half, max_disparity, cols, disparity, stats, 
         own[k, :] = _NONE
         rival[k, :] = _NONE
     d_top = min(max_disparity, width - 2 * half - 1)  # the last disparity with a window inside
+    seven = half == 3  # the 7 px window's sums are added where they are scored
     for d in range(0, d_top + 1, 2):
         # two disparities a pass: the running maxima are read and written once for both
         with_b = d + 1 <= d_top
@@ -136,12 +132,12 @@ def _sweep(y, rows, fresh, images, half, max_disparity, cols, disparity, stats, 
             yk = y + k
             for dd in range(d, d + 2 if with_b else d + 1):
                 _slide(left, right, yk, half, dd, cols[dd], fresh and k == 0)
-                if half != 3:  # the 7 px window's sums are added where they are scored
+                if not seven:
                     row_window_sums(cols[dd], half, dd + half, x_end, half, 0, sums[dd - d])
-            sources = (cols[d], cols[d + 1 if with_b else d]) if half == 3 else (sums[0], sums[1])
+            sources = (cols[d], cols[d + 1 if with_b else d]) if seven else (sums[0], sums[1])
             left_stats = (n_mean_l[yk], floor_l[yk])
             right_stats = (mean_r[yk], inv_r[yk], var_r[yk])
-            _pair(d, with_b, half, x_end, left_stats, right_stats, disparity[yk], sources, (own[k], rival[k]))
+            _pair(d, with_b, half, seven, x_end, left_stats, right_stats, disparity[yk], sources, (own[k], rival[k]))
     for k in range(rows):
         yk = y + k
         for x in range(half, width - half):

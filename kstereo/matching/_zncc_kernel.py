@@ -29,6 +29,14 @@ def _slide_columns(image, y, half, col_s, col_ss):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def seven_column_sum(col, i):
+    """``col[i] + col[i + 1] + ... + col[i + 6]``, added from the left (unsigned ``i``): the default
+    7 px window's sum, written out so that a loop over ``i`` vectorises."""
+    u1, u2, u3, u4, u5, u6 = uintp(1), uintp(2), uintp(3), uintp(4), uintp(5), uintp(6)
+    return col[i] + col[i + u1] + col[i + u2] + col[i + u3] + col[i + u4] + col[i + u5] + col[i + u6]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def row_window_sums(col, half, start, stop, lead, shift, out):
     """``out[x - shift] = col[x - lead] + ... + col[x - lead + 2 half]`` for ``x`` in
     ``start..stop - 1`` (unsigned, ``start >= lead`` and ``start >= shift``): each window's
@@ -40,10 +48,8 @@ def row_window_sums(col, half, start, stop, lead, shift, out):
     """
     start, stop, lead, shift = uintp(start), uintp(stop), uintp(lead), uintp(shift)
     if half == 3:
-        u1, u2, u3, u4, u5, u6 = uintp(1), uintp(2), uintp(3), uintp(4), uintp(5), uintp(6)
         for x in range(start, stop):
-            i = x - lead
-            out[x - shift] = col[i] + col[i + u1] + col[i + u2] + col[i + u3] + col[i + u4] + col[i + u5] + col[i + u6]
+            out[x - shift] = seven_column_sum(col, x - lead)
         return
     for x in range(start, stop):
         out[x - shift] = 0.0
