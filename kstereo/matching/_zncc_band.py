@@ -189,8 +189,8 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, i
 def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin, volume):
     """Search, margin and volume taps of a pixel whose candidates are all in ``scores`` (rows
     from disparity ``dlo``, columns from pixel ``x0``): the band ``c +- radius`` clipped to
-    ``[0, d_max]``, its first best score, and the best score minus the best one more than
-    1 px from it (2 where there is none)."""
+    ``[0, d_max]``, its first best score, and (where ``margin`` has rows) the best score minus
+    the best one more than 1 px from it (2 where there is none)."""
     col = x - x0
     first, last = max(c - radius, 0), min(c + radius, d_max)
     best_d = first
@@ -200,15 +200,16 @@ def _fast_pixel(y, x, c, radius, d_max, dlo, x0, scores, truncate, best, margin,
         better = z > best_z
         best_d = d if better else best_d
         best_z = z if better else best_z
-    rival = -np.inf
-    for d in range(first, best_d - 1):  # more than 1 px below the best...
-        z = scores[d - dlo, col]
-        rival = z if z > rival else rival
-    for d in range(best_d + 2, last + 1):  # ...and above it
-        z = scores[d - dlo, col]
-        rival = z if z > rival else rival
     best[y, x] = best_d
-    margin[y, x] = min(best_z - rival, 2.0)
+    if margin.shape[0] > 0:  # only the coarsest level's is kept: the finer levels skip it
+        rival = -np.inf
+        for d in range(first, best_d - 1):  # more than 1 px below the best...
+            z = scores[d - dlo, col]
+            rival = z if z > rival else rival
+        for d in range(best_d + 2, last + 1):  # ...and above it
+            z = scores[d - dlo, col]
+            rival = z if z > rival else rival
+        margin[y, x] = min(best_z - rival, 2.0)
     if truncate:
         for k in range(max(-radius, -best_d), min(radius, d_max - best_d) + 1):  # taps inside [0, d_max]
             volume[k + radius, y, x] = scores[best_d + k - dlo, col]
@@ -224,7 +225,8 @@ def _slow_pixel(y, x, c, low, top, dlo, x0, scores, zcol, truncate, setup, stats
     best, margin, volume = out
     if c - radius > d_max or c + radius < 0:  # empty band (centre far outside the range): d = 0
         best[y, x] = 0
-        margin[y, x] = 0.0
+        if margin.shape[0] > 0:
+            margin[y, x] = 0.0
         for k in range(min(radius, d_max) + 1 if truncate else 0):
             volume[k + radius, y, x] = _zncc_direct(
                 left, right, mean_l, var_l, mean_r, var_r, y, x, k, half, eps, partial
@@ -254,14 +256,17 @@ def _row_support(best, radius, d_max, support, y):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, n_chunks):
+def band_search(
+    left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, with_margin, n_chunks
+):
     """Best disparity in ``center +- radius`` (clipped to ``[0, d_max]``) at every pixel.
 
     With ``truncate`` it also returns the ZNCC at ``best + k`` for ``k = -radius..radius``
     (0 outside ``[0, d_max]``), reusing the search's evaluations, and the support mask
     (``0 <= best + k <= d_max``, written a row at a time once the row's disparities are known).
-    ``margin`` is the best score minus the best one more than 1 px from it among the
-    candidates (2 where there is none): at a full search, the distinctiveness of the match.
+    With ``with_margin``, ``margin`` is the best score minus the best one more than 1 px from
+    it among the candidates (2 where there is none): at a full search, the distinctiveness of
+    the match; without, it is empty ``(0, 0)``.
     Rows are split into ``n_chunks`` parallel chunks, each with its own buffers.
     """
     channels, height, width = left.shape
@@ -271,7 +276,7 @@ def band_search(left, right, center, radius, d_max, half, eps, mean_l, var_l, me
     cap = 2 * lanes + 8  # widest disparity span of a segment (neighbours' centres differ)
     inv_n = 1.0 / (channels * (2 * half + 1) ** 2)
     best = np.zeros((height, width), np.int64)
-    margin = np.zeros((height, width), np.float32)
+    margin = np.zeros((height if with_margin else 0, width if with_margin else 0), np.float32)
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
     support = np.empty((taps if truncate else 0, height, width), np.float32)  # every entry is written
     n_chunks = max(1, min(height, n_chunks))

@@ -32,10 +32,20 @@ class MatchResult(NamedTuple):
     support: torch.Tensor
 
 
+def _half_size(image: torch.Tensor) -> torch.Tensor:
+    """The 2x2 average (a last odd row or column dropped): ``F.avg_pool2d(image, 2)``'s numbers
+    in float32 and float64, in a quarter of its time on a CPU."""
+    if image.dtype not in (torch.float32, torch.float64):  # low precision: avg_pool2d's wider sums
+        return F.avg_pool2d(image, 2)
+    even = image[..., : image.shape[-2] // 2 * 2, : image.shape[-1] // 2 * 2]
+    top, bottom = even[..., 0::2, :], even[..., 1::2, :]
+    return (top[..., 0::2] + top[..., 1::2] + bottom[..., 0::2] + bottom[..., 1::2]) / 4
+
+
 def _pyramid(image: torch.Tensor, levels: int) -> list[torch.Tensor]:
     out = [image]
     for _ in range(levels - 1):
-        out.append(F.avg_pool2d(out[-1], 2))
+        out.append(_half_size(out[-1]))
     return out
 
 
@@ -224,6 +234,7 @@ class HierarchicalZNCCMatcher(nn.Module):
                 self.eps,
                 *stats,
                 level == 0 and radius == self.radius,
+                level == self.levels - 1,  # the peak margin: the coarsest level's full search only
                 2 * numba.get_num_threads(),  # few large chunks: each owns a column cache
             )
             if level == self.levels - 1:

@@ -101,7 +101,7 @@ class TestHierarchicalZNCCMatcher:
         stats = (*window_stats(left, 2), *window_stats(right, 2))
         rng = np.random.default_rng(0)
         center = np.where(np.arange(96) < 48, disparities[0], disparities[1]) + rng.integers(-3, 4, (40, 96))
-        best, volume, support, margin = band_search(left, right, center, 2, 40, 2, 1e-8, *stats, True, 3)
+        best, volume, support, margin = band_search(left, right, center, 2, 40, 2, 1e-8, *stats, True, True, 3)
         band = center[None] + np.arange(-2, 3)[:, None, None]
         scores, _ = zncc_at_candidates(left, right, np.ascontiguousarray(band.clip(0, 40)), 2, 1e-8, *stats, 1)
         scores = np.where((band >= 0) & (band <= 40), scores, -np.inf)
@@ -128,7 +128,7 @@ class TestHierarchicalZNCCMatcher:
         pairs = (12 + rng.integers(-3, 4, (20, 48))).repeat(2, 0).repeat(2, 1)  # pairs of equal rows
         for center in (pairs, np.full((40, 96), 20)):
             radius = 2 if center is pairs else 20
-            best, volume, support, _ = band_search(left, right, center, radius, 40, 2, 1e-8, *stats, True, 3)
+            best, volume, support, _ = band_search(left, right, center, radius, 40, 2, 1e-8, *stats, True, False, 3)
             band = center[None] + np.arange(-radius, radius + 1)[:, None, None]
             scores, _ = zncc_at_candidates(left, right, np.ascontiguousarray(band.clip(0, 40)), 2, 1e-8, *stats, 1)
             scores = np.where((band >= 0) & (band <= 40), scores, -np.inf)
@@ -166,6 +166,18 @@ class TestHierarchicalZNCCMatcher:
                         want = _zncc_overlap(left, right, y, x, d, half, 1e-8)[0]
                         worst = max(worst, abs(got - want))
         assert worst < 1e-9, worst
+
+    @pytest.mark.parametrize("dtype", [torch.float16, torch.float32, torch.float64])
+    @pytest.mark.parametrize("size", [(8, 12), (9, 13), (2, 3)])
+    def test_pyramid_levels_equal_avg_pool(self, dtype, size):
+        """Each level is the 2x2 average, as ``F.avg_pool2d(image, 2)`` makes it, to the bit."""
+        import torch.nn.functional as F
+
+        from kstereo.matching.hierarchical import _pyramid
+
+        image = (torch.randn(2, 3, *size, generator=torch.Generator().manual_seed(0)) * 100).to(dtype)
+        levels = _pyramid(image, 2)
+        assert torch.equal(levels[1], F.avg_pool2d(image, 2))
 
     def test_agrees_with_full_search(self):
         left, right = two_plane_pair(seed=3)

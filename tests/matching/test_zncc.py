@@ -150,6 +150,18 @@ class TestZNCCCostVolume:
         with pytest.raises(ValueError, match="finite"):
             zncc_cost_volume(bad, bad, 2)
 
+    @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+    @pytest.mark.parametrize("side", ["left", "right"])
+    @pytest.mark.parametrize("dtype", [torch.float16, torch.float32, torch.float64])
+    def test_one_bad_pixel_is_refused(self, value, side, dtype):
+        """The check reads each image's extremes: one NaN or inf pixel anywhere is enough."""
+        image = torch.rand(2, 3, 8, 10, dtype=dtype)
+        bad = image.clone()
+        bad[1, 2, 5, 7] = value
+        pair = (bad, image) if side == "left" else (image, bad)
+        with pytest.raises(ValueError, match="left and right must hold finite values"):
+            zncc_cost_volume(*pair, 2)
+
     def test_exception(self):
         image = torch.rand(1, 1, 8, 10)
         with pytest.raises(TypeError, match="left must be a torch.Tensor, got list"):
