@@ -141,8 +141,9 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, i
     ``rows = (prods, done, slide)``: ``prods[d, xc + half]`` holds the column products, slid
     from the previous row's when ``slide`` (the row before searched the same bands, so it left
     every product this one needs); ``done[d]`` is the column up to which this row has them (the
-    segments' halos overlap: a product is slid once). Loops run along the row with unsigned
-    indices (no negative-index wraparound): they vectorise.
+    segments' halos overlap: a product is slid once). ``inv_std``: the row's inverse window
+    standard deviations of each image. Loops run along the row with unsigned indices (no
+    negative-index wraparound): they vectorise.
     """
     channels = left.shape[0]
     mean_l, var_l, mean_r, var_r = stats
@@ -176,9 +177,7 @@ def _segment_scores(left, right, y, half, x0, x1, dlo, dhi, inv_n, eps, stats, i
         inv_l, inv_r = inv_std
         for x in range(start, uintp(x1)):
             prod = var_l[row, x] * var_r[row, x - ud]
-            v = (scores[k, x - uintp(x0)] * inv_n - mean_l[row, x] * mean_r[row, x - ud]) * (
-                inv_l[row, x] * inv_r[row, x - ud]
-            )
+            v = (scores[k, x - uintp(x0)] * inv_n - mean_l[row, x] * mean_r[row, x - ud]) * (inv_l[x] * inv_r[x - ud])
             # selects, not min() and max(), which branch and keep the loop scalar
             v = 1.0 if v > 1.0 else v
             v = -1.0 if v < -1.0 else v
@@ -280,15 +279,14 @@ def band_search(
     volume = np.zeros((taps if truncate else 0, height, width), np.float32)
     support = np.empty((taps if truncate else 0, height, width), np.float32)  # every entry is written
     n_chunks = max(1, min(height, n_chunks))
-    inv_std = (np.empty((height, width)), np.empty((height, width)))
-    for y in prange(height):  # 1 / sigma of each window, 0 where flat: a product per score, not sqrt and division
-        _inverse_std(var_l[y], inv_std[0][y])
-        _inverse_std(var_r[y], inv_std[1][y])
     stats = (mean_l, var_l, mean_r, var_r)
     setup = (left, right, radius, reach, d_max, half, eps)
     out = (best, margin, volume)
     for chunk in prange(n_chunks):
-        prods = np.zeros((d_max + 1, width + 2 * half), np.float64)  # by disparity and column + half
+        # by disparity and column + half; a row writes the products it reads (or slides them from
+        # the row before), so no zeros: those are only the stale columns that no pixel reads
+        prods = np.empty((d_max + 1, width + 2 * half), np.float64)
+        inv_std = (np.empty(width), np.empty(width))  # the row's 1 / sigma, 0 where flat
         done = np.zeros(d_max + 1, np.int64)
         scores = np.empty((cap, SEGMENT), np.float64)
         lo = np.full(width, -1, np.int64)
@@ -296,9 +294,11 @@ def band_search(
         prev_lo, prev_top = lo.copy(), top.copy()
         zcol = np.empty((lanes, 1), np.float64)
         columns = np.empty((4, width), np.float64)
-        partial = (columns, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int64))
+        partial = (columns, np.empty((d_max + 1, width), np.float64), np.full((d_max + 1, width), -1, np.int32))
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
             _row_columns(left, right, y, half, columns)  # every row has partial windows
+            _inverse_std(var_l[y], inv_std[0])  # a product per score, not a square root and a division
+            _inverse_std(var_r[y], inv_std[1])
             inner_row = half <= y < height - half
             for x in range(width):
                 c = center[y, x]
