@@ -64,7 +64,7 @@ class StereoPipeline(nn.Module):
             search missed the range's best match). The default, 0
             (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
             match; ``None`` skips the check. It costs a full-range search at full resolution:
-            22-23 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 203-208 to 225-231 ms).
+            21-22 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 200-202 to 219-223 ms).
         full_search_reach: pixels within this many px of one the full-search check refuses are
             not validated either: window fattening beside a wrong raw surface
             (:func:`~kstereo.matching.discontinuities.screen_p_out`). The default 0 refuses the
