@@ -61,8 +61,10 @@ def _check_pair_layout(left: torch.Tensor, right: torch.Tensor) -> None:
     check_same_shape(left, right, "left", "right")
     check_float_tensor(left, "left")
     check_float_tensor(right, "right")
-    if left.shape[-1] == 0 or left.shape[-2] == 0 or left.shape[1] == 0:
+    if left.numel() == 0:  # an empty batch too: nothing to match, and no extremes to check
         raise ValueError(f"left and right must not be empty, got shape {tuple(left.shape)}")
+    if left.device != right.device:
+        raise ValueError(f"left and right must be on the same device, got {left.device} and {right.device}")
 
 
 def _check_settings(max_disparity: int, window: int, width: int) -> None:

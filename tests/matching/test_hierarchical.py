@@ -137,6 +137,24 @@ class TestHierarchicalZNCCMatcher:
             want, _ = zncc_at_candidates(left, right, np.ascontiguousarray(taps.clip(0, 40)), 2, 1e-8, *stats, 1)
             np.testing.assert_allclose(volume, np.where(support, want, 0), atol=1e-6, rtol=0)
 
+    def test_band_search_without_margin_finds_the_same(self):
+        """The finer levels skip the peak margin: the same disparity, volume and support, and an
+        empty margin."""
+        import numpy as np
+
+        from kstereo.matching._zncc_band import band_search
+        from kstereo.matching._zncc_kernel import window_stats
+
+        left, right = (t[0].numpy() for t in shifted_pair(height=40, width=96, disparity=12, channels=1))
+        stats = (*window_stats(left, 3), *window_stats(right, 3))
+        center = 12 + np.random.default_rng(4).integers(-4, 5, (40, 96))
+        with_margin = band_search(left, right, center, 3, 40, 3, 1e-8, *stats, True, True, 3)
+        without = band_search(left, right, center, 3, 40, 3, 1e-8, *stats, True, False, 3)
+        for a, b in zip(with_margin[:3], without[:3], strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert with_margin[3].shape == (40, 96) and (with_margin[3] > 0).any()
+        assert without[3].shape == (0, 0)
+
     @pytest.mark.parametrize("channels", [1, 3])
     def test_partial_windows_equal_the_overlap_reference(self, channels):
         """Every window that leaves an image (borders, right windows past the right image's left

@@ -168,6 +168,10 @@ class TestZNCCCostVolume:
             zncc_cost_volume([[0.0]], image, 2)
         with pytest.raises(ValueError, match=r"left and right must not be empty, got shape \(1, 1, 0, 10\)"):
             zncc_cost_volume(torch.rand(1, 1, 0, 10), torch.rand(1, 1, 0, 10), 2)
+        with pytest.raises(ValueError, match=r"left and right must not be empty, got shape \(0, 1, 8, 10\)"):
+            zncc_cost_volume(torch.rand(0, 1, 8, 10), torch.rand(0, 1, 8, 10), 2)
+        with pytest.raises(ValueError, match="left and right must be on the same device, got cpu and meta"):
+            zncc_cost_volume(image, image.to("meta"), 2)
         with pytest.raises(ValueError, match="left and right must hold finite values"):
             zncc_cost_volume(image, torch.full_like(image, float("inf")), 2)
         with pytest.raises(TypeError, match="max_disparity must be an integer, got 2.0"):
