@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
-from kstereo.evaluation.report import write_report
+from kstereo.evaluation.report import budget_table, write_report
 from kstereo.evaluation.runner import evaluate_pairs
 from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
@@ -52,6 +52,16 @@ def domain_table(rows: dict[str, dict[str, dict]]) -> list[str]:
     return lines[2:] if len(refiners) == 1 else lines
 
 
+def _budget_lines(budgets: dict[str, dict[str, dict]]) -> list[str]:
+    """One error-budget table per refiner, a row per dataset (``budgets[dataset][refiner]``)."""
+    refiners = list(dict.fromkeys(name for per in budgets.values() for name in per))
+    lines: list[str] = []
+    for name in refiners:
+        rows = {dataset: per[name] for dataset, per in budgets.items() if name in per}
+        lines += ([f"**{name}**", ""] if len(refiners) > 1 else []) + budget_table(rows, "dataset") + [""]
+    return lines
+
+
 def domain_matrix(
     refiners: dict[str, BayesianRefiner],
     output: str | Path,
@@ -81,6 +91,7 @@ def domain_matrix(
     output = Path(output)
     margin = discontinuity_margin_for(discontinuity_margin, 7)  # evaluate_pairs' default window
     rows: dict[str, dict[str, dict]] = {}
+    budgets: dict[str, dict[str, dict]] = {}
     in_range: dict[str, dict[str, dict]] = {}
     beyond: dict[str, float] = {}
     datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
@@ -100,6 +111,7 @@ def domain_matrix(
         )
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
         rows[name] = run.results["generalisation"]
+        budgets[name] = run.results["error_budget"]
         in_range[name] = run.results["generalisation_in_range"]
         beyond[name] = run.results["beyond_range_share"]
     (output / "domains.json").write_text(json.dumps(rows, indent=2))
@@ -128,6 +140,13 @@ def domain_matrix(
         + ".",
         "",
         *domain_table(in_range),
+        "## Where the validated MAE comes from",
+        "",
+        "Each error bin's part of the validated MAE [px] (its share of the validated pixels), every evaluable "
+        "pixel; bins at the input's resolution; MAE within 1 px: the MAE if every gross error were refused, "
+        "the floor that no outlier screen can go below.",
+        "",
+        *_budget_lines(budgets),
     ]
     path = output / "domains.md"
     path.write_text("\n".join(lines).rstrip() + "\n")

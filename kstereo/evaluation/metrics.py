@@ -1,5 +1,5 @@
 """Disparity metrics: validated MAE, density, bad-x rates, sparsification, AUSE, the sub-pixel
-gain and the calibration of p_out."""
+gain, the error budget of a validated MAE and the calibration of p_out."""
 
 from __future__ import annotations
 
@@ -7,7 +7,18 @@ import torch
 
 from kstereo.core.checks import check_probability
 
-__all__ = ["ause", "calibration", "disparity_metrics", "sparsification", "subpixel_gain"]
+__all__ = [
+    "BUDGET_EDGES",
+    "ause",
+    "calibration",
+    "disparity_metrics",
+    "error_budget",
+    "sparsification",
+    "subpixel_gain",
+]
+
+#: Upper edges (px, at the input's resolution) of :func:`error_budget`'s bins; the last bin is open.
+BUDGET_EDGES = (0.5, 1.0, 2.0, 8.0)
 
 
 def disparity_metrics(
@@ -98,6 +109,61 @@ def subpixel_gain(
     if not kept.any():
         return float("nan")
     return float(parabola_error[kept].mean() / error[kept].mean().clamp_min(1e-12))
+
+
+def error_budget(
+    error: torch.Tensor, validated: torch.Tensor, scale: float | torch.Tensor = 1.0, edges: tuple = BUDGET_EDGES
+) -> dict:
+    """Where a validated MAE comes from: each error bin's share of the validated pixels and its
+    part of the MAE.
+
+    The bins are ``[0, e_1), [e_1, e_2), ..., [e_k, inf)`` of the error at the input's
+    resolution (the gross shares' scale); the parts are in ``scale`` units (the MAE's) and add
+    up to the validated MAE. ``mae_within_1px`` is the MAE of the validated pixels off by at
+    most 1 px: the MAE if every gross error were refused, which no screen of outliers can
+    take below.
+
+    Args:
+        error: absolute error at the input's resolution; pixels where it is not finite are left out.
+        validated: pixels that count.
+        scale: factor to the reporting resolution (4 for quarter-resolution Middlebury), a number
+            or a tensor broadcast with ``error``.
+        edges: increasing upper edges of every bin but the last.
+
+    Returns:
+        ``{"bins": [[low, high, share, part], ...], "mae": ..., "mae_within_1px": ...}``, NaN
+        figures (and shares) where no pixel is validated.
+
+    Raises:
+        ValueError: if the shapes differ or ``edges`` is empty, not increasing or not positive.
+
+    Example:
+        >>> err = torch.tensor([0.1, 0.3, 0.7, 12.0])
+        >>> budget = error_budget(err, torch.ones(4, dtype=torch.bool))
+        >>> [round(part, 3) for *_, part in budget["bins"]], round(budget["mae"], 3), round(budget["mae_within_1px"], 3)
+        ([0.1, 0.175, 0.0, 0.0, 3.0], 3.275, 0.367)
+    """
+    if error.shape != validated.shape:
+        raise ValueError(f"error {tuple(error.shape)} and validated {tuple(validated.shape)} must have the same shape")
+    edges = tuple(float(e) for e in edges)
+    if not edges or edges[0] <= 0 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
+        raise ValueError(f"edges must be positive and increasing, got {edges}")
+    kept = validated.bool() & torch.isfinite(error)
+    err = error[kept].double()
+    scaled = (error * scale)[kept].double() if torch.is_tensor(scale) else err * float(scale)
+    n = err.numel()
+    nan = float("nan")
+    bins = []
+    for low, high in zip((0.0, *edges), (*edges, float("inf")), strict=True):
+        inside = (err >= low) & (err < high)
+        share = float(inside.sum()) / n if n else nan
+        bins.append([low, high, share, float(scaled[inside].sum()) / n if n else nan])
+    within = err <= 1.0
+    return {
+        "bins": bins,
+        "mae": float(scaled.mean()) if n else nan,
+        "mae_within_1px": float(scaled[within].mean()) if within.any() else nan,
+    }
 
 
 def calibration(p_out: torch.Tensor, outlier: torch.Tensor, bins: int = 10) -> dict:

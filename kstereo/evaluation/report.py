@@ -11,7 +11,7 @@ import torch
 from kstereo.evaluation.per_image import per_image_figures, per_image_lines, table5_lines
 from kstereo.evaluation.runner import Evaluation
 
-__all__ = ["file_name", "markdown_tables", "write_report"]
+__all__ = ["budget_table", "file_name", "markdown_tables", "write_report"]
 
 
 def file_name(name: str) -> str:
@@ -26,6 +26,35 @@ def file_name(name: str) -> str:
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _bin_name(low: float, high: float) -> str:
+    return f"> {low:g} px" if high == float("inf") else f"{low:g}-{high:g} px"
+
+
+def budget_table(budgets: dict[str, dict], label: str = "refiner") -> list[str]:
+    """Markdown lines: a row per :func:`~kstereo.evaluation.metrics.error_budget`, each bin's part
+    of the validated MAE with its share of the validated pixels, and the MAE within 1 px.
+
+    Example:
+        >>> budget = {"bins": [[0.0, 1.0, 0.9, 0.2], [1.0, float("inf"), 0.1, 0.5]], "mae": 0.7, "mae_within_1px": 0.22}
+        >>> budget_table({"refiner": budget})[2]
+        '| refiner | 0.700 | 0.200 (90.0%) | 0.500 (10.0%) | 0.220 |'
+    """
+    first = next(iter(budgets.values()), None)
+    if first is None:
+        return []
+    header = [label, "MAE validated [px]", *(_bin_name(lo, hi) for lo, hi, *_ in first["bins"]), "MAE within 1 px"]
+    rows = [
+        [
+            name,
+            f"{b['mae']:.3f}",
+            *(f"{part:.3f} ({share:.1%})" for *_, share, part in b["bins"]),
+            f"{b['mae_within_1px']:.3f}",
+        ]
+        for name, b in budgets.items()
+    ]
+    return _table(header, rows)
 
 
 def markdown_tables(results: dict) -> list[str]:
@@ -66,6 +95,14 @@ def markdown_tables(results: dict) -> list[str]:
                 "",
             ]
             lines += _table(header, [[n] + [f"{g[k]:.3f}" for k in keys] for n, g in within.items()])
+    if results.get("error_budget"):
+        lines += [
+            "",
+            "Error budget: each error bin's part of the validated MAE [px] (its share of the validated pixels); "
+            "bins at the input's resolution; MAE within 1 px: the MAE if every gross error were refused:",
+            "",
+            *budget_table(results["error_budget"]),
+        ]
     for ref, curves in results["sparsification"].items():
         lines += ["", f"AUSE of {ref} error (lower is better):", ""]
         lines += _table(

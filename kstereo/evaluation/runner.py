@@ -10,7 +10,14 @@ import torch
 
 from kstereo.core.checks import check_probability
 from kstereo.evaluation.baselines import baseline_predictions, left_right_difference, opencv_sgbm
-from kstereo.evaluation.metrics import ause, calibration, disparity_metrics, sparsification, subpixel_gain
+from kstereo.evaluation.metrics import (
+    ause,
+    calibration,
+    disparity_metrics,
+    error_budget,
+    sparsification,
+    subpixel_gain,
+)
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import cue_map
@@ -37,9 +44,10 @@ class Evaluation:
             ``generalisation_in_range`` (the same on the pixels whose ground truth lies within
             the search range: a surface nearer than the range cannot be matched) and
             ``beyond_range_share`` (the share of evaluable pixels whose ground truth is not),
-            ``calibration`` (reliability bins), ``sparsification``, ``per_image`` (a row per
-            refiner and image), ``per_image_methods`` (every method's MAE per image) and
-            ``threshold``.
+            ``error_budget`` (per refiner, each error bin's part of the validated MAE,
+            :func:`~kstereo.evaluation.metrics.error_budget`), ``calibration`` (reliability
+            bins), ``sparsification``, ``per_image`` (a row per refiner and image),
+            ``per_image_methods`` (every method's MAE per image) and ``threshold``.
         maps: the first pairs' maps (left image, ground truth, predictions, p_out) for figures.
     """
 
@@ -149,6 +157,7 @@ def _summarise_refiner(name: str, pooled: tuple, t: float) -> dict[str, dict]:
             for k, e in errors.items()
         },
         "generalisation": _generalisation(name, pooled, t, sparsify["p_out"]["ause"], reliability["ece"]),
+        "error_budget": error_budget(err, validated, scale),
         "calibration": reliability,
         "sparsification": sparsify,
     }
@@ -162,7 +171,7 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, t: float) -> 
     results: dict = {"threshold": t, "methods": {}}
     for name, err in errors.items():
         results["methods"][name] = _summarise_method(err, scale, known, screened.get(name), t)
-    for section in ("on_refiner_validated", "generalisation", "calibration", "sparsification"):
+    for section in ("on_refiner_validated", "generalisation", "error_budget", "calibration", "sparsification"):
         results[section] = {}
     in_range = (*tables[:3], known & torch.cat(pooled.in_range), *tables[4:])
     results["beyond_range_share"] = float(1 - in_range[3].sum() / known.sum().clamp_min(1))

@@ -75,6 +75,8 @@ def test_evaluate_cli_domain_matrix(tmp_path, weights):
     within = json.loads((tmp_path / "d" / "domains_in_range.json").read_text())
     assert set(within["beyond_range_share"]) == set(rows) and set(within["active"]) == {"refiner"}
     assert "## Ground truth within the search range" in table
+    budget = table[table.index("## Where the validated MAE comes from") :]
+    assert "| motorcycle | " in budget and "MAE within 1 px" in budget
 
 
 def test_evaluate_cli_with_propagation(tmp_path, weights):

@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from kstereo.evaluation.metrics import ause, disparity_metrics, sparsification
+from kstereo.evaluation.metrics import ause, disparity_metrics, error_budget, sparsification
 
 
 def test_metrics_values_and_scale():
@@ -59,3 +59,38 @@ def test_subpixel_gain_only_counts_right_integers():
     raw = torch.tensor([0.5, 0.9, 4.0])  # the last raw integer is wrong: excluded
     assert subpixel_gain(err, parabola, raw, torch.ones(3, dtype=torch.bool)) == pytest.approx(0.5 / 0.3)
     assert math.isnan(subpixel_gain(err, parabola, raw, torch.zeros(3, dtype=torch.bool)))
+
+
+def test_error_budget_parts_add_up_to_the_validated_mae():
+    gen = torch.Generator().manual_seed(0)
+    err = torch.rand(2000, generator=gen).pow(4) * 20  # mostly sub-pixel, a tail of gross errors
+    err[::97] = math.inf  # not finite: left out, as the MAE leaves it out
+    validated = torch.rand(2000, generator=gen) < 0.6
+    kept = validated & torch.isfinite(err)
+    budget = error_budget(err, validated, scale=4.0)
+    assert sum(part for *_, part in budget["bins"]) == pytest.approx(budget["mae"], rel=1e-9)
+    assert budget["mae"] == pytest.approx(float(4 * err[kept].mean()), rel=1e-6)
+    assert sum(share for *_, share, _ in budget["bins"]) == pytest.approx(1.0)
+    # the bins are on the unscaled error: the gross shares' scale
+    gross = [share for low, _, share, _ in budget["bins"] if low >= 1.0]
+    assert sum(gross) == pytest.approx(float((err[kept] >= 1).float().mean()))
+    assert budget["mae_within_1px"] == pytest.approx(float(4 * err[kept & (err <= 1)].mean()), rel=1e-6)
+    # a per-pixel scale (pooled datasets at several resolutions) gives the same as a number
+    per_pixel = error_budget(err, validated, torch.full_like(err, 4.0))
+    flat = [v for row in per_pixel["bins"] for v in row]
+    assert flat == pytest.approx([v for row in budget["bins"] for v in row])
+    assert per_pixel["mae"] == pytest.approx(budget["mae"])
+
+
+def test_error_budget_edges_and_empty_selection():
+    err = torch.tensor([0.2, 1.5, 30.0])
+    budget = error_budget(err, torch.ones(3, dtype=torch.bool), edges=(1.0, 10.0))
+    assert [(lo, hi) for lo, hi, *_ in budget["bins"]] == [(0.0, 1.0), (1.0, 10.0), (10.0, math.inf)]
+    none = error_budget(err, torch.zeros(3, dtype=torch.bool))
+    assert math.isnan(none["mae"]) and math.isnan(none["mae_within_1px"])
+    assert all(math.isnan(share) and math.isnan(part) for *_, share, part in none["bins"])
+    with pytest.raises(ValueError, match="same shape"):
+        error_budget(err, torch.ones(4, dtype=torch.bool))
+    for edges in ((), (1.0, 1.0), (-1.0, 2.0)):
+        with pytest.raises(ValueError, match="positive and increasing"):
+            error_budget(err, torch.ones(3, dtype=torch.bool), edges=edges)

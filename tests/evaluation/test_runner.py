@@ -64,6 +64,13 @@ def test_per_image_rows_add_up_to_the_pooled_figures(run):
         assert all(0 <= r["inlier_proportion"] <= 1 and r["mae_all"] > 0 for r in rows)
 
 
+def test_error_budget_of_each_refiner_adds_up_to_its_validated_mae(run):
+    for ref, budget in run.results["error_budget"].items():
+        assert budget["mae"] == pytest.approx(run.results["generalisation"][ref]["mae_validated"], rel=1e-5)
+        gross = sum(share for low, _, share, _ in budget["bins"] if low >= 1.0)
+        assert gross == pytest.approx(run.results["generalisation"][ref]["gross1_validated"], abs=1e-6)
+
+
 def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path):
     from kstereo.evaluation import write_report
     from kstereo.evaluation.per_image import table5_rows
@@ -74,6 +81,7 @@ def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path)
     row = results["per_image"]["refiner"][1]
     assert f"| p2 | {row['inlier_proportion']:.3f} | {row['density']:.3f} | {row['mae_validated']:.3f} |" in text
     assert "Per image, **other** (2 images)" in text
+    assert "Error budget" in text and "| other | " in text[text.index("Error budget") :]
     table5 = text[text.index("## Per scene, beside the paper's Table 5") : text.index("Per image, ")]
     assert "| p1 | " in table5 and "| p2 | " in table5 and "mean of" not in table5  # no Table 5 scene here
     for name in ("refiner", "other"):
