@@ -50,10 +50,10 @@ class StereoPipeline(nn.Module):
             convolutions fast).
         backend: the matcher's back end (``"auto"``: the numba kernel for CPU tensors, the
             PyTorch path on any other device; ``"torch"`` runs the device-agnostic path on a CPU).
-        discontinuity_margin: pixels within this many px of a step of the raw disparity are
-            not validated, whatever their ``p_out`` (window fattening,
-            :mod:`kstereo.matching.discontinuities`); ``None``: ``window // 2``, how far a
-            window's fattening reaches; 0: ``p_out`` alone decides.
+        discontinuity_margin: pixels within this many px of a step of the raw disparity (window
+            fattening) or of the frame's edge (a window over the border) are not validated,
+            whatever their ``p_out`` (:mod:`kstereo.matching.discontinuities`); ``None``:
+            ``window // 2``, how far a window reaches; 0: ``p_out`` alone decides.
         min_peak_margin: pixels whose coarsest-level peak margin (the ``peak_margin`` cue) is
             below this are not validated, whatever their ``p_out``: ambiguous matches, e.g. a
             repetitive texture matched at a wrong period

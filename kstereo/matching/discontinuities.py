@@ -17,6 +17,14 @@ and the refiner validates it. :data:`MIN_PEAK_MARGIN` (0.2) is the smallest marg
 validated share off by more than 1 px stays within the 5% that ``p_out <= 0.05`` promises on
 the validation scenes of every render profile (passive 30% to 4.9%, ambient 1.6% to 0.26%,
 the training mixture 1.6% to 0.6%, for 1.8 points of density on ``active``).
+
+The frame's edge is a step too: within ``window // 2`` of it the window hangs over the image's
+border (the matcher pads it) and the full-search check has no full window to judge by, so
+:func:`screen_p_out` leaves those pixels out with the same margin. On 6 validation scenes of
+each render profile (640x480, the shipped refiner) the validated pixels there were off by more
+than 1 px 10 to 50 times as often as the others (``active`` 0.19% against 0.01%, the training
+mixture 5.8% against 0.38%), with a 1.5 to 5 times higher MAE; they are 1.9% of the evaluable
+pixels.
 """
 
 from __future__ import annotations
@@ -108,6 +116,16 @@ def _dilate(mask: torch.Tensor, margin: int) -> torch.Tensor:
     return out
 
 
+def _near_frame_edge(like: torch.Tensor, margin: int) -> torch.Tensor:
+    """``True`` within ``margin`` px of the frame's edge, in ``like``'s shape (B, 1, H, W)."""
+    height, width = like.shape[-2:]
+    rows = torch.arange(height, device=like.device)
+    cols = torch.arange(width, device=like.device)
+    inside_rows = (rows >= margin) & (rows < height - margin)
+    inside_cols = (cols >= margin) & (cols < width - margin)
+    return ~(inside_rows[:, None] & inside_cols[None, :]).expand_as(like)
+
+
 class NearDiscontinuity(nn.Module):
     """Module form of :func:`near_discontinuity`.
 
@@ -174,11 +192,12 @@ def screen_p_out(
     min_full_search_margin: float | None = None,
     full_search_reach: int = 0,
 ) -> torch.Tensor:
-    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step,
-    with ``peak_margin`` where it is below ``min_peak_margin`` (an ambiguous match) and, with
-    ``full_search_margin`` (:func:`~kstereo.matching.verification.full_search_margin`), where
-    it is below ``min_full_search_margin`` (another disparity of the range matches better) or,
-    with ``full_search_reach``, within that many px of such a pixel.
+    """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step
+    or of the frame's edge (where the window hangs over the border), with ``peak_margin`` where
+    it is below ``min_peak_margin`` (an ambiguous match) and, with ``full_search_margin``
+    (:func:`~kstereo.matching.verification.full_search_margin`), where it is below
+    ``min_full_search_margin`` (another disparity of the range matches better) or, with
+    ``full_search_reach``, within that many px of such a pixel.
 
     The reach screens window fattening beside a wrong raw surface: where the coarse-to-fine
     search carried a foreground's disparity over the background, the full-resolution check
@@ -195,12 +214,14 @@ def screen_p_out(
         - Output: :math:`(B, 1, H, W)`
 
     Example:
+        >>> d = torch.tensor([5.0, 5, 5, 5, 5, 9, 9, 9, 9, 9]).repeat(1, 1, 3, 1)  # 3 rows
+        >>> screen_p_out(torch.zeros_like(d), d, 1)[0, 0, 1].tolist()  # the middle row
+        [inf, 0.0, 0.0, inf, inf, inf, inf, 0.0, 0.0, inf]
+        >>> margins = torch.full_like(d, 0.5)
+        >>> margins[..., 1] = 0.1
+        >>> screen_p_out(torch.zeros_like(d), d, 1, margins, 0.2)[0, 0, 1].tolist()
+        [inf, inf, 0.0, inf, inf, inf, inf, 0.0, 0.0, inf]
         >>> d = torch.tensor([[[[5.0, 5, 5, 5, 9, 9, 9, 9]]]])
-        >>> screen_p_out(torch.zeros_like(d), d, 1)[0, 0, 0].tolist()
-        [0.0, 0.0, inf, inf, inf, inf, 0.0, 0.0]
-        >>> margins = torch.tensor([[[[0.5, 0.1, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5]]]])
-        >>> screen_p_out(torch.zeros_like(d), d, 1, margins, 0.2)[0, 0, 0].tolist()
-        [0.0, inf, inf, inf, inf, inf, 0.0, 0.0]
         >>> full = torch.tensor([[[[-0.1, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.0]]]])
         >>> p = torch.zeros_like(d)
         >>> screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0)[0, 0, 0].tolist()
@@ -210,7 +231,7 @@ def screen_p_out(
         [inf, inf, inf, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
-    refused = near_discontinuity(disparity, margin) if margin else None
+    refused = near_discontinuity(disparity, margin) | _near_frame_edge(disparity, margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
             raise ValueError("min_peak_margin > 0 needs the peak_margin map (the matcher's peak_margin cue)")

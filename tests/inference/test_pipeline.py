@@ -166,7 +166,7 @@ def test_device_agnostic_path_on_cpu(pair, device):
     torch.testing.assert_close(a.p_out[~near], b[1][~near], atol=1e-3, rtol=0)
 
 
-def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
+def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps_and_the_frame_edge(pair):
     _, scene = pair
     left, right = scene["left"][None], scene["right"][None]
     refiner = BayesianRefiner(radius=3).eval()
@@ -177,7 +177,10 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps(pair):
     guarded = StereoPipeline(refiner, 24, **others_off)(left, right)  # window // 2 = 3
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
-    assert near.any() and torch.equal(guarded.validated, plain.validated & ~near)
+    edge = torch.ones_like(near)
+    edge[..., 3:-3, 3:-3] = False  # a window within 3 px of the frame's edge hangs over it
+    assert near.any() and torch.equal(guarded.validated, plain.validated & ~near & ~edge)
+    assert guarded.validated[..., 3:-3, 3:-3].any()
     assert torch.equal(guarded.p_out, plain.p_out) and torch.equal(guarded.disparity, plain.disparity)
     with pytest.raises(ValueError, match="discontinuity_margin"):
         StereoPipeline(refiner, 24, discontinuity_margin=-1)

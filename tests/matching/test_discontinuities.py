@@ -61,11 +61,14 @@ class TestNearDiscontinuity:
         assert torch.equal(compiled(d), near_discontinuity(d, 2))
 
 
-def test_screen_p_out_sets_inf_near_steps_only():
+def test_screen_p_out_sets_inf_near_steps_and_the_frame_edge_only():
     d, p = step(), torch.rand(1, 1, 6, 20)
     screened = screen_p_out(p, d, 2)
-    near = near_discontinuity(d, 2)
+    edge = torch.ones(6, 20, dtype=torch.bool)
+    edge[2:4, 2:18] = False  # within 2 px of the frame's edge the window hangs over the border
+    near = near_discontinuity(d, 2) | edge
     assert torch.isinf(screened[near]).all() and torch.equal(screened[~near], p[~near])
+    assert not torch.isinf(screened[..., 2:4, 2:5]).any()  # the interior away from the step stays
     assert screen_p_out(p, d, 0) is p
 
 
