@@ -22,7 +22,7 @@ The frame's edge is a step too: within ``window // 2`` of it the window hangs ov
 border (the matcher pads it) and the full-search check has no full window to judge by, so
 :func:`screen_p_out` leaves those pixels out with the same margin. On 6 validation scenes of
 each render profile (640x480, the shipped refiner) the validated pixels there were off by more
-than 1 px 10 to 50 times as often as the others (``active`` 0.19% against 0.01%, the training
+than 1 px 4 to 40 times as often as the others (``active`` 0.19% against 0.01%, the training
 mixture 5.8% against 0.38%), with a 1.5 to 5 times higher MAE; they are 1.9% of the evaluable
 pixels.
 """
