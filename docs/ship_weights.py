@@ -1,7 +1,7 @@
 """Package trained runs as the shipped weights and write the model card's JSON.
 
     python docs/ship_weights.py --run runs/robust --name refiner.pt \\
-        --command "python -m kstereo.train +experiment=robust" --minutes 23
+        --command "python -m kstereo.train +experiment=robust" --minutes 23 --calibrate --evidence --offset
 """
 
 from __future__ import annotations
@@ -30,22 +30,40 @@ def _data_description(data) -> str:
     )
 
 
-def _calibration(checkpoint: Path, cfg, evidence: bool) -> tuple[float, ...]:
-    """Fit p_out's Platt map (with ``evidence``: and the cue weights) on the run's validation split."""
+def _calibration(checkpoint: Path, cfg, evidence: bool, offset: bool) -> tuple[tuple[float, ...], float, dict]:
+    """Fit p_out's Platt map (with ``evidence``: and the cue weights) on the run's validation split;
+    with ``offset``, first the regression's bias (then the map again, on the shifted ``delta``).
+    Returns the map's weights, the offset (0 without) and the state-dict changes."""
     import hydra
 
     from kstereo.inference.weights import load_refiner
-    from kstereo.training.calibration import fit_p_out_calibration
+    from kstereo.training.calibration import (
+        fit_delta_offset,
+        fit_p_out_calibration,
+        regression_bias_key,
+        shift_delta,
+        with_p_out_calibration,
+    )
 
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.prepare_data()
     datamodule.setup("validate")
     refiner, _ = load_refiner(checkpoint)
     cache = datamodule.val_cache
-    records = (cache.record(i) for i in range(len(cache)))
-    weights = fit_p_out_calibration(refiner, records, cfg.data.max_disparity, evidence=evidence)
+    records = [cache.record(i) for i in range(len(cache))]
+    d_max = cfg.data.max_disparity
+
+    weights = fit_p_out_calibration(refiner, records, d_max, evidence=evidence)
+    bias, changes = 0.0, {}
+    if offset:
+        bias = fit_delta_offset(with_p_out_calibration(refiner, weights), records, d_max)
+        refiner = shift_delta(refiner, bias)
+        key = regression_bias_key(refiner)
+        changes = {key: refiner.state_dict()[key].detach().clone()}
+        weights = fit_p_out_calibration(refiner, records, d_max, evidence=evidence)
+        print(f"regression offset: {bias:+.4f} px")
     print("p_out calibration:", ", ".join(f"{w:.4f}" for w in weights))
-    return weights
+    return weights, bias, changes
 
 
 def main() -> None:
@@ -56,6 +74,11 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, required=True, help="wall-clock training time")
     parser.add_argument("--calibrate", action="store_true", help="fit p_out's Platt map on the validation split")
     parser.add_argument("--evidence", action="store_true", help="with --calibrate: the map reads cues and |delta|")
+    parser.add_argument(
+        "--offset",
+        action="store_true",
+        help="with --calibrate: first remove the regression's bias on the validation split",
+    )
     args = parser.parse_args()
     run = Path(args.run)
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
@@ -71,13 +94,19 @@ def main() -> None:
         "levels": int(cfg.data.levels),
         "window": int(cfg.data.window),
     }
-    changes = {}
+    changes, state_changes = {}, {}
     if args.calibrate:
-        changes["p_out_calibration"] = list(_calibration(run / "checkpoints" / "last.ckpt", cfg, args.evidence))
+        weights, bias, state_changes = _calibration(run / "checkpoints" / "last.ckpt", cfg, args.evidence, args.offset)
+        changes["p_out_calibration"] = list(weights)
         inputs = "logit, cues and |delta|" if args.evidence else "logit"
         scenes = cfg.data.val_scenes
         meta["p_out_calibration"] = f"logistic map on the {inputs}, fitted on the {scenes} validation scenes"
-    path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta, changes)
+        if args.offset:
+            meta["regression_offset"] = (
+                f"{bias:+.4f} px removed from delta: the median error on the validated inliers of the "
+                f"{scenes} validation scenes"
+            )
+    path = save_weights(run / "checkpoints" / "last.ckpt", WEIGHTS_DIR / args.name, meta, changes, state_changes)
     card_path = WEIGHTS_DIR / "model_card.json"
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
     card[args.name] = meta

@@ -62,11 +62,18 @@ def load_refiner(path: str | Path) -> tuple[BayesianRefiner, dict[str, Any]]:
 
 
 def save_weights(
-    checkpoint: str | Path, output: str | Path, meta: dict | None = None, model_changes: dict | None = None
+    checkpoint: str | Path,
+    output: str | Path,
+    meta: dict | None = None,
+    model_changes: dict | None = None,
+    state_changes: dict | None = None,
 ) -> Path:
     """Write a small ``weights_only``-loadable file: model kwargs, state dict (float32), meta.
 
-    ``model_changes`` update the model's keyword arguments (e.g. a fitted ``p_out_calibration``).
+    ``model_changes`` update the model's keyword arguments (e.g. a fitted ``p_out_calibration``),
+    ``state_changes`` replace tensors of the state dict (e.g. the regression's bias after
+    :func:`~kstereo.training.calibration.shift_delta`); an unknown key or a tensor of another
+    shape is refused.
 
     Example:
         >>> import tempfile
@@ -75,6 +82,11 @@ def save_weights(
         True
     """
     config, state = load_weights(checkpoint)
+    for key, value in (state_changes or {}).items():
+        if key not in state or tuple(state[key].shape) != tuple(value.shape):
+            known = tuple(state[key].shape) if key in state else "no such entry"
+            raise ValueError(f"state change {key!r}: shape {tuple(value.shape)} does not fit the checkpoint ({known})")
+        state = {**state, key: value}
     payload = {
         "model": {**config["model"], **(model_changes or {})},
         "state_dict": {k: v.float().cpu() for k, v in state.items()},

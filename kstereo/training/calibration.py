@@ -13,18 +13,34 @@ With ``evidence=True`` the same logistic regression also reads the domain-free c
 fattened the pixel's match looks, which the network was trained to use on one mixture of
 domains and the calibration re-weighs on validation data. Measured on the validation scenes
 of the unseen render profiles, it lowers the ECE of every one (``docs/results/domains.md``).
+
+The regression has a calibration of its own: trained, the refiner's ``d_hat`` sits above the
+ground truth by a few hundredths of a pixel on the pixels it validates (+0.02 to +0.035 px on
+the validation scenes of the render profiles, against +0.001 to +0.007 px for parabola
+interpolation), so :func:`fit_delta_offset` measures that bias on the validation split and
+:func:`shift_delta` removes it from the last regression layer's bias: a weight of the network,
+so every path (fused, tiled, ONNX) gets it.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import torch
 
 from kstereo.models import BayesianRefiner, FusedRefiner
+from kstereo.models.settings import _evidence_weights
 
-__all__ = ["fit_logistic", "fit_p_out_calibration", "outlier_evidence"]
+__all__ = [
+    "fit_delta_offset",
+    "fit_logistic",
+    "fit_p_out_calibration",
+    "outlier_evidence",
+    "regression_bias_key",
+    "shift_delta",
+    "with_p_out_calibration",
+]
 
 
 def _uncalibrated(refiner: BayesianRefiner) -> BayesianRefiner:
@@ -33,6 +49,22 @@ def _uncalibrated(refiner: BayesianRefiner) -> BayesianRefiner:
     plain.head.calibration = (1.0, 0.0)
     plain.evidence_weights = plain.evidence_weights[:, :0]
     return plain
+
+
+def with_p_out_calibration(refiner: BayesianRefiner, calibration: Sequence[float]) -> BayesianRefiner:
+    """A copy of ``refiner`` with another ``p_out_calibration`` (the layout of
+    :class:`~kstereo.models.BayesianRefiner`'s argument, e.g. :func:`fit_p_out_calibration`'s result).
+
+    Example:
+        >>> from kstereo.models import BayesianRefiner
+        >>> with_p_out_calibration(BayesianRefiner(radius=2), (2.0, -1.0)).head.calibration
+        (2.0, -1.0)
+    """
+    evidence = _evidence_weights(calibration, refiner.cue_channels)
+    out = copy.deepcopy(refiner)
+    out.head.calibration = tuple(float(v) for v in calibration[:2])
+    out.evidence_weights = torch.tensor(evidence, dtype=out.evidence_weights.dtype).view(1, -1, 1, 1)
+    return out
 
 
 def outlier_evidence(
@@ -151,3 +183,98 @@ def fit_p_out_calibration(
     if weights[0] <= 0:
         raise ValueError(f"p_out does not rank outliers on this data (fitted scale {weights[0]:.3f} <= 0)")
     return weights
+
+
+def _validated_errors(refiner: BayesianRefiner, record: dict, max_disparity: int, threshold: float, margin: int):
+    """Signed ``d_hat - d_gt`` on one record's evaluable pixels that the pipeline's screens it can
+    apply without the images validate: ``p_out <= threshold``, away from raw steps and the frame's
+    edge, a sound coarsest-level peak margin where the record has the cues."""
+    from kstereo.matching.cues import cue_map
+    from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
+
+    cues = record["cues"][None].float() if "cues" in record else None
+    inputs = [record[k][None].float() for k in ("d_raw", "cost_volume", "support")]
+    out = FusedRefiner(refiner)(*inputs, cues if refiner.cue_channels else None)
+    gt = record["disparity"][None]
+    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
+    evaluable = torch.isfinite(gt) & (columns >= max_disparity)
+    if "occlusion" in record:
+        evaluable &= ~record["occlusion"][None].bool()
+    peak = cue_map(cues, "peak_margin") if cues is not None else None
+    screened = screen_p_out(out.p_out, inputs[0], margin, peak, MIN_PEAK_MARGIN if peak is not None else 0.0)
+    validated = evaluable & (screened <= threshold)
+    return (out.disparity - gt)[validated]
+
+
+@torch.no_grad()
+def fit_delta_offset(
+    refiner: BayesianRefiner,
+    records: Iterable[dict],
+    max_disparity: int,
+    threshold: float = 0.05,
+    margin: int = 3,
+    outlier_px: float = 1.0,
+) -> float:
+    """The median of ``d_hat - d_gt`` on the validated inliers of validation records: the bias
+    that :func:`shift_delta` removes.
+
+    Validated as the pipeline does, but for the full-search check (it needs the images):
+    ``p_out <= threshold``, more than ``margin`` px from a step of the raw disparity and from the
+    frame's edge, a coarsest-level peak margin of at least
+    :data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN` where the records have the cues.
+    Inliers: ``|d_hat - d_gt| <= outlier_px`` (a gross error says nothing of the sub-pixel bias).
+
+    Args:
+        refiner: a trained refiner with an outlier branch (its ``p_out`` chooses the pixels).
+        records: matched validation items (as for :func:`fit_p_out_calibration`); never a test split.
+        max_disparity: the matcher's range.
+        threshold, margin: the pipeline's ``threshold`` and ``discontinuity_margin``.
+        outlier_px: the largest error counted.
+
+    Raises:
+        ValueError: the refiner has no outlier branch, or no record has a validated inlier.
+
+    Example:
+        >>> from kstereo.data.cache import match_item
+        >>> from kstereo.data.render import render_scene, scaled_config
+        >>> from kstereo.inference.weights import load_refiner, shipped_weights
+        >>> from kstereo.matching import HierarchicalZNCCMatcher
+        >>> scene = render_scene(1_000_000, scaled_config(48, 64, supersample=1))
+        >>> record = match_item({**scene, "name": "val"}, HierarchicalZNCCMatcher(20, levels=2), cues=True)
+        >>> abs(fit_delta_offset(load_refiner(shipped_weights())[0], [record], 20)) < 0.5
+        True
+    """
+    if not refiner.has_outlier_branch:
+        raise ValueError("a refiner without an outlier branch has no p_out to choose the validated pixels by")
+    errors = torch.cat(
+        [_validated_errors(refiner, r, max_disparity, threshold, margin) for r in records] or [torch.zeros(0)]
+    )
+    inliers = errors[errors.abs() <= outlier_px]
+    if inliers.numel() == 0:
+        raise ValueError("no validated pixel within outlier_px of the ground truth to fit the offset on")
+    return float(inliers.double().median())
+
+
+def regression_bias_key(refiner: BayesianRefiner) -> str:
+    """The state-dict key of the last regression layer's bias mean (what :func:`shift_delta` changes)."""
+    return f"regression.{len(refiner.regression) - 1}.bias_mu"
+
+
+def shift_delta(refiner: BayesianRefiner, offset: float) -> BayesianRefiner:
+    """A copy of ``refiner`` whose ``delta`` is lower by ``offset`` everywhere.
+
+    The last regression layer is a 1x1 convolution, so its bias mean moves ``delta`` by the
+    same amount at every pixel, in every pass (Monte-Carlo passes sample around it).
+
+    Example:
+        >>> from kstereo.models import BayesianRefiner
+        >>> refiner = BayesianRefiner(radius=2).eval()
+        >>> inputs = (torch.zeros(1, 1, 8, 8), torch.rand(1, 5, 8, 8), torch.ones(1, 5, 8, 8))
+        >>> before, after = refiner(*inputs).delta, shift_delta(refiner, 0.25)(*inputs).delta
+        >>> torch.allclose(before - after, torch.full_like(before, 0.25))
+        True
+    """
+    shifted = copy.deepcopy(refiner)
+    with torch.no_grad():
+        shifted.regression[-1].bias_mu -= float(offset)
+    return shifted

@@ -6,7 +6,14 @@ from kstereo.data.render import RenderConfig, render_scene
 from kstereo.inference.weights import load_refiner, save_weights
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.models import BayesianRefiner, FusedRefiner
-from kstereo.training.calibration import fit_logistic, fit_p_out_calibration
+from kstereo.training.calibration import (
+    fit_delta_offset,
+    fit_logistic,
+    fit_p_out_calibration,
+    regression_bias_key,
+    shift_delta,
+    with_p_out_calibration,
+)
 
 TINY = RenderConfig(height=48, width=80, focal=72.5, min_disparity=3, max_disparity=16, supersample=1)
 
@@ -128,3 +135,64 @@ def test_evidence_weights_must_match_the_cues():
         BayesianRefiner(cue_channels=3, p_out_calibration=(1.0, 0.0, 0.5))
     with pytest.raises(ValueError, match="evidence weight"):
         BayesianRefiner(cue_channels=0, p_out_calibration=(1.0, 0.0, float("nan")))
+
+
+def test_shift_delta_moves_every_path_by_the_offset(records):
+    torch.manual_seed(0)
+    refiner = BayesianRefiner(radius=3, cue_channels=6).eval()
+    r = records[0]
+    inputs = [r[k][None].float() for k in ("d_raw", "cost_volume", "support")]
+    cues = r["cues"][None].float()
+    shifted = shift_delta(refiner, 0.125)
+    for model in (lambda m: m.predict, lambda m: FusedRefiner(m)):
+        before, after = model(refiner)(*inputs, cues), model(shifted)(*inputs, cues)
+        torch.testing.assert_close(after.delta, before.delta - 0.125, atol=1e-5, rtol=0)
+    key = regression_bias_key(refiner)
+    changed = [k for k, v in shifted.state_dict().items() if not torch.equal(v, refiner.state_dict()[k])]
+    assert changed == [key]  # one weight: the last regression layer's bias mean
+
+
+def test_fit_delta_offset_finds_a_known_bias(records):
+    from kstereo.inference.weights import shipped_weights
+
+    refiner, _ = load_refiner(shipped_weights())
+    base = fit_delta_offset(refiner, records, max_disparity=20)
+    assert abs(base) < 0.3
+    biased = fit_delta_offset(shift_delta(refiner, -0.2), records, max_disparity=20)  # delta 0.2 px higher
+    assert biased == pytest.approx(base + 0.2, abs=0.02)
+    unbiased = fit_delta_offset(shift_delta(refiner, base), records, max_disparity=20)
+    assert abs(unbiased) < abs(base) + 1e-6 and abs(unbiased) < 0.02
+    with pytest.raises(ValueError, match="outlier branch"):
+        fit_delta_offset(BayesianRefiner(outlier_branch=False), records, 20)
+    with pytest.raises(ValueError, match="no validated pixel"):
+        fit_delta_offset(refiner, records, 20, threshold=0.0)
+
+
+def test_with_p_out_calibration_equals_a_refiner_built_with_it(records):
+    torch.manual_seed(0)
+    plain = BayesianRefiner(radius=3, cue_channels=6).eval()
+    weights = (1.5, -0.5, *([0.1] * 7))
+    built = BayesianRefiner(radius=3, cue_channels=6, p_out_calibration=weights).eval()
+    built.load_state_dict(plain.state_dict())
+    r = records[0]
+    inputs = [r[k][None].float() for k in ("d_raw", "cost_volume", "support")] + [r["cues"][None].float()]
+    torch.testing.assert_close(
+        with_p_out_calibration(plain, weights).predict(*inputs).p_out, built.predict(*inputs).p_out
+    )
+    with pytest.raises(ValueError, match="p_out_calibration must be"):
+        with_p_out_calibration(plain, (1.0, 0.0, 0.5))
+
+
+def test_save_weights_replaces_state_entries_and_refuses_bad_ones(tmp_path):
+    from kstereo.inference.weights import shipped_weights
+
+    refiner, _ = load_refiner(shipped_weights())
+    key = regression_bias_key(refiner)
+    value = shift_delta(refiner, 0.05).state_dict()[key]
+    loaded, _ = load_refiner(save_weights(shipped_weights(), tmp_path / "s.pt", state_changes={key: value}))
+    assert torch.equal(loaded.state_dict()[key], value)
+    with pytest.raises(ValueError, match="does not fit the checkpoint"):
+        save_weights(shipped_weights(), tmp_path / "b.pt", state_changes={"nope": value})
+    with pytest.raises(ValueError, match="does not fit the checkpoint"):
+        save_weights(shipped_weights(), tmp_path / "b.pt", state_changes={key: torch.zeros(3)})
+    assert not (tmp_path / "b.pt").exists()
