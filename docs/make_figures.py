@@ -86,7 +86,9 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
     unchecked = {"min_full_search_margin": None}
     runs = {
-        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(160, discontinuity_margin=0, min_peak_margin=0, **unchecked),
+        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(
+            160, discontinuity_margin=0, min_peak_margin=0, **unchecked
+        ),
         "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0, **unchecked),
         "and peak margin >= 0.2": StereoPipeline.from_pretrained(160, **unchecked),
         "and the range's best match (default)": StereoPipeline.from_pretrained(160),

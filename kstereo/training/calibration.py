@@ -236,13 +236,15 @@ def fit_delta_offset(
 
     Example:
         >>> from kstereo.data.cache import match_item
-        >>> from kstereo.data.render import render_scene, scaled_config
+        >>> from kstereo.data.render import profile_pairs
         >>> from kstereo.inference.weights import load_refiner, shipped_weights
         >>> from kstereo.matching import HierarchicalZNCCMatcher
-        >>> scene = render_scene(1_000_000, scaled_config(48, 64, supersample=1))
-        >>> record = match_item({**scene, "name": "val"}, HierarchicalZNCCMatcher(20, levels=2), cues=True)
-        >>> abs(fit_delta_offset(load_refiner(shipped_weights())[0], [record], 20)) < 0.5
-        True
+        >>> pairs = profile_pairs("active", 1, 48, 64, split="validation")
+        >>> records = [match_item(p, HierarchicalZNCCMatcher(20, levels=2), cues=True) for p in pairs]
+        >>> refiner = load_refiner(shipped_weights())[0]
+        >>> base, raised = (fit_delta_offset(m, records, 20) for m in (refiner, shift_delta(refiner, -0.2)))
+        >>> round(raised - base, 1)  # delta 0.2 px higher everywhere: the bias found is 0.2 px larger
+        0.2
     """
     if not refiner.has_outlier_branch:
         raise ValueError("a refiner without an outlier branch has no p_out to choose the validated pixels by")
