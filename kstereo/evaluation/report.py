@@ -146,6 +146,7 @@ def write_report(evaluation: Evaluation, output: str | Path, title: str) -> Path
         return path
     _sparsification_figures(results, output)
     _reliability_figures(results, output)
+    _budget_figure(results, output)
     per_image_figures(results, output)
     for entry in evaluation.maps:
         _maps_figure(entry, output)
@@ -186,6 +187,33 @@ def _reliability_figures(results: dict, output: Path) -> None:
         fig.tight_layout()
         fig.savefig(output / f"reliability_{file_name(ref)}.png", dpi=110)
         plt.close(fig)
+
+
+def _budget_figure(results: dict, output: Path) -> None:
+    """Error budget: one stacked bar per refiner, each error bin's part of the validated MAE,
+    beside the MAE within 1 px (``error_budget.png``)."""
+    import matplotlib.pyplot as plt
+
+    budgets = {k: v for k, v in results.get("error_budget", {}).items() if np.isfinite(v["mae"])}
+    if not budgets:
+        return
+    fig, ax = plt.subplots(figsize=(7, 0.9 + 0.6 * len(budgets)))
+    names = list(budgets)
+    for row, name in enumerate(names):
+        left = 0.0
+        for i, (low, high, _share, part) in enumerate(budgets[name]["bins"]):
+            label = _bin_name(low, high) if row == 0 else None
+            ax.barh(row, part, left=left, color=plt.cm.viridis(i / max(len(budgets[name]["bins"]) - 1, 1)), label=label)
+            left += part
+        ax.plot([budgets[name]["mae_within_1px"]] * 2, [row - 0.4, row + 0.4], "r-", lw=2,
+                label="MAE within 1 px" if row == 0 else None)  # fmt: skip
+    ax.set_yticks(range(len(names)), [n if len(n) < 40 else n[:37] + "..." for n in names])
+    ax.invert_yaxis()
+    ax.set(xlabel="part of the validated MAE [px]", title="where the validated MAE comes from (error bins)")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    fig.savefig(output / "error_budget.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
 
 
 def _maps_figure(entry: dict, output: Path) -> None:

@@ -82,6 +82,7 @@ def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path)
     assert f"| p2 | {row['inlier_proportion']:.3f} | {row['density']:.3f} | {row['mae_validated']:.3f} |" in text
     assert "Per image, **other** (2 images)" in text
     assert "Error budget" in text and "| other | " in text[text.index("Error budget") :]
+    assert (tmp_path / "error_budget.png").stat().st_size > 1000
     table5 = text[text.index("## Per scene, beside the paper's Table 5") : text.index("Per image, ")]
     assert "| p1 | " in table5 and "| p2 | " in table5 and "mean of" not in table5  # no Table 5 scene here
     for name in ("refiner", "other"):
