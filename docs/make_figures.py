@@ -89,7 +89,7 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
         "p_out <= 0.05 alone": StereoPipeline.from_pretrained(
             160, discontinuity_margin=0, min_peak_margin=0, **unchecked
         ),
-        "and 3 px from raw steps": StereoPipeline.from_pretrained(160, min_peak_margin=0, **unchecked),
+        "and 3 px from raw steps and the edge": StereoPipeline.from_pretrained(160, min_peak_margin=0, **unchecked),
         "and peak margin >= 0.2": StereoPipeline.from_pretrained(160, **unchecked),
         "and the range's best match (default)": StereoPipeline.from_pretrained(160),
     }
