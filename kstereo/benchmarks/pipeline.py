@@ -40,7 +40,7 @@ def bench_pipeline(
     from kstereo.inference import StereoPipeline
     from kstereo.matching.cues import cue_channels
     from kstereo.matching.propagation import propagate_match
-    from kstereo.matching.verification import full_search_margin
+    from kstereo.matching.verification import full_search_margin, verification_range
     from kstereo.models import FusedRefiner
 
     set_threads(threads)
@@ -52,6 +52,7 @@ def bench_pipeline(
     unchecked = StereoPipeline.from_pretrained(max_disparity, min_full_search_margin=None)
     matcher, refiner = pipe.matcher, pipe.refiner
     pixels = height * width
+    checked = verification_range(max_disparity, width)  # the pipeline's check searches past the range
     with torch.no_grad():
         match, extras = matcher._match(left, right, cues=True)
         cues = cue_channels(*extras, match.disparity, matcher.radius, matcher.levels)
@@ -66,7 +67,7 @@ def bench_pipeline(
             ),
             "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
             "full-search verification (every disparity at full resolution)": median_ms(
-                lambda: full_search_margin(left, right, match.disparity, max_disparity, matcher.window), repeats
+                lambda: full_search_margin(left, right, match.disparity, checked, matcher.window), repeats
             ),
             "hypothesis propagation, 3 rounds (opt-in, not in the pipeline's default)": median_ms(
                 lambda: propagate_match(matcher, left, right, match, cues), repeats
@@ -89,7 +90,7 @@ def bench_pipeline(
         }
     peak = cpu_peak(threads)
     matcher_ops = matcher_ops_per_pixel(matcher)
-    full_ops = full_search_ops_per_pixel(max_disparity, matcher.window)
+    full_ops = full_search_ops_per_pixel(checked, matcher.window)
     refiner_macs = refiner_macs_per_pixel(refiner)
     bounds = {
         "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / peak["float64_macs_per_s"]),

@@ -24,7 +24,7 @@ from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin, verification_range
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["Evaluation", "evaluate_pairs"]
@@ -305,7 +305,8 @@ def evaluate_pairs(
         match, preds, p_outs, lr_check, peak = _predict(pair, refiners, tools, d_max, need_cues)
         full = None
         if min_full_search_margin is not None:
-            full = full_search_margin(pair["left"][None], pair["right"][None], match.disparity, d_max, window)
+            d_check = verification_range(d_max, pair["left"].shape[-1])  # as the pipeline: past the range too
+            full = full_search_margin(pair["left"][None], pair["right"][None], match.disparity, d_check, window)
         errors = {method: (pred - gt).abs() for method, pred in preds.items()}
         for method, error in errors.items():
             pooled.add(pooled.errors, method, error)

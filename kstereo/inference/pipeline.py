@@ -18,7 +18,7 @@ from kstereo.matching.cues import cue_map
 from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
 from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, _full_search_margin
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, _full_search_margin, verification_range
 from kstereo.models import BayesianRefiner, FusedRefiner
 
 __all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained"]
@@ -59,12 +59,15 @@ class StereoPipeline(nn.Module):
             repetitive texture matched at a wrong period
             (:data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN`); 0: no such screen.
         min_full_search_margin: pixels whose raw disparity (+- 1 px) matches worse than this
-            margin against the best other disparity of the whole range at full resolution are
-            not validated (:mod:`kstereo.matching.verification`: where the coarse-to-fine
-            search missed the range's best match). The default, 0
+            margin against the best other disparity of the whole range, and a quarter past it
+            (:func:`~kstereo.matching.verification.verification_range`: surfaces nearer than
+            the range), at full resolution are not validated
+            (:mod:`kstereo.matching.verification`: where the coarse-to-fine search missed the
+            best match). The default, 0
             (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
-            match; ``None`` skips the check. It costs a full-range search at full resolution:
-            21-22 ms a 640x480x160 frame on this project's 2-core CPU (the pipeline: 200-202 to 219-223 ms).
+            match; ``None`` skips the check. It costs a full search at full resolution:
+            24.5-25 ms a 640x480 frame with 160 disparities (searched to 200) on this project's
+            2-core CPU (the pipeline: 205-206 to 229-234 ms).
         full_search_reach: pixels within this many px of one the full-search check refuses are
             not validated either: window fattening beside a wrong raw surface
             (:func:`~kstereo.matching.discontinuities.screen_p_out`). The default 0 refuses the
@@ -175,7 +178,8 @@ class StereoPipeline(nn.Module):
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         full = None
         if self.min_full_search_margin is not None:  # verifies the final raw map (the matcher checked the pair)
-            full = _full_search_margin(left, right, match.disparity, self.matcher.max_disparity, self.matcher.window)
+            d_max = verification_range(self.matcher.max_disparity, left.shape[-1])  # past the range: nearer surfaces
+            full = _full_search_margin(left, right, match.disparity, d_max, self.matcher.window)
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
         peak = None if cues is None else cue_map(cues, "peak_margin")

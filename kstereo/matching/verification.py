@@ -15,7 +15,9 @@ The full-search margin asks the full-resolution volume instead:
 
 over the disparities whose full windows lie inside both images and are textured; 2 (no
 verdict) where either set is empty. ``m < 0`` means that somewhere else in the range a
-window matches better than the coarse-to-fine result.
+window matches better than the coarse-to-fine result. The pipeline searches a quarter past the
+matcher's range (:func:`verification_range`): a surface nearer than the range has its best
+match there.
 
 The numba kernel (:mod:`kstereo.matching._full_search_kernel`) evaluates every disparity
 at every pixel (1 + ``max_disparity`` candidates, against the matcher's 7 past the coarsest
@@ -35,13 +37,43 @@ from kstereo.core.checks import check_finite_number, check_float_tensor, check_o
 from kstereo.matching._backend import compiled_kernels_apply
 from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, check_pair_and_disparity, zncc_cost_volume
 
-__all__ = ["MIN_FULL_SEARCH_MARGIN", "FullSearchMargin", "full_search_margin"]
+__all__ = [
+    "FULL_SEARCH_OVERFLOW",
+    "MIN_FULL_SEARCH_MARGIN",
+    "FullSearchMargin",
+    "full_search_margin",
+    "verification_range",
+]
 
 #: The pipeline's default: a pixel is validated only where its raw disparity (+- 1 px) is the
 #: best match of the whole range at full resolution. On the validation scenes of every render
 #: profile it lowered the validated share off by more than 1 px (passive 2.6% to 1.3%, ambient
 #: 0.22% to 0.06%, the training mixture 1.7% to 1.1%) for 0.5-1.4 points of density.
 MIN_FULL_SEARCH_MARGIN = 0.0
+
+#: How far past the matcher's range the pipeline's check searches, as a share of the range
+#: (:func:`verification_range`). A surface nearer than the range (its disparity above
+#: ``max_disparity``) has no right match inside it; the coarse-to-fine search still gives it
+#: one, and a full search of the range alone can agree with it, but its true match lies just
+#: past the range and beats it there. On 4 validation scenes of each render profile (640x480,
+#: 160 disparities, searched to 200) it lowered the validated share off by more than 1 px of the
+#: training mixture from 0.29% to 0.17% (its MAE 0.145 to 0.122 px) and of ``passive`` from
+#: 0.33% to 0.27%, left the others' within a pixel or two, and cost 0.03-0.3 points of density.
+FULL_SEARCH_OVERFLOW = 0.25
+
+
+def verification_range(max_disparity: int, width: int, overflow: float = FULL_SEARCH_OVERFLOW) -> int:
+    """The disparities ``0..verification_range(...)`` the pipeline's full-search check searches:
+    ``max_disparity * (1 + overflow)`` rounded up, below the image ``width``.
+
+    Example:
+        >>> verification_range(160, 640), verification_range(80, 741), verification_range(160, 180)
+        (200, 100, 179)
+    """
+    check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
+    check_finite_number(overflow, "overflow", minimum=0.0)
+    return max(max_disparity, min(math.ceil(max_disparity * (1.0 + overflow)), width - 1))
+
 
 #: Disparities per chunk of the PyTorch form.
 _CHUNK = 32

@@ -263,3 +263,23 @@ def test_pipeline_from_args_takes_every_cli_setting():
     assert pipeline_from_args(args, 48).full_search_reach == 3
     args.min_full_search_margin, args.full_search_reach = None, 0
     assert pipeline_from_args(args, 48).min_full_search_margin is None
+
+
+def test_a_surface_nearer_than_the_range_is_not_validated():
+    from kstereo.matching.verification import full_search_margin, verification_range
+
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():
+        refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: only the screens refuse
+    image = torch.rand(1, 1, 40, 150, generator=torch.Generator().manual_seed(3))
+    pipe = StereoPipeline(refiner, 40, levels=2, min_peak_margin=0, discontinuity_margin=0)
+    assert verification_range(40, 120) == 50
+    interior = (..., slice(3, 37), slice(55, 117))  # the check's windows fit there
+    inside = pipe(image[..., :120], image[..., 20:140])  # left(x) = right(x - 20): inside the range
+    assert inside.validated[interior].float().mean() > 0.9
+    left, right = image[..., :100], image[..., 45:145]  # at 45 px: past the range
+    nearer = pipe(left, right)
+    assert not nearer.validated[..., 3:37, 55:97].any()
+    # searched only to 40, the check would have passed a fifth of them
+    range_only = full_search_margin(left, right, nearer.raw_disparity, 40)[..., 3:37, 55:97]
+    assert (range_only >= 0).float().mean() > 0.1

@@ -3,7 +3,14 @@ import torch
 
 from kstereo.data.render import RenderConfig, render_scene
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, FullSearchMargin, _margin_torch, full_search_margin
+from kstereo.matching.verification import (
+    FULL_SEARCH_OVERFLOW,
+    MIN_FULL_SEARCH_MARGIN,
+    FullSearchMargin,
+    _margin_torch,
+    full_search_margin,
+    verification_range,
+)
 from kstereo.matching.zncc import _center
 
 SMALL = RenderConfig(height=48, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
@@ -107,3 +114,24 @@ class TestFullSearchMargin:
         left, right, d = scene
         compiled = torch.compile(FullSearchMargin(24), backend="eager")
         assert torch.equal(compiled(left, right, d), full_search_margin(left, right, d, 24))
+
+
+def test_verification_range_reaches_past_the_matchers_range_below_the_width():
+    assert FULL_SEARCH_OVERFLOW == 0.25
+    assert verification_range(160, 640) == 200 and verification_range(81, 741) == 102  # rounded up
+    assert verification_range(60, 70) == 69 and verification_range(60, 61) == 60  # never past the image
+    assert verification_range(16, 64, overflow=0.0) == 16
+    with pytest.raises(ValueError, match="overflow"):
+        verification_range(16, 64, overflow=-0.1)
+    with pytest.raises(TypeError, match="max_disparity"):
+        verification_range(16.5, 64)
+
+
+def test_a_surface_nearer_than_the_range_is_beaten_past_it():
+    # the whole scene at 30 px, the matcher's range 0..26: whatever it matches in the range, the
+    # true match lies past it, where the pipeline's check also searches
+    left, right = _shifted_rows(30, width=96, height=16)
+    d = torch.full((1, 1, 16, 96), 13.0)  # some in-range disparity
+    inside = (slice(None), slice(None), slice(3, 13), slice(40, 93))
+    past = full_search_margin(left, right, d, verification_range(26, 96))  # 0..33
+    assert (past[inside] < -0.2).all()
