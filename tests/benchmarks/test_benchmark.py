@@ -53,7 +53,7 @@ def test_pipeline_benchmark_small():
         "full-search verification (every disparity at full resolution)",
         "StereoPipeline without the full-search check",
     } <= set(out["ms"])
-    assert out["bounds"]["full-search"][0] == f"{41 * (2 + 7 + 6)} float32 ops/px"
+    assert out["bounds"]["full-search"][0] == f"{51 * (2 + 7 + 6)} float32 ops/px"  # 0..50: past the range
     # end to end again once freed memory is reused, where the C library allows it and the
     # process had not asked for it before
     after = {"StereoPipeline, end to end, after reuse_freed_memory()"}

@@ -3,7 +3,7 @@ import torch
 
 from kstereo.inference import StereoPipeline
 from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, near_discontinuity
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin
+from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin, verification_range
 from kstereo.models import BayesianRefiner
 
 
@@ -217,7 +217,7 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
     options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
     plain = StereoPipeline(refiner, 24, min_full_search_margin=None, **options)(left, right)
     checked = StereoPipeline(refiner, 24, **options)(left, right)  # the default: the range's best
-    margin = full_search_margin(left, right, plain.raw_disparity, 24)
+    margin = full_search_margin(left, right, plain.raw_disparity, verification_range(24, left.shape[-1]))
     beaten = margin < 0
     assert beaten.any() and (~beaten).any()
     assert torch.equal(checked.validated, plain.validated & ~beaten)
@@ -237,7 +237,7 @@ def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
     options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
     checked = StereoPipeline(refiner, 24, **options)(left, right)
     reached = StereoPipeline(refiner, 24, full_search_reach=2, **options)(left, right)
-    beaten = full_search_margin(left, right, checked.raw_disparity, 24) < 0
+    beaten = full_search_margin(left, right, checked.raw_disparity, verification_range(24, left.shape[-1])) < 0
     near = torch.nn.functional.max_pool2d(beaten.float(), 5, stride=1, padding=2) > 0
     assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
     assert torch.equal(reached.validated, checked.validated & ~near)
@@ -266,8 +266,6 @@ def test_pipeline_from_args_takes_every_cli_setting():
 
 
 def test_a_surface_nearer_than_the_range_is_not_validated():
-    from kstereo.matching.verification import full_search_margin, verification_range
-
     refiner = BayesianRefiner(radius=3).eval()
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: only the screens refuse
