@@ -40,25 +40,27 @@ def domain_table(rows: dict[str, dict[str, dict]]) -> list[str]:
         >>> domain_table({"active": {"refiner": row}})[2]
         '| active | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 |'
     """
-    refiners = list(dict.fromkeys(name for per in rows.values() for name in per))
-    lines: list[str] = []
-    for name in refiners:
-        lines += [f"**{name}**", "", "| dataset | " + " | ".join(COLUMNS.values()) + " |"]
-        lines.append("|" + "---|" * (len(COLUMNS) + 1))
-        for dataset, per in rows.items():
-            if name in per:
-                lines.append(f"| {dataset} | " + " | ".join(f"{per[name][k]:.3f}" for k in COLUMNS) + " |")
-        lines.append("")
-    return lines[2:] if len(refiners) == 1 else lines
+
+    def table(own: dict[str, dict]) -> list[str]:
+        lines = ["| dataset | " + " | ".join(COLUMNS.values()) + " |", "|" + "---|" * (len(COLUMNS) + 1)]
+        return lines + [f"| {d} | " + " | ".join(f"{row[k]:.3f}" for k in COLUMNS) + " |" for d, row in own.items()]
+
+    return _per_refiner(rows, table)
 
 
 def _budget_lines(budgets: dict[str, dict[str, dict]]) -> list[str]:
     """One error-budget table per refiner, a row per dataset (``budgets[dataset][refiner]``)."""
-    refiners = list(dict.fromkeys(name for per in budgets.values() for name in per))
+    return _per_refiner(budgets, lambda own: budget_table(own, "dataset"))
+
+
+def _per_refiner(rows: dict[str, dict[str, dict]], table) -> list[str]:
+    """``table(own)`` for each refiner's rows by dataset (``rows[dataset][refiner]``), titled with
+    the refiner's name where there are several, each followed by a blank line."""
+    refiners = list(dict.fromkeys(name for per in rows.values() for name in per))
     lines: list[str] = []
     for name in refiners:
-        rows = {dataset: per[name] for dataset, per in budgets.items() if name in per}
-        lines += ([f"**{name}**", ""] if len(refiners) > 1 else []) + budget_table(rows, "dataset") + [""]
+        own = {dataset: per[name] for dataset, per in rows.items() if name in per}
+        lines += ([f"**{name}**", ""] if len(refiners) > 1 else []) + table(own) + [""]
     return lines
 
 

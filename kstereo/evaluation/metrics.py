@@ -137,6 +137,9 @@ def error_budget(
     Raises:
         ValueError: if the shapes differ or ``edges`` is empty, not increasing or not positive.
 
+    Shape:
+        - error, validated: any shape, the same for both (``scale`` broadcast to it)
+
     Example:
         >>> err = torch.tensor([0.1, 0.3, 0.7, 12.0])
         >>> budget = error_budget(err, torch.ones(4, dtype=torch.bool))

@@ -71,6 +71,7 @@ def verification_range(max_disparity: int, width: int, overflow: float = FULL_SE
         (200, 100, 179)
     """
     check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
+    check_finite_number(width, "width", minimum=1, integer=True)
     check_finite_number(overflow, "overflow", minimum=0.0)
     return max(max_disparity, min(math.ceil(max_disparity * (1.0 + overflow)), width - 1))
 

@@ -29,6 +29,7 @@ from collections.abc import Iterable, Sequence
 
 import torch
 
+from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.models import BayesianRefiner, FusedRefiner
 from kstereo.models.settings import _evidence_weights
 
@@ -43,28 +44,43 @@ __all__ = [
 ]
 
 
-def _uncalibrated(refiner: BayesianRefiner) -> BayesianRefiner:
-    """A copy of ``refiner`` whose ``p_out`` is the head's plain sigmoid (no map, no evidence)."""
-    plain = copy.deepcopy(refiner)
-    plain.head.calibration = (1.0, 0.0)
-    plain.evidence_weights = plain.evidence_weights[:, :0]
-    return plain
-
-
 def with_p_out_calibration(refiner: BayesianRefiner, calibration: Sequence[float]) -> BayesianRefiner:
     """A copy of ``refiner`` with another ``p_out_calibration`` (the layout of
     :class:`~kstereo.models.BayesianRefiner`'s argument, e.g. :func:`fit_p_out_calibration`'s result).
+
+    Raises:
+        ValueError: the refiner has no outlier branch, or ``calibration`` has the wrong length.
 
     Example:
         >>> from kstereo.models import BayesianRefiner
         >>> with_p_out_calibration(BayesianRefiner(radius=2), (2.0, -1.0)).head.calibration
         (2.0, -1.0)
     """
+    if not refiner.has_outlier_branch:
+        raise ValueError("a refiner without an outlier branch has no p_out calibration")
     evidence = _evidence_weights(calibration, refiner.cue_channels)
     out = copy.deepcopy(refiner)
     out.head.calibration = tuple(float(v) for v in calibration[:2])
     out.evidence_weights = torch.tensor(evidence, dtype=out.evidence_weights.dtype).view(1, -1, 1, 1)
     return out
+
+
+def _refined_record(refiner: BayesianRefiner, record: dict, max_disparity: int):
+    """The refiner on one matched record: ``(output, ground truth, evaluable, cues, d_raw)``, each
+    with a batch axis; ``cues`` is ``None`` where the record has none.
+
+    Evaluable: finite ground truth, not occluded (where the record knows), the whole search
+    range inside the frame (``x >= max_disparity``).
+    """
+    cues = record["cues"][None].float() if "cues" in record else None
+    inputs = [record[k][None].float() for k in ("d_raw", "cost_volume", "support")]
+    out = FusedRefiner(refiner)(*inputs, cues if refiner.cue_channels else None)
+    gt = record["disparity"][None]
+    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
+    evaluable = torch.isfinite(gt) & (columns >= max_disparity)
+    if "occlusion" in record:
+        evaluable &= ~record["occlusion"][None].bool()
+    return out, gt, evaluable, cues, inputs[0]
 
 
 def outlier_evidence(
@@ -78,18 +94,12 @@ def outlier_evidence(
     Evaluable: finite ground truth, not occluded (where the record knows), the whole search
     range inside the frame (``x >= max_disparity``).
     """
-    cues = record["cues"][None].float() if refiner.cue_channels else None
-    inputs = [record[k][None].float() for k in ("d_raw", "cost_volume", "support")]
-    out = FusedRefiner(_uncalibrated(refiner))(*inputs, cues)
-    gt = record["disparity"][None]
-    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
-    evaluable = torch.isfinite(gt) & (columns >= max_disparity)
-    if "occlusion" in record:
-        evaluable &= ~record["occlusion"][None].bool()
+    plain = with_p_out_calibration(refiner, (1.0, 0.0))  # the head's plain sigmoid: no map, no evidence
+    out, gt, evaluable, cues, _ = _refined_record(plain, record, max_disparity)
     p = out.p_out.double().clamp(1e-7, 1 - 1e-7)
     maps = [(p / (1 - p)).log()]
     if evidence:
-        maps += [] if cues is None else [cues[:, : refiner.cue_channels].double()]
+        maps += [cues[:, : refiner.cue_channels].double()] if refiner.cue_channels else []
         maps.append(out.delta.abs().double())
     features = torch.cat(maps, 1).permute(0, 2, 3, 1)[evaluable[:, 0]]
     return features, (out.disparity - gt).abs()[evaluable] > outlier_px
@@ -192,16 +202,9 @@ def _validated_errors(refiner: BayesianRefiner, record: dict, max_disparity: int
     from kstereo.matching.cues import cue_map
     from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 
-    cues = record["cues"][None].float() if "cues" in record else None
-    inputs = [record[k][None].float() for k in ("d_raw", "cost_volume", "support")]
-    out = FusedRefiner(refiner)(*inputs, cues if refiner.cue_channels else None)
-    gt = record["disparity"][None]
-    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
-    evaluable = torch.isfinite(gt) & (columns >= max_disparity)
-    if "occlusion" in record:
-        evaluable &= ~record["occlusion"][None].bool()
+    out, gt, evaluable, cues, d_raw = _refined_record(refiner, record, max_disparity)
     peak = cue_map(cues, "peak_margin") if cues is not None else None
-    screened = screen_p_out(out.p_out, inputs[0], margin, peak, MIN_PEAK_MARGIN if peak is not None else 0.0)
+    screened = screen_p_out(out.p_out, d_raw, margin, peak, MIN_PEAK_MARGIN if peak is not None else 0.0)
     validated = evaluable & (screened <= threshold)
     return (out.disparity - gt)[validated]
 
@@ -248,6 +251,7 @@ def fit_delta_offset(
     """
     if not refiner.has_outlier_branch:
         raise ValueError("a refiner without an outlier branch has no p_out to choose the validated pixels by")
+    check_probability(threshold, "threshold")
     errors = torch.cat(
         [_validated_errors(refiner, r, max_disparity, threshold, margin) for r in records] or [torch.zeros(0)]
     )
@@ -258,7 +262,15 @@ def fit_delta_offset(
 
 
 def regression_bias_key(refiner: BayesianRefiner) -> str:
-    """The state-dict key of the last regression layer's bias mean (what :func:`shift_delta` changes)."""
+    """The state-dict key of the last regression layer's bias mean (what :func:`shift_delta` changes).
+
+    Example:
+        >>> from kstereo.models import BayesianRefiner
+        >>> refiner = BayesianRefiner(radius=2)
+        >>> key = regression_bias_key(refiner)
+        >>> key.endswith(".bias_mu") and key in refiner.state_dict()
+        True
+    """
     return f"regression.{len(refiner.regression) - 1}.bias_mu"
 
 
@@ -276,6 +288,7 @@ def shift_delta(refiner: BayesianRefiner, offset: float) -> BayesianRefiner:
         >>> torch.allclose(before - after, torch.full_like(before, 0.25))
         True
     """
+    check_finite_number(offset, "offset")
     shifted = copy.deepcopy(refiner)
     with torch.no_grad():
         shifted.regression[-1].bias_mu -= float(offset)

@@ -125,6 +125,8 @@ def test_verification_range_reaches_past_the_matchers_range_below_the_width():
         verification_range(16, 64, overflow=-0.1)
     with pytest.raises(TypeError, match="max_disparity"):
         verification_range(16.5, 64)
+    with pytest.raises(ValueError, match="width"):
+        verification_range(16, 0)
 
 
 def test_a_surface_nearer_than_the_range_is_beaten_past_it():

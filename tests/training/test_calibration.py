@@ -166,6 +166,10 @@ def test_fit_delta_offset_finds_a_known_bias(records):
         fit_delta_offset(BayesianRefiner(outlier_branch=False), records, 20)
     with pytest.raises(ValueError, match="no validated pixel"):
         fit_delta_offset(refiner, records, 20, threshold=0.0)
+    with pytest.raises(ValueError, match="threshold must be in"):
+        fit_delta_offset(refiner, records, 20, threshold=1.5)
+    with pytest.raises(ValueError, match="offset must be a finite number"):
+        shift_delta(refiner, float("nan"))
 
 
 def test_with_p_out_calibration_equals_a_refiner_built_with_it(records):
@@ -181,6 +185,8 @@ def test_with_p_out_calibration_equals_a_refiner_built_with_it(records):
     )
     with pytest.raises(ValueError, match="p_out_calibration must be"):
         with_p_out_calibration(plain, (1.0, 0.0, 0.5))
+    with pytest.raises(ValueError, match="no p_out calibration"):
+        with_p_out_calibration(BayesianRefiner(outlier_branch=False), (1.0, 0.0))
 
 
 def test_save_weights_replaces_state_entries_and_refuses_bad_ones(tmp_path):
