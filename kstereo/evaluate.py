@@ -5,6 +5,7 @@ Examples::
     python -m kstereo.evaluate --dataset rendered --profile passive --count 10 --output eval/passive
     python -m kstereo.evaluate --dataset motorcycle --max-disparity 80 --output eval/motorcycle
     python -m kstereo.evaluate --dataset domains --output docs/results   # every profile + Motorcycle
+    python -m kstereo.evaluate --dataset domains --split validation --count 4 --output eval/val  # to choose on
     python -m kstereo.evaluate --dataset apss --root /data/simstereo --split test --modality nir
     python -m kstereo.evaluate --dataset middlebury --root /data/MiddEval3 --resolution Q  # ndisp per scene
 """
@@ -33,7 +34,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--root", default=None, help="dataset folder: Active-Passive SimStereo (apss) or Middlebury 2014 (middlebury)"
     )
-    parser.add_argument("--split", default=None, help="apss: split folder (default test); rendered: test (default)")
+    parser.add_argument(
+        "--split",
+        default=None,
+        help="apss: split folder (default test); rendered and domains: test (default) or validation "
+        "(domains: every profile's validation scenes and the training mixture's, no Motorcycle)",
+    )
     parser.add_argument("--modality", choices=("nir", "rgb"), default="nir", help="apss: active NIR or passive RGB")
     parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"), help="middlebury")
     parser.add_argument("--count", type=int, default=10, help="rendered test scenes (per profile for domains)")
@@ -167,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                 min_peak_margin=args.min_peak_margin,
                 min_full_search_margin=args.min_full_search_margin,
                 full_search_reach=args.full_search_reach,
+                split=args.split or "test",
             )
         else:
             path = _evaluate(args, parser, refiners)

@@ -3,6 +3,10 @@
 A refiner is judged on data it was not trained on (DESIGN, "Judging generalisation"): per
 dataset, the validated MAE and density, the share of validated pixels off by more than 1 and
 2 px, the sub-pixel gain over parabola interpolation, AUSE and the ECE of ``p_out``.
+
+``split="validation"`` gives the matrix to choose settings and weights on: each profile's
+validation scenes and the training mixture's (``randomised``), and no Motorcycle, which is a
+test scene.
 """
 
 from __future__ import annotations
@@ -80,8 +84,10 @@ def domain_matrix(
     min_peak_margin: float = MIN_PEAK_MARGIN,
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
     full_search_reach: int = FULL_SEARCH_REACH,
+    split: str = "test",
 ) -> Path:
-    """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle.
+    """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle; with
+    ``split="validation"``, on each profile's validation scenes and the training mixture's instead.
 
     Each dataset's full report goes to ``output/<dataset>/``; the matrix to
     ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
@@ -96,8 +102,14 @@ def domain_matrix(
     budgets: dict[str, dict[str, dict]] = {}
     in_range: dict[str, dict[str, dict]] = {}
     beyond: dict[str, float] = {}
-    datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
-    datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
+    if split not in ("test", "validation"):
+        raise ValueError(f"split must be 'test' or 'validation', got {split!r}")
+    if split == "test":
+        datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
+        datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
+    else:  # the training mixture's validation scenes too; Motorcycle is a test scene
+        names = tuple(dict.fromkeys((*profiles, "randomised")))
+        datasets = [(p, rendered_pairs(count, height, width, p, split), max_disparity) for p in names]
     for name, pairs, d_max in datasets:
         run = evaluate_pairs(
             pairs,
@@ -111,7 +123,7 @@ def domain_matrix(
             min_full_search_margin=min_full_search_margin,
             full_search_reach=full_search_reach,
         )
-        write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} scene(s)")
+        write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} {split} scene(s)")
         rows[name] = run.results["generalisation"]
         budgets[name] = run.results["error_budget"]
         in_range[name] = run.results["generalisation_in_range"]
@@ -121,9 +133,14 @@ def domain_matrix(
     lines = [
         "# Domain matrix",
         "",
-        f"Rendered profiles: {count} test scenes each at {width}x{height}, max disparity {max_disparity}; "
-        f"Motorcycle: scikit-image's quarter-resolution Middlebury 2014 scene, max disparity "
-        f"{motorcycle_max_disparity}, MAE at full resolution (x4). Gross shares, the sub-pixel gain and the "
+        f"Rendered profiles: {count} {split} scenes each at {width}x{height}, max disparity {max_disparity}"
+        + (
+            f"; Motorcycle: scikit-image's quarter-resolution Middlebury 2014 scene, max disparity "
+            f"{motorcycle_max_disparity}, MAE at full resolution (x4)"
+            if split == "test"
+            else " (randomised: the training mixture)"
+        )
+        + ". Gross shares, the sub-pixel gain and the "
         "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
         "not occluded (rendered), the whole search range inside the frame. Validated: p_out <= "
         f"{threshold}"

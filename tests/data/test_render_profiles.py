@@ -215,6 +215,57 @@ def test_thin_and_slanted_structures():
     assert torch.isfinite(out["disparity"]).all() and float(out["disparity"].max()) < 1.2 * cfg.max_disparity
 
 
+def _grille_scene(seed: int):
+    cfg = replace(SMALL, grilles=(1, 1), objects=(0, 0))
+    return cfg, sample_scene(seed, cfg)
+
+
+def test_grilles_are_dense_thin_bars():
+    kinds = set()
+    for seed in range(12):
+        cfg, scene = _grille_scene(seed)
+        n = scene.boxes_half.shape[0]
+        assert n >= 2 and scene.albedo.shape[0] == 1 + n and scene.texture.shape[0] == 1 + n
+        assert (scene.albedo == scene.albedo[1]).all(-1)[1:].all()  # one albedo for the grille's bars
+        px = scene.boxes_center[:, 2] / cfg.focal
+        width = 2 * scene.boxes_half[:, 0] / px
+        assert ((width > 0.5) & (width < 3.1)).all(), width
+        along = scene.boxes_rot[:, :, 1]  # each bar's long axis in the world
+        parallel = (along @ along[0]).abs().min() > 1 - 1e-9
+        if parallel:  # a fence: neighbouring bars 2.1-11 px apart, centre to centre
+            gaps = (scene.boxes_center[1:] - scene.boxes_center[:-1]).norm(dim=-1) / px[1:]
+            assert ((gaps > 2.0) & (gaps < 11.1)).all(), gaps
+            kinds.add("fence")
+        else:  # a wheel: every spoke's inner end at the hub
+            inner = scene.boxes_center - along * scene.boxes_half[:, 1:2]
+            assert torch.allclose(inner, inner[0].expand_as(inner), atol=1e-9)
+            kinds.add("wheel")
+    assert kinds == {"fence", "wheel"}
+
+
+def test_grilles_render_within_the_range():
+    cfg = replace(SMALL, grilles=(2, 2), objects=(0, 0))
+    out = render_scene(4, cfg)
+    assert torch.isfinite(out["disparity"]).all() and float(out["disparity"].max()) < 1.2 * cfg.max_disparity
+    assert float(out["disparity"].max()) > float(render_scene(4, replace(cfg, grilles=(0, 0)))["disparity"].max())
+
+
+def test_no_grilles_leave_the_scenes_as_they_were():
+    """The grilles draw from a generator of their own: without them every other draw is unchanged."""
+    plain = sample_scene(6, replace(SMALL, thin_objects=(2, 2)))
+    cfg = replace(SMALL, thin_objects=(2, 2), grilles=(1, 1))
+    with_grille = sample_scene(6, cfg)
+    n = plain.boxes_half.shape[0]
+    assert torch.equal(with_grille.boxes_half[:n], plain.boxes_half) and torch.equal(with_grille.plane, plain.plane)
+    assert torch.equal(with_grille.cylinders, plain.cylinders)
+    first_cylinder = 1 + plain.spheres.shape[0] + n
+    extra = with_grille.boxes_half.shape[0] - n
+    assert torch.equal(with_grille.albedo[first_cylinder + extra :], plain.albedo[first_cylinder:])
+    assert PROFILES["randomised"].sample(profile_seed("randomised", "training", 0)).grilles == (0, 3)
+    with pytest.raises(ValueError, match="grilles"):
+        RenderConfig(grilles=(3, 1))
+
+
 def test_profile_pairs():
     pairs = list(profile_pairs("sparse", 2, height=24, width=32))
     assert [p["name"] for p in pairs] == ["sparse_2100000", "sparse_2100001"]

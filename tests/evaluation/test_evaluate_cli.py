@@ -79,6 +79,23 @@ def test_evaluate_cli_domain_matrix(tmp_path, weights):
     assert "| motorcycle | " in budget and "MAE within 1 px" in budget
 
 
+def test_domain_matrix_on_the_validation_split(tmp_path, weights):
+    """The matrix to choose on: every profile's validation scenes and the training mixture's, no
+    Motorcycle (a test scene); other split names are refused."""
+    from kstereo.evaluation.domains import domain_matrix
+    from kstereo.inference.weights import load_refiner
+
+    refiners = {"refiner": load_refiner(weights)[0]}
+    size = {"count": 1, "height": 48, "width": 72, "max_disparity": 16, "progress": False}
+    path = domain_matrix(refiners, tmp_path / "v", profiles=("passive",), split="validation", **size)
+    rows = json.loads((tmp_path / "v" / "domains.json").read_text())
+    assert list(rows) == ["passive", "randomised"] and "1 validation scenes each" in path.read_text()
+    report = (tmp_path / "v" / "passive" / "results.json").read_text()
+    assert "passive_2300000" not in report and "passive_1300000" in report  # the validation seeds
+    with pytest.raises(ValueError, match="split must be 'test' or 'validation'"):
+        domain_matrix(refiners, tmp_path / "t", profiles=("passive",), split="training", **size)
+
+
 def test_evaluate_cli_with_propagation(tmp_path, weights):
     out = evaluate(
         "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,

@@ -41,6 +41,8 @@ class RenderConfig:
         plane_tilt: largest tilt (rad) of the background plane's normal components.
         thin_objects, slanted_objects: ranges of the number of thin poles and bars (1-6 px
             wide) and of large planes seen at 60-82 degrees.
+        grilles: range of the number of grilles: fences of parallel thin bars or spoked wheels,
+            whose gaps are narrower than a matching window.
         textures: ``(kind, weight)`` pairs: each object draws its albedo texture kind
             (:data:`~kstereo.data.render.textures.TEXTURE_KINDS`) with these weights.
         photos: the photographs a ``photo`` texture draws from.
@@ -91,6 +93,7 @@ class RenderConfig:
     plane_tilt: float = 0.5
     thin_objects: tuple[int, int] = (0, 0)
     slanted_objects: tuple[int, int] = (0, 0)
+    grilles: tuple[int, int] = (0, 0)
     textures: tuple[tuple[str, float], ...] = (("waves", 1.0),)
     photos: tuple[str, ...] = ()
     texture_scale: tuple[float, float] = (0.7, 3.0)
@@ -126,7 +129,7 @@ class RenderConfig:
             out.append(f"photos {unknown} do not load offline; use {PHOTOS}")
         if not 0 < self.dot_density <= 1:
             out.append(f"dot_density={self.dot_density} is not in (0, 1]")
-        for name in ("objects", "thin_objects", "slanted_objects", "texture_scale", "texture_period"):
+        for name in ("objects", "thin_objects", "slanted_objects", "grilles", "texture_scale", "texture_period"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 out.append(f"{name}={(lo, hi)} is not a range 0 <= lo <= hi")

@@ -14,7 +14,8 @@ Profiles (:data:`PROFILES`):
 - ``lowlight``: a dark room, a weak projector, high gain and noise;
 - ``randomised``: the training distribution, covering all of the above and beyond
   (pattern kinds, exposure, gain, gamma, vignetting, blur 0-1.5 px, noise x0.5-x4,
-  8/12/16 bits, thin structures, strongly slanted planes).
+  8/12/16 bits, thin structures, grilles (fences and spoked wheels whose gaps are narrower
+  than a window), strongly slanted planes).
 
 The evaluation profiles texture with :data:`~kstereo.data.render.textures.HELD_OUT_PHOTOS`,
 photographs ``randomised`` never shows.
@@ -90,7 +91,8 @@ class DomainRanges:
         noise: ``(lo, hi)`` factor on the noise's standard deviation (shot and read), log-uniform.
         pattern_kinds, bits: the choices, drawn uniformly.
         textures, photos, texture_scale, texture_period, texture_contrast, dark_share,
-            thin_objects, slanted_objects: passed to the config as they are (drawn per object).
+            thin_objects, slanted_objects, grilles: passed to the config as they are (drawn per
+            object).
 
     Example:
         >>> ranges = DomainRanges("dim", ambient=(0.01, 0.05), bits=(8, 12))
@@ -129,6 +131,7 @@ class DomainRanges:
     dark_share: float | None = None
     thin_objects: tuple[int, int] | None = None
     slanted_objects: tuple[int, int] | None = None
+    grilles: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -251,6 +254,7 @@ PROFILES: dict[str, DomainRanges] = {
         dark_share=0.15,
         thin_objects=(0, 3),
         slanted_objects=(0, 2),
+        grilles=(0, 3),
     ),
 }
 #: Profile names in seed order (the index sets the seed block, see :func:`profile_seed`).

@@ -116,6 +116,7 @@ def sample_scene(seed: int, config: RenderConfig | None = None) -> Scene:
     pattern = projector_pattern(cfg, g)
     scene = Scene(plane, spheres, c_b, rot, halves, albedo, texture, pattern)
     scene = _add_thin_and_slanted(scene, cfg, stream(seed, 1))
+    scene = _add_grilles(scene, cfg, stream(seed, 5))
     return _surfaces(scene, cfg, seed)
 
 
@@ -184,6 +185,64 @@ def _add_thin_and_slanted(scene: Scene, cfg: RenderConfig, g: torch.Generator) -
         cylinders=cylinders,
         albedo=torch.cat([scene.albedo, uniform(0.35, 0.95, n_new, 3)]),
         texture=torch.cat([scene.texture, _waves(uniform, n_new)]),
+    )
+
+
+def _grille(cfg: RenderConfig, uniform, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The thin bars (centres, rotations, half sizes) of one grille: a fence of 6-24 parallel bars
+    or a wheel of 8-36 spokes, 0.6-3 px wide with gaps of 1.5-8 px, so that every window over it
+    holds bars and the background between them (the classic cause of window fattening inside a
+    thin structure: the background seen between a wheel's spokes takes their disparity)."""
+    centre, z = _centres(cfg, uniform, 1)
+    centre, z = centre[0], z[0]
+    px = z / cfg.focal  # metres per pixel at the grille's depth
+    frame = rotation(torch.stack([uniform(-0.3, 0.3, 1), uniform(-0.3, 0.3, 1), uniform(-3.1, 3.1, 1)], -1))[0]
+    width = uniform(0.6, 3.0) * px
+    depth = uniform(0.5, 3.0) * px
+    # keep the grille's near end within max_disparity: its plane leans by frame[2, :2]
+    reach = _reach(cfg, z.view(1), frame[2, :2].norm().view(1))[0]
+    span = torch.minimum(uniform(0.15, 0.45) * cfg.height * px, reach)  # a fence's bar length, a wheel's radius
+    if bool(torch.rand((), generator=g) < 0.5):  # a fence
+        pitch = width + uniform(1.5, 8.0) * px
+        n = min(int(torch.randint(6, 25, (1,), generator=g)), 1 + int(2 * reach / pitch))
+        across = (torch.arange(n, dtype=torch.float64) - (n - 1) / 2) * pitch
+        local = torch.stack([across, torch.zeros(n).double(), torch.zeros(n).double()], -1)
+        angles = torch.zeros(n, dtype=torch.float64)
+        length = span.expand(n)
+    else:  # a wheel: spokes from the hub out to the radius
+        n = int(torch.randint(8, 37, (1,), generator=g))
+        angles = float(uniform(0, math.pi)) + torch.arange(n, dtype=torch.float64) * (2 * math.pi / n)
+        # a bar's long axis (local y) turned by the angle points away from the hub: its centre lies
+        # half the radius out along it
+        local = torch.stack([-angles.sin(), angles.cos(), torch.zeros(n).double()], -1) * (span / 2)
+        length = span.expand(n)
+    spin = torch.zeros(n, 3, dtype=torch.float64)
+    spin[:, 2] = angles
+    rot = frame @ rotation(spin)
+    centres = centre + local @ frame.T
+    halves = torch.stack([width.expand(n) / 2, length / 2, depth.expand(n) / 2], -1)
+    return centres, rot, halves
+
+
+def _add_grilles(scene: Scene, cfg: RenderConfig, g: torch.Generator) -> Scene:
+    """Grilles of thin bars (``grilles``): each a fence or a spoked wheel, its bars of one albedo."""
+    n_grilles = int(torch.randint(cfg.grilles[0], cfg.grilles[1] + 1, (1,), generator=g))
+    if n_grilles == 0:
+        return scene
+    uniform = _uniform(g)
+    parts = [_grille(cfg, uniform, g) for _ in range(n_grilles)]
+    counts = [p[0].shape[0] for p in parts]
+    albedo = torch.cat([uniform(0.35, 0.95, 1, 3).expand(k, 3) for k in counts])
+    texture = torch.cat([_waves(uniform, 1).expand(k, 4, 4) for k in counts])
+    n_box = scene.boxes_half.shape[0]
+    first_cylinder = 1 + scene.spheres.shape[0] + n_box  # the bars go in before the cylinders
+    return replace(
+        scene,
+        boxes_center=torch.cat([scene.boxes_center, *(p[0] for p in parts)]),
+        boxes_rot=torch.cat([scene.boxes_rot, *(p[1] for p in parts)]),
+        boxes_half=torch.cat([scene.boxes_half, *(p[2] for p in parts)]),
+        albedo=torch.cat([scene.albedo[:first_cylinder], albedo, scene.albedo[first_cylinder:]]),
+        texture=torch.cat([scene.texture[:first_cylinder], texture, scene.texture[first_cylinder:]]),
     )
 
 
