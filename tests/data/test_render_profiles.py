@@ -261,7 +261,8 @@ def test_no_grilles_leave_the_scenes_as_they_were():
     first_cylinder = 1 + plain.spheres.shape[0] + n
     extra = with_grille.boxes_half.shape[0] - n
     assert torch.equal(with_grille.albedo[first_cylinder + extra :], plain.albedo[first_cylinder:])
-    assert PROFILES["randomised"].sample(profile_seed("randomised", "training", 0)).grilles == (0, 3)
+    grilled = replace(PROFILES["randomised"], grilles=(1, 2)).sample(profile_seed("randomised", "training", 0))
+    assert grilled.grilles == (1, 2) and PROFILES["randomised"].sample(0).grilles == (0, 0)
     with pytest.raises(ValueError, match="grilles"):
         RenderConfig(grilles=(3, 1))
 

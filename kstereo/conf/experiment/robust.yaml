@@ -3,8 +3,7 @@
 # honest p_out beyond the built-in renderer (issue #12):
 # - data: the domain-randomised render distribution (profile `randomised`: projector on and
 #   off, dot densities 5-50%, photographs and repetitive textures, exposure, gain, gamma,
-#   vignetting, blur, noise, bit depth, thin and slanted structures, grilles: fences and spoked
-#   wheels), the default 120 scenes;
+#   vignetting, blur, noise, bit depth, thin and slanted structures), the default 120 scenes;
 # - each scene matched as rendered and once more after a per-view photometric jitter
 #   (kornia.augmentation: gain, gamma, illumination gradient, blur, noise) before matching;
 # - the refiner also reads the six domain-free confidence cues of kstereo.matching.cues

@@ -14,8 +14,7 @@ Profiles (:data:`PROFILES`):
 - ``lowlight``: a dark room, a weak projector, high gain and noise;
 - ``randomised``: the training distribution, covering all of the above and beyond
   (pattern kinds, exposure, gain, gamma, vignetting, blur 0-1.5 px, noise x0.5-x4,
-  8/12/16 bits, thin structures, grilles (fences and spoked wheels whose gaps are narrower
-  than a window), strongly slanted planes).
+  8/12/16 bits, thin structures, strongly slanted planes).
 
 The evaluation profiles texture with :data:`~kstereo.data.render.textures.HELD_OUT_PHOTOS`,
 photographs ``randomised`` never shows.
@@ -254,7 +253,6 @@ PROFILES: dict[str, DomainRanges] = {
         dark_share=0.15,
         thin_objects=(0, 3),
         slanted_objects=(0, 2),
-        grilles=(0, 3),
     ),
 }
 #: Profile names in seed order (the index sets the seed block, see :func:`profile_seed`).
