@@ -308,8 +308,11 @@ def scaled_config(height: int = 480, width: int = 640, **changes) -> RenderConfi
     )  # fmt: skip
 
 
-def profile_pairs(profile: str, count: int, height: int = 480, width: int = 640, split: str = "test") -> Iterator[dict]:
-    """Rendered pairs of a profile's ``split`` (test by default: seeds training never uses).
+def profile_pairs(
+    profile: str, count: int, height: int = 480, width: int = 640, split: str = "test", first: int = 0
+) -> Iterator[dict]:
+    """Rendered pairs of a profile's ``split`` (test by default: seeds training never uses):
+    scenes ``first`` to ``first + count - 1`` of it.
 
     Smaller frames scale the focal length and the disparity range with the width
     (:func:`scaled_config`), so the scenes look the same at any size. Each pair is a dict of
@@ -320,11 +323,13 @@ def profile_pairs(profile: str, count: int, height: int = 480, width: int = 640,
         >>> pair = next(profile_pairs("passive", 1, height=24, width=32))
         >>> pair["name"], tuple(pair["left"].shape)
         ('passive_2300000', (1, 24, 32))
+        >>> next(profile_pairs("passive", 1, height=24, width=32, split="validation", first=8))["name"]
+        'passive_1300008'
     """
     from kstereo.data.render.renderer import render_scene
 
     base = scaled_config(height, width)
-    for i in range(count):
+    for i in range(first, first + count):
         seed = profile_seed(profile, split, i)
         out = render_scene(seed, base, profile=profile)
         yield {
