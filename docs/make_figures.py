@@ -115,7 +115,47 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     return path
 
 
+def grilles(seeds: tuple[int, ...] = (3_100_002, 3_100_004)) -> Path:
+    """Grilles (fences, spoked wheels) in the active setting, at most one other object, seeds no
+    split uses, and where the shipped pipeline's validated pixels are off."""
+    from dataclasses import replace
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from kstereo import StereoPipeline
+    from kstereo.data.render import PROFILES, scaled_config
+
+    profile = replace(PROFILES["active"], grilles=(2, 2))
+    base = replace(scaled_config(), objects=(0, 1))
+    pipe = StereoPipeline.from_pretrained(160)
+    fig, axes = plt.subplots(len(seeds), 3, figsize=(13, 3.4 * len(seeds)), squeeze=False)
+    for row, seed in zip(axes, seeds, strict=True):
+        scene = render_scene(seed, base, profile=profile)
+        gt = scene["disparity"][0].numpy()
+        out = pipe(scene["left"][None], scene["right"][None])
+        err = np.abs(out.disparity[0, 0].numpy() - gt)
+        valid = out.validated[0, 0].numpy() & ~scene["occlusion"][0].numpy()
+        row[0].imshow(scene["left"][0].numpy(), cmap="gray")
+        row[0].set_title(f"left (seed {seed})")
+        row[1].imshow(gt, cmap="turbo")
+        row[1].set_title("ground-truth disparity")
+        row[2].imshow(np.where(valid, np.minimum(err, 2.0), np.nan), cmap="inferno", vmin=0, vmax=2)
+        gross = float((err[valid] > 1).mean()) if valid.any() else 0.0
+        row[2].set_title(f"validated |error|, 0-2 px: {100 * valid.mean():.1f}%, {100 * gross:.1f}% > 1 px")
+    for ax in axes.flat:
+        ax.axis("off")
+    fig.tight_layout()
+    path = STATIC / "grilles.png"
+    fig.savefig(path, dpi=70)
+    plt.close(fig)
+    return path
+
+
 if __name__ == "__main__":
     print(rendered_pair())
     print(point_cloud())
     print(semi_dense_screens())
+    print(grilles())
