@@ -15,6 +15,34 @@ from kstereo.data.render import render_scene
 STATIC = Path(__file__).resolve().parent / "_static"
 
 
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, name: str, dpi: int) -> Path:
+    """``fig`` laid out and written to ``docs/_static/<name>``, then closed."""
+    fig.tight_layout()
+    path = STATIC / name
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+    return path
+
+
+def _validated_error(ax, out, gt: np.ndarray, known: np.ndarray) -> tuple[float, float]:
+    """The pipeline's |error| (0-2 px) where it validated a ``known`` pixel, drawn on ``ax``;
+    returns the validated share of the frame and the share of those off by more than 1 px."""
+    err = np.abs(out.disparity[0, 0].numpy() - gt)
+    valid = out.validated[0, 0].numpy() & known
+    ax.imshow(np.where(valid, np.minimum(err, 2.0), np.nan), cmap="inferno", vmin=0, vmax=2)
+    return float(valid.mean()), float((err[valid] > 1).mean()) if valid.any() else 0.0
+
+
 def rendered_pair(seed: int = 2_000_000) -> Path:
     """Left/right active frames, passive frame, ground-truth disparity, occlusion and shadow."""
     scene = render_scene(seed)
@@ -34,10 +62,6 @@ def rendered_pair(seed: int = 2_000_000) -> Path:
 
 def point_cloud(seed: int = 2_000_123) -> Path:
     """The validated pixels of a rendered frame in 3D (shipped weights), beside the left frame."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import torch
 
     from kstereo import StereoPipeline
@@ -51,7 +75,7 @@ def point_cloud(seed: int = 2_000_123) -> Path:
     points, _ = disparity_to_points(out.disparity[0, 0], calib, out.validated[0, 0])
     pick = torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(0))[:40_000]
     xyz = points[pick].numpy()
-    fig = plt.figure(figsize=(10, 4.2))
+    fig = _pyplot().figure(figsize=(10, 4.2))
     ax = fig.add_subplot(1, 2, 1)
     ax.imshow(scene["left"][0].numpy(), cmap="gray")
     ax.set_title("left frame")
@@ -64,20 +88,11 @@ def point_cloud(seed: int = 2_000_123) -> Path:
     ax.set_box_aspect(tuple(np.ptp(xyz[:, i]) for i in (0, 2, 1)))  # metric proportions
     ax.view_init(elev=22, azim=-72)
     ax.set_title(f"{points.shape[0]:,} validated points ({100 * out.validated.float().mean():.0f}%)")
-    fig.tight_layout()
-    path = STATIC / "point_cloud.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, "point_cloud.png", 90)
 
 
 def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     """What each screen of the semi-dense map refuses, on a validation scene of repetitive textures."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from kstereo import StereoPipeline
     from kstereo.data.render import profile_seed, scaled_config
     from kstereo.matching.cues import cue_map
@@ -94,25 +109,17 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
         "and the range's best match (default)": StereoPipeline.from_pretrained(160),
     }
     margin = cue_map(runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1], "peak_margin")[0, 0]
-    fig, axes = plt.subplots(1, 6, figsize=(20, 3.5))
+    fig, axes = _pyplot().subplots(1, 6, figsize=(20, 3.5))
     axes[0].imshow(left[0, 0].numpy(), cmap="gray")
     axes[0].set_title("left (a validation scene)")
     axes[1].imshow(margin.numpy(), cmap="viridis", vmin=0, vmax=0.6)
     axes[1].set_title("coarsest-level peak margin")
     for ax, (name, pipe) in zip(axes[2:], runs.items(), strict=True):
-        out = pipe(left, right)
-        err = np.abs(out.disparity[0, 0].numpy() - gt)
-        valid = out.validated[0, 0].numpy() & np.isfinite(gt)
-        ax.imshow(np.where(valid, np.minimum(err, 2.0), np.nan), cmap="inferno", vmin=0, vmax=2)
-        gross = float((err[valid] > 1).mean()) if valid.any() else 0.0
-        ax.set_title(f"{name}\n{100 * valid.mean():.1f}% validated, {100 * gross:.1f}% off > 1 px", fontsize=9)
+        density, gross = _validated_error(ax, pipe(left, right), gt, np.isfinite(gt))
+        ax.set_title(f"{name}\n{100 * density:.1f}% validated, {100 * gross:.1f}% off > 1 px", fontsize=9)
     for ax in axes:
         ax.axis("off")
-    fig.tight_layout()
-    path = STATIC / "semi_dense_screens.png"
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return _save(fig, "semi_dense_screens.png", 80)
 
 
 def grilles(seeds: tuple[int, ...] = (3_100_002, 3_100_004)) -> Path:
@@ -120,38 +127,26 @@ def grilles(seeds: tuple[int, ...] = (3_100_002, 3_100_004)) -> Path:
     split uses, and where the shipped pipeline's validated pixels are off."""
     from dataclasses import replace
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from kstereo import StereoPipeline
     from kstereo.data.render import PROFILES, scaled_config
 
     profile = replace(PROFILES["active"], grilles=(2, 2))
     base = replace(scaled_config(), objects=(0, 1))
     pipe = StereoPipeline.from_pretrained(160)
-    fig, axes = plt.subplots(len(seeds), 3, figsize=(13, 3.4 * len(seeds)), squeeze=False)
+    fig, axes = _pyplot().subplots(len(seeds), 3, figsize=(13, 3.4 * len(seeds)), squeeze=False)
     for row, seed in zip(axes, seeds, strict=True):
         scene = render_scene(seed, base, profile=profile)
         gt = scene["disparity"][0].numpy()
-        out = pipe(scene["left"][None], scene["right"][None])
-        err = np.abs(out.disparity[0, 0].numpy() - gt)
-        valid = out.validated[0, 0].numpy() & ~scene["occlusion"][0].numpy()
         row[0].imshow(scene["left"][0].numpy(), cmap="gray")
         row[0].set_title(f"left (seed {seed})")
         row[1].imshow(gt, cmap="turbo")
         row[1].set_title("ground-truth disparity")
-        row[2].imshow(np.where(valid, np.minimum(err, 2.0), np.nan), cmap="inferno", vmin=0, vmax=2)
-        gross = float((err[valid] > 1).mean()) if valid.any() else 0.0
-        row[2].set_title(f"validated |error|, 0-2 px: {100 * valid.mean():.1f}%, {100 * gross:.1f}% > 1 px")
+        out = pipe(scene["left"][None], scene["right"][None])
+        density, gross = _validated_error(row[2], out, gt, ~scene["occlusion"][0].numpy())
+        row[2].set_title(f"validated |error|, 0-2 px: {100 * density:.1f}%, {100 * gross:.1f}% > 1 px")
     for ax in axes.flat:
         ax.axis("off")
-    fig.tight_layout()
-    path = STATIC / "grilles.png"
-    fig.savefig(path, dpi=70)
-    plt.close(fig)
-    return path
+    return _save(fig, "grilles.png", 70)
 
 
 if __name__ == "__main__":

@@ -208,19 +208,17 @@ def _grille(cfg: RenderConfig, uniform, g: torch.Generator) -> tuple[torch.Tenso
         across = (torch.arange(n, dtype=torch.float64) - (n - 1) / 2) * pitch
         local = torch.stack([across, torch.zeros(n).double(), torch.zeros(n).double()], -1)
         angles = torch.zeros(n, dtype=torch.float64)
-        length = span.expand(n)
     else:  # a wheel: spokes from the hub out to the radius
         n = int(torch.randint(8, 37, (1,), generator=g))
         angles = float(uniform(0, math.pi)) + torch.arange(n, dtype=torch.float64) * (2 * math.pi / n)
         # a bar's long axis (local y) turned by the angle points away from the hub: its centre lies
         # half the radius out along it
         local = torch.stack([-angles.sin(), angles.cos(), torch.zeros(n).double()], -1) * (span / 2)
-        length = span.expand(n)
     spin = torch.zeros(n, 3, dtype=torch.float64)
     spin[:, 2] = angles
     rot = frame @ rotation(spin)
     centres = centre + local @ frame.T
-    halves = torch.stack([width.expand(n) / 2, length / 2, depth.expand(n) / 2], -1)
+    halves = torch.stack([width.expand(n) / 2, span.expand(n) / 2, depth.expand(n) / 2], -1)
     return centres, rot, halves
 
 
