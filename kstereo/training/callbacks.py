@@ -1,4 +1,4 @@
-"""A Lightning callback that makes a run report itself, on a terminal or not."""
+"""Lightning callbacks: a run that reports itself, on a terminal or not, and the weight averaging of its tail."""
 
 from __future__ import annotations
 
@@ -12,10 +12,11 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import WeightAveraging
 
 from kstereo.training.report import EPOCH_FIELDS, format_epoch, plot_learning_curves
 
-__all__ = ["CURVES_FILE", "LOG_FILE", "EpochReport"]
+__all__ = ["CURVES_FILE", "LOG_FILE", "EpochReport", "TailWeightAveraging"]
 
 LOG_FILE = "run.log"
 CURVES_FILE = "learning_curves.png"
@@ -147,3 +148,52 @@ class EpochReport(L.Callback):
 
     def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
         self._close()
+
+
+class TailWeightAveraging(WeightAveraging):
+    """Stochastic weight averaging of the run's tail: the equal-weight mean of the weights after
+    every optimiser step from epoch ``start_epoch`` on.
+
+    The refiner's validated MAE and density swing from one epoch to the next long after the
+    loss has settled (the outlier branch moves the ``p_out <= 0.05`` boundary), so the last
+    epoch's weights are one draw from that spread; their average is not. Until the first
+    update, validation and checkpoints see the live weights (Lightning's callback would swap
+    in the untrained copy it starts from); from then on they see the average, which is what
+    ``last.ckpt`` holds and what fitting ends with. A resumed run restores the average.
+
+    Args:
+        start_epoch: the first (zero-based) epoch whose steps are averaged; after the sigma
+            schedule's transition (``e_f``), so only weights trained on the final loss count.
+    """
+
+    def __init__(self, start_epoch: int) -> None:
+        if isinstance(start_epoch, bool) or not isinstance(start_epoch, int) or start_epoch < 0:
+            raise ValueError(f"average_weights_from={start_epoch!r} must be an epoch index >= 0 (or null: off)")
+        super().__init__()
+        self.start_epoch = start_epoch
+        self._epoch = 0
+
+    def _averaging(self) -> bool:
+        return self._average_model is not None and int(self._average_model.n_averaged) > 0
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._epoch = trainer.current_epoch
+
+    def should_update(self, step_idx: int | None = None, epoch_idx: int | None = None) -> bool:
+        return step_idx is not None and self._epoch >= self.start_epoch
+
+    def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._averaging():
+            super().on_validation_epoch_start(trainer, pl_module)
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._averaging():
+            super().on_validation_epoch_end(trainer, pl_module)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._averaging():
+            super().on_train_end(trainer, pl_module)
+
+    def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        if self._averaging():
+            super().on_save_checkpoint(trainer, pl_module, checkpoint)

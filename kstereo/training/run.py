@@ -21,10 +21,10 @@ def draws_progress_bar(cfg: DictConfig) -> bool:
     return bool(cfg.trainer.get("enable_progress_bar", True)) and sys.stdout.isatty() and sys.stderr.isatty()
 
 
-def _callbacks(run_dir: Path, bar: bool) -> list:
+def _callbacks(run_dir: Path, bar: bool, average_from: int | None = None) -> list:
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
 
-    from kstereo.training.callbacks import EpochReport
+    from kstereo.training.callbacks import EpochReport, TailWeightAveraging
 
     callbacks = [
         # the best validated MAE, and separately the latest epoch: Lightning's save_last only
@@ -42,6 +42,8 @@ def _callbacks(run_dir: Path, bar: bool) -> list:
         LearningRateMonitor(logging_interval="epoch"),
         EpochReport(run_dir, echo=not bar),
     ]
+    if average_from is not None:
+        callbacks.append(TailWeightAveraging(average_from))
     return [*callbacks, RichProgressBar()] if bar else callbacks
 
 
@@ -59,7 +61,7 @@ def build(cfg: DictConfig):
     logger = L.pytorch.loggers.CSVLogger(run_dir, name="logs", version="")
     trainer = hydra.utils.instantiate(
         cfg.trainer,
-        callbacks=_callbacks(run_dir, bar),
+        callbacks=_callbacks(run_dir, bar, cfg.get("average_weights_from")),
         logger=logger,
         plugins=[AtomicCheckpointIO()],
         default_root_dir=str(run_dir),

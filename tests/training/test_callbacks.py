@@ -1,4 +1,5 @@
-"""kstereo.training.callbacks: the per-epoch line in run.log and on stderr, the learning curves."""
+"""kstereo.training.callbacks: the per-epoch line in run.log and on stderr, the learning curves, the
+weight averaging of the run's tail."""
 
 import contextlib
 import io
@@ -7,10 +8,11 @@ import re
 from pathlib import Path
 from types import SimpleNamespace
 
+import lightning as L
 import pytest
 import torch
 
-from kstereo.training.callbacks import CURVES_FILE, LOG_FILE, EpochReport
+from kstereo.training.callbacks import CURVES_FILE, LOG_FILE, EpochReport, TailWeightAveraging
 from kstereo.training.run import train
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -118,3 +120,84 @@ def test_quick_run_writes_learning_curves_and_saves_history(quick_run):
     state = torch.load(Path(run_dir) / "checkpoints" / "last.ckpt", weights_only=True)["callbacks"]["EpochReport"]
     assert [row["epoch"] for row in state["history"]] == [0.0, 1.0]
     assert state["history"][1]["sigma_in"] == 0.25  # quick: e_f = 1, the final sigma_in in epoch 1
+
+
+class _Line(L.LightningModule):
+    """y = w x on a fixed batch, plain SGD: each step's weights are known exactly."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(1))
+        self.steps: list[float] = []  # live weights after each optimiser step
+        self.validated: list[float] = []  # the weights each validation saw
+
+    def training_step(self, batch, batch_idx):
+        x, y = batch
+        return ((self.w * x - y) ** 2).mean()
+
+    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
+        self.steps.append(float(self.w.detach()))
+
+    def validation_step(self, batch, batch_idx) -> None:
+        self.validated.append(float(self.w.detach()))
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def _line_loader():
+    data = torch.utils.data.TensorDataset(torch.ones(3, 1), torch.full((3, 1), 2.0))
+    return torch.utils.data.DataLoader(data, batch_size=1)
+
+
+def _fit_line(tmp_path, start_epoch, max_epochs, ckpt_path=None):
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    model = _Line()
+    trainer = L.Trainer(
+        max_epochs=max_epochs,
+        callbacks=[
+            TailWeightAveraging(start_epoch),
+            ModelCheckpoint(dirpath=tmp_path, filename="last", save_top_k=1, enable_version_counter=False),
+        ],
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
+    trainer.fit(model, _line_loader(), _line_loader(), ckpt_path=ckpt_path)
+    return model
+
+
+def test_weight_averaging_is_the_mean_of_the_tail_steps(tmp_path):
+    model = _fit_line(tmp_path, start_epoch=1, max_epochs=3)
+    live, tail = model.steps, model.steps[3:]  # 3 steps an epoch; epochs 1 and 2 averaged
+    assert float(model.w.detach()) == pytest.approx(sum(tail) / len(tail))  # fitting ends on the average
+    # epoch 0 validated the live weights (not the untrained copy), epoch 1 the average of its steps
+    assert model.validated[0] == pytest.approx(live[2]) and model.validated[1] != 0.0
+    assert model.validated[3] == pytest.approx(sum(live[3:6]) / 3)
+    saved = torch.load(tmp_path / "last.ckpt", weights_only=True)
+    assert float(saved["state_dict"]["w"]) == pytest.approx(sum(tail) / len(tail))
+    assert float(saved["current_model_state"]["w"]) == pytest.approx(live[-1])
+    assert int(saved["averaging_state"]["n_averaged"]) == 6
+
+
+def test_weight_averaging_resumes_with_its_average(tmp_path):
+    first = _fit_line(tmp_path / "a", start_epoch=1, max_epochs=2)
+    resumed = _fit_line(tmp_path / "b", start_epoch=1, max_epochs=3, ckpt_path=tmp_path / "a" / "last.ckpt")
+    tail = first.steps[3:] + resumed.steps  # the resumed run continues from the live weights
+    assert resumed.steps[0] != pytest.approx(first.steps[-1])  # it trained on
+    assert float(resumed.w.detach()) == pytest.approx(sum(tail) / len(tail))
+
+
+def test_weight_averaging_before_its_start_leaves_the_weights(tmp_path):
+    model = _fit_line(tmp_path, start_epoch=5, max_epochs=2)
+    assert float(model.w.detach()) == pytest.approx(model.steps[-1])
+    assert model.validated[-1] == pytest.approx(model.steps[-1])
+    assert "current_model_state" not in torch.load(tmp_path / "last.ckpt", weights_only=True)
+
+
+@pytest.mark.parametrize("start", [-1, 1.5, True, "20"])
+def test_weight_averaging_start_must_be_an_epoch(start):
+    with pytest.raises(ValueError, match="average_weights_from=.* must be an epoch index >= 0"):
+        TailWeightAveraging(start)

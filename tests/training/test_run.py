@@ -178,6 +178,15 @@ def test_impossible_settings_rejected_in_one_line_before_any_work(tmp_path, comp
     assert not cache.exists()  # nothing rendered
 
 
+def test_bad_weight_averaging_start_rejected_in_one_line_before_any_work(tmp_path, compose_cfg):
+    cache = tmp_path / "cache"
+    cfg = compose_cfg("+experiment=quick", f"data.cache_dir={cache}", "average_weights_from=-1", f"run_dir={tmp_path}")
+    with pytest.raises(ValueError) as info:
+        train(cfg)
+    assert _one_line(info.value) == "average_weights_from=-1 must be an epoch index >= 0 (or null: off)"
+    assert not cache.exists()
+
+
 @pytest.mark.slow
 def test_sigkill_mid_training_resumes_to_same_step_count(tmp_path, quick_cache):
     """A run killed hard resumes from last.ckpt and ends with the uninterrupted step count."""
