@@ -164,6 +164,11 @@ class TailWeightAveraging(WeightAveraging):
     Args:
         start_epoch: the first (zero-based) epoch whose steps are averaged; after the sigma
             schedule's transition (``e_f``), so only weights trained on the final loss count.
+
+    Example:
+        >>> trainer = L.Trainer(callbacks=[TailWeightAveraging(20)], max_epochs=40, logger=False)
+        >>> [type(c).__name__ for c in trainer.callbacks if isinstance(c, WeightAveraging)]
+        ['TailWeightAveraging']
     """
 
     def __init__(self, start_epoch: int) -> None:
@@ -197,3 +202,9 @@ class TailWeightAveraging(WeightAveraging):
     def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
         if self._averaging():
             super().on_save_checkpoint(trainer, pl_module, checkpoint)
+
+    def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        # a checkpoint from before the first averaged step holds no average: nothing to restore
+        # (Lightning's callback would warn that the checkpoint was not made with it)
+        if "current_model_state" in checkpoint:
+            super().on_load_checkpoint(trainer, pl_module, checkpoint)

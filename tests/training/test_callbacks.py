@@ -190,6 +190,14 @@ def test_weight_averaging_resumes_with_its_average(tmp_path):
     assert float(resumed.w.detach()) == pytest.approx(sum(tail) / len(tail))
 
 
+def test_weight_averaging_resumed_before_its_start_averages_what_follows(tmp_path, recwarn):
+    first = _fit_line(tmp_path / "a", start_epoch=2, max_epochs=1)
+    resumed = _fit_line(tmp_path / "b", start_epoch=2, max_epochs=4, ckpt_path=tmp_path / "a" / "last.ckpt")
+    assert float(resumed.w.detach()) == pytest.approx(sum(resumed.steps[3:]) / 6)  # epochs 2 and 3
+    assert resumed.validated[0] == pytest.approx(resumed.steps[2]) and len(first.steps) == 3
+    assert not [w for w in recwarn if "WeightAveraging" in str(w.message)]
+
+
 def test_weight_averaging_before_its_start_leaves_the_weights(tmp_path):
     model = _fit_line(tmp_path, start_epoch=5, max_epochs=2)
     assert float(model.w.detach()) == pytest.approx(model.steps[-1])
