@@ -176,16 +176,13 @@ class TailWeightAveraging(WeightAveraging):
             raise ValueError(f"average_weights_from={start_epoch!r} must be an epoch index >= 0 (or null: off)")
         super().__init__()
         self.start_epoch = start_epoch
-        self._epoch = 0
 
     def _averaging(self) -> bool:
         return self._average_model is not None and int(self._average_model.n_averaged) > 0
 
-    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._epoch = trainer.current_epoch
-
-    def should_update(self, step_idx: int | None = None, epoch_idx: int | None = None) -> bool:
-        return step_idx is not None and self._epoch >= self.start_epoch
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx) -> None:
+        if trainer.current_epoch >= self.start_epoch:  # the parent updates after every step (its should_update)
+            super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
 
     def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._averaging():
