@@ -52,14 +52,7 @@ def _parser() -> argparse.ArgumentParser:
         help="search range; default: 160, Motorcycle 80, Middlebury each scene's ndisp from calib.txt",
     )
     parser.add_argument("--threshold", type=float, default=0.05)
-    parser.add_argument(
-        "--discontinuity-margin",
-        type=int,
-        default=3,
-        help="never validate pixels this close (px) to a step of the raw disparity (window fattening; "
-        "default 3, half the matcher's window); 0: p_out alone",
-    )
-    add_screen_arguments(parser)  # --min-peak-margin, --min-full-search-margin
+    add_screen_arguments(parser)  # --discontinuity-margin, --min-peak-margin, --min-full-search-margin, ...
     parser.add_argument(
         "--propagation",
         type=int,
@@ -77,15 +70,24 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _refiners(specs: list[str]) -> dict:
-    from kstereo.inference.weights import load_refiner, shipped_weights
+def _pipelines(args, max_disparity: int) -> dict:
+    """The pipelines to evaluate, by name: each ``--checkpoint NAME=PATH`` (default: the shipped
+    weights with and without the outlier branch), each with its weights' own matcher settings
+    and the command line's selection and propagation."""
+    from kstereo.inference.pipeline import StereoPipeline, pipeline_from_args, selection_from_args
 
-    if not specs:
+    if not args.checkpoint:
+        selection = selection_from_args(args)
         return {
-            "refiner w/o outlier branch": load_refiner(shipped_weights(outlier_branch=False))[0],
-            "refiner": load_refiner(shipped_weights())[0],
+            "refiner w/o outlier branch": StereoPipeline.from_pretrained(
+                max_disparity, selection, outlier_branch=False, propagation=args.propagation
+            ),
+            "refiner": StereoPipeline.from_pretrained(max_disparity, selection, propagation=args.propagation),
         }
-    return {name or path: load_refiner(path)[0] for name, _, path in (spec.rpartition("=") for spec in specs)}
+    return {
+        name or path: pipeline_from_args(args, max_disparity, checkpoint=path)
+        for name, _, path in (spec.rpartition("=") for spec in args.checkpoint)
+    }
 
 
 def _pairs(args, parser):
@@ -111,23 +113,13 @@ def _pairs(args, parser):
     return motorcycle_pairs(), title, d_max or 80
 
 
-def _evaluate(args, parser, refiners):
+def _evaluate(args, parser):
     """One dataset's report; Middlebury scenes get the paper's Table 5 beside them."""
     from kstereo.evaluation import evaluate_pairs, write_report
     from kstereo.evaluation.per_image import table5_rows
 
     pairs, title, d_max = _pairs(args, parser)
-    run = evaluate_pairs(
-        pairs,
-        refiners,
-        d_max,
-        args.threshold,
-        discontinuity_margin=args.discontinuity_margin,
-        propagation=args.propagation,
-        min_peak_margin=args.min_peak_margin,
-        min_full_search_margin=args.min_full_search_margin,
-        full_search_reach=args.full_search_reach,
-    )
+    run = evaluate_pairs(pairs, _pipelines(args, d_max))
     if args.dataset in ("middlebury", "motorcycle"):
         run.results["table5"] = table5_rows(run.results)
     return write_report(run, args.output, title)
@@ -139,8 +131,6 @@ def main(argv: list[str] | None = None) -> int:
     reuse_freed_memory()  # frame after frame: reuse the buffers a frame frees (kstereo.core.memory)
     if not 0.0 <= args.threshold <= 1.0:
         parser.error(f"--threshold must be in [0, 1], got {args.threshold}")
-    if args.discontinuity_margin < 0:
-        parser.error(f"--discontinuity-margin must be >= 0, got {args.discontinuity_margin}")
     if not args.min_peak_margin >= 0:
         parser.error(f"--min-peak-margin must be >= 0, got {args.min_peak_margin}")
     if args.full_search_reach and args.min_full_search_margin is None:
@@ -149,35 +139,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--propagation must be >= 0, got {args.propagation}")
     if args.count < 1:
         parser.error(f"--count must be at least 1, got {args.count}")
-    try:
-        refiners = _refiners(args.checkpoint)
-    except (OSError, ValueError) as err:
-        print(f"kstereo.evaluate: {err}", file=sys.stderr)
-        return 2
     from kstereo.data.io import DataError
     from kstereo.evaluation.domains import domain_matrix
 
     try:
         if args.dataset == "domains":
-            d_max = args.max_disparity or 160
-            path = domain_matrix(
-                refiners,
-                args.output,
-                args.count,
-                args.height,
-                args.width,
-                d_max,
-                threshold=args.threshold,
-                discontinuity_margin=args.discontinuity_margin,
-                propagation=args.propagation,
-                min_peak_margin=args.min_peak_margin,
-                min_full_search_margin=args.min_full_search_margin,
-                full_search_reach=args.full_search_reach,
-                split=args.split or "test",
-            )
+            pipelines = _pipelines(args, args.max_disparity or 160)  # Motorcycle gets its own range
+            split = args.split or "test"
+            path = domain_matrix(pipelines, args.output, args.count, args.height, args.width, split=split)
         else:
-            path = _evaluate(args, parser, refiners)
-    except (DataError, ValueError) as err:  # a bad folder, file or setting: named in one line
+            path = _evaluate(args, parser)
+    except (DataError, OSError, ValueError) as err:  # a bad folder, file, checkpoint or setting: named in one line
         print(f"kstereo.evaluate: {err}", file=sys.stderr)
         return 2
     print(path.read_text())

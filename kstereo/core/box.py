@@ -10,10 +10,11 @@ additions.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 from kstereo.core.checks import check_finite_number, check_float_tensor
 
-__all__ = ["box_mean", "box_sum"]
+__all__ = ["box_mean", "box_sum", "replicate_interior"]
 
 
 def box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
@@ -65,3 +66,27 @@ def box_mean(x: torch.Tensor, window: int) -> torch.Tensor:
         tensor([[[1., 1., 1.]]])
     """
     return box_sum(x, window).div_(window * window)
+
+
+def replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
+    r"""Pad a map of full windows only (e.g. :func:`box_mean`'s) back to full size by
+    replicating its borders; a map with no full window gives zeros.
+
+    Args:
+        t: the interior map, :math:`(B, C, h, w)`.
+        half: half the window side: ``half`` rows and columns are added on each side.
+
+    Returns:
+        :math:`(B, C, h + 2 \cdot half, w + 2 \cdot half)`; :math:`(B, 1, \ldots)` of zeros when
+        ``h`` or ``w`` is 0.
+
+    Example:
+        >>> replicate_interior(box_mean(torch.arange(16.0).view(1, 1, 4, 4), 3), 1)[0, 0]
+        tensor([[ 5.,  5.,  6.,  6.],
+                [ 5.,  5.,  6.,  6.],
+                [ 9.,  9., 10., 10.],
+                [ 9.,  9., 10., 10.]])
+    """
+    if t.shape[-1] == 0 or t.shape[-2] == 0:  # no full window fits: one value for the frame
+        return t.new_zeros(t.shape[0], 1, t.shape[-2] + 2 * half, t.shape[-1] + 2 * half)
+    return F.pad(t, (half, half, half, half), mode="replicate")

@@ -1,16 +1,15 @@
-"""The semi-dense map's screens as command-line options, shared by ``refine`` and ``evaluate``.
+"""The semi-dense map's selection as command-line options, shared by ``refine`` and ``evaluate``.
 
 Plain argparse and literals only: the command lines parse their arguments before importing
-torch. The defaults equal the library's (``MIN_PEAK_MARGIN`` and
-``FULL_SEARCH_REACH`` in :mod:`kstereo.matching.discontinuities`, ``MIN_FULL_SEARCH_MARGIN`` in
-:mod:`kstereo.matching.verification`; the tests check that they agree).
+torch. The defaults equal those of :class:`~kstereo.inference.selection.Selection` (the tests
+check that they agree); :func:`~kstereo.inference.pipeline.selection_from_args` builds it.
 """
 
 from __future__ import annotations
 
 import argparse
 
-__all__ = ["add_screen_arguments", "full_search_margin_setting", "full_search_reach_setting"]
+__all__ = ["add_screen_arguments", "full_search_margin_setting", "pixels_setting"]
 
 
 def full_search_margin_setting(text: str) -> float | None:
@@ -31,11 +30,11 @@ def full_search_margin_setting(text: str) -> float | None:
     return value
 
 
-def full_search_reach_setting(text: str) -> int:
-    """``--full-search-reach``'s value: a whole number of pixels, at least 0.
+def pixels_setting(text: str) -> int:
+    """A reach in pixels (``--full-search-reach``, ``--discontinuity-margin``): a whole number, at least 0.
 
     Example:
-        >>> full_search_reach_setting("3")
+        >>> pixels_setting("3")
         3
     """
     try:
@@ -47,17 +46,25 @@ def full_search_reach_setting(text: str) -> int:
     return value
 
 
+
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--min-peak-margin``, ``--min-full-search-margin`` and ``--full-search-reach``, with the
-    library's defaults.
+    """``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin`` and
+    ``--full-search-reach``, with the library's defaults.
 
     Example:
         >>> parser = argparse.ArgumentParser()
         >>> add_screen_arguments(parser)
         >>> args = parser.parse_args(["--min-full-search-margin", "off"])
-        >>> args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
-        (0.2, None, 0)
+        >>> args.discontinuity_margin, args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
+        (None, 0.2, None, 0)
     """
+    parser.add_argument(
+        "--discontinuity-margin",
+        type=pixels_setting,
+        default=None,
+        help="never validate pixels this close (px) to a step of the raw disparity or the frame edge (window "
+        "fattening; default: half the matcher's window, 3 for the shipped weights); 0: no such screen",
+    )
     parser.add_argument(
         "--min-peak-margin",
         type=float,
@@ -75,7 +82,7 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--full-search-reach",
-        type=full_search_reach_setting,
+        type=pixels_setting,
         default=0,
         help="never validate pixels within this many px of one the full-search check refuses (window "
         "fattening beside a wrong raw surface; 3, half the matcher's window, for data far from the renders: "

@@ -13,20 +13,24 @@ from torch.utils.data import Dataset
 from kstereo.core.checks import check_finite_number
 from kstereo.core.files import atomic_write
 from kstereo.matching import HierarchicalZNCCMatcher
-from kstereo.matching.cues import CUE_NAMES
+from kstereo.matching.cues import CUE_NAMES, cue_map
+from kstereo.matching.verification import full_search_margin, verification_range
 
 __all__ = ["MatchedCache", "RandomCrops", "as_float", "match_item"]
 
 log = logging.getLogger(__name__)
 
 
-def match_item(item: dict, matcher: HierarchicalZNCCMatcher, cues: bool = False) -> dict:
+def match_item(item: dict, matcher: HierarchicalZNCCMatcher, cues: bool = False, screens: bool = False) -> dict:
     """Run the matcher on one dataset item; keep what training and evaluation need (with
-    ``cues``, also the confidence cues of :meth:`~HierarchicalZNCCMatcher.match_with_cues`)."""
-    if cues:
-        result, cue_maps = matcher.match_with_cues(item["left"][None], item["right"][None])
+    ``cues``, also the confidence cues of :meth:`~HierarchicalZNCCMatcher.match_with_cues`;
+    with ``screens``, the maps the semi-dense selection reads, in float32 as the pipeline has
+    them: ``peak_margin`` and ``full_search_margin``, :mod:`kstereo.inference.selection`)."""
+    left, right = item["left"][None], item["right"][None]
+    if cues or screens:
+        result, cue_maps = matcher.match_with_cues(left, right)
     else:
-        result, cue_maps = matcher(item["left"][None], item["right"][None]), None
+        result, cue_maps = matcher(left, right), None
     gt = item["disparity"]
     valid = torch.isfinite(gt)
     out = {
@@ -37,8 +41,12 @@ def match_item(item: dict, matcher: HierarchicalZNCCMatcher, cues: bool = False)
         "disparity": gt,
         "valid": valid,
     }
-    if cue_maps is not None:
+    if cues:
         out["cues"] = cue_maps[0].to(torch.float16)
+    if screens:
+        d_check = verification_range(matcher.max_disparity, left.shape[-1])  # as the pipeline: past the range
+        out["peak_margin"] = cue_map(cue_maps, "peak_margin")[0].float()
+        out["full_search_margin"] = full_search_margin(left, right, result.disparity, d_check, matcher.window)[0]
     for mask in ("occlusion", "shadow"):
         if mask in item:
             out[mask] = item[mask]
@@ -50,8 +58,9 @@ class MatchedCache(Dataset):
 
     The cache key holds the matcher settings, the cues and the jitter, so changing them never
     reuses stale files. Items are dicts of ``d_raw`` (1,H,W), ``cost_volume``/``support``
-    (2r+1,H,W), ``disparity`` (1,H,W, inf where unknown), ``valid`` (1,H,W) and, with
-    ``cues``, ``cues`` (6,H,W).
+    (2r+1,H,W), ``disparity`` (1,H,W, inf where unknown), ``valid`` (1,H,W), the record's
+    ``index`` and, with ``cues``, ``cues`` (6,H,W); with ``screens``, ``peak_margin`` and
+    ``full_search_margin`` (1,H,W), what the semi-dense selection reads (validation).
 
     Args:
         dataset: items with ``left``, ``right``, ``disparity`` and ``name``.
@@ -59,6 +68,7 @@ class MatchedCache(Dataset):
         cache_dir: where the records go (one folder per key).
         progress: show a progress bar while matching.
         cues: also store the confidence cues (:meth:`HierarchicalZNCCMatcher.match_with_cues`).
+        screens: also store the selection's maps (:func:`match_item`).
         variants: records per image: the image as it is, then ``variants - 1`` copies jittered
             by ``augment`` before matching, each from its own seed.
         augment: a :class:`~kstereo.data.augment.PhotometricJitter` (needed for ``variants > 1``).
@@ -73,8 +83,8 @@ class MatchedCache(Dataset):
         >>> _ = write_split(root, 2, "validation", config=tiny, progress=False)
         >>> matcher = HierarchicalZNCCMatcher(12, levels=2)
         >>> cache = MatchedCache(ApStereoDataset(root, "validation"), matcher, root + "/cache", progress=False)
-        >>> len(cache), cache[0]["cost_volume"].shape
-        (2, torch.Size([7, 32, 48]))
+        >>> len(cache), cache[0]["cost_volume"].shape, cache[1]["index"]
+        (2, torch.Size([7, 32, 48]), 1)
         >>> crops = RandomCrops(cache, crop=16, samples=5)
         >>> len(crops), crops[3]["d_raw"].shape
         (5, torch.Size([1, 16, 16]))
@@ -93,14 +103,17 @@ class MatchedCache(Dataset):
         cues: bool = False,
         variants: int = 1,
         augment: nn.Module | None = None,
+        screens: bool = False,
     ) -> None:
         check_finite_number(variants, "variants", minimum=1, integer=True)
         if variants > 1 and augment is None:
             raise ValueError(f"variants={variants} needs an augment module (e.g. PhotometricJitter()) to jitter with")
-        self.dataset, self.matcher, self.cues, self.augment = dataset, matcher, cues, augment
+        self.dataset, self.matcher, self.cues, self.augment, self.screens = dataset, matcher, cues, augment, screens
         key = f"d{matcher.max_disparity}_w{matcher.window}_l{matcher.levels}_r{matcher.radius}"
         if cues:  # the cue count names the folder: a new cue re-matches instead of reading 4 channels
             key += f"_cues{len(CUE_NAMES)}"
+        if screens:
+            key += "_screens"
         if variants > 1:  # the jitter's settings name the folder: other settings, other records
             key += "_aug" + hashlib.sha1(repr(augment).encode()).hexdigest()[:8]
         self.cache_dir = Path(cache_dir) / key
@@ -128,7 +141,7 @@ class MatchedCache(Dataset):
         if variant:
             left, right = self.augment(item["left"][None], item["right"][None], seed=1_000 * index + variant)
             item = {**item, "left": left[0], "right": right[0]}
-        return match_item(item, self.matcher, self.cues)
+        return match_item(item, self.matcher, self.cues, self.screens)
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -138,7 +151,8 @@ class MatchedCache(Dataset):
         return torch.load(self.paths[index], weights_only=True)
 
     def __getitem__(self, index: int) -> dict:
-        return as_float(self.record(index))
+        # the index lets validation count each record once under a padding distributed sampler
+        return {**as_float(self.record(index)), "index": index}
 
 
 def as_float(record: dict) -> dict:

@@ -193,11 +193,14 @@ class StereoDataModule(L.LightningDataModule):
         variants: int = 1,
         keep: list[str] | None = None,
         drop: set[str] = frozenset(),
+        screens: bool = False,
     ) -> MatchedCache:
         dataset = self._dataset(split, count, keep, drop)
         augment = PhotometricJitter() if variants > 1 else None
         folder = self.cache_dir / "matched" / self.data_root.name / split
-        return MatchedCache(dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment)
+        return MatchedCache(
+            dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment, screens=screens
+        )
 
     def _training_crops(self, drop: set[str]) -> RandomCrops | OnlineJitterCrops:
         if self.jitter == "online":
@@ -215,7 +218,8 @@ class StereoDataModule(L.LightningDataModule):
         if self.train_crops is None and stage in (None, "fit"):
             self.train_crops = self._training_crops(drop)
         if self.val_cache is None and stage in (None, "fit", "validate"):
-            self.val_cache = self._cache(split, self.val_scenes, keep=held)
+            # with the selection's maps: validation selects as the pipeline does
+            self.val_cache = self._cache(split, self.val_scenes, keep=held, screens=True)
 
     def train_dataloader(self) -> DataLoader:
         if self.trainer is not None:

@@ -1,5 +1,5 @@
-"""Evaluation sets as iterables of pairs: rendered test scenes, Motorcycle, Middlebury 2014 and
-Active-Passive SimStereo.
+"""Evaluation sets as iterables of pairs: rendered test scenes, Motorcycle, Middlebury 2014,
+Active-Passive SimStereo and folders of real scenes.
 
 Each pair is a dict with ``left``, ``right`` (C, H, W), ``disparity`` (1, H, W, ``inf``
 where unknown), ``mask`` (pixels to score, or ``None``), ``scale`` (errors are multiplied by
@@ -11,7 +11,10 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-__all__ = ["apss_pairs", "middlebury_pairs", "motorcycle_pairs", "rendered_pairs"]
+__all__ = ["apss_pairs", "middlebury_pairs", "motorcycle_pairs", "real_pairs", "real_scene", "rendered_pairs"]
+
+#: Scene-name prefixes of quarter-size MiddEval3 scenes: their errors are reported x4 (full size).
+FULL_SIZE_SCALE = {"mb2014q_": 4.0, "mb2014h_": 2.0}
 
 
 def rendered_pairs(
@@ -110,3 +113,81 @@ def apss_pairs(root: str, split: str = "test", modality: str = "nir") -> Iterato
             yield {**item, "mask": mask, "scale": 1.0}
 
     return pairs()
+
+
+def real_scene(folder, grey: bool = False) -> dict:
+    """One real scene folder (the layout of ``shared/real/labelled``) as a pair.
+
+    The folder holds ``left.png``, ``right.png``, ``gt.pfm`` (disparity of the left view, 0 =
+    unknown), ``mask_nocc.png`` (255 = non-occluded with ground truth) and ``meta.json`` (its
+    ``ndisp``: the search range). Errors of MiddEval3 quarter-size scenes (``mb2014q_``) are
+    scaled x4 to full-resolution units, the benchmark's convention.
+
+    Args:
+        folder: the scene's folder.
+        grey: convert colour pairs to grey (otherwise matched as they are published).
+
+    Raises:
+        DataError: a missing or unreadable file, or no ``ndisp`` in ``meta.json``.
+    """
+    import json
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from kstereo.data.io import DataError, grey_tensor, image_tensor, read_image, read_pfm
+
+    folder = Path(folder)
+    meta_path = folder / "meta.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as err:
+        raise DataError(f"{meta_path}: cannot read the scene's meta.json ({err})") from None
+    if not isinstance(meta.get("ndisp"), int) or meta["ndisp"] < 1:
+        raise DataError(f"{meta_path}: no positive integer 'ndisp' (the scene's search range)")
+    to = grey_tensor if grey else image_tensor
+    left, right = to(read_image(folder / "left.png")), to(read_image(folder / "right.png"))
+    gt = read_pfm(folder / "gt.pfm")
+    if gt.shape != tuple(left.shape[-2:]):
+        raise DataError(f"{folder / 'gt.pfm'}: {gt.shape} does not match the left image's {tuple(left.shape[-2:])}")
+    mask = read_image(folder / "mask_nocc.png")
+    gt = np.where(np.isfinite(gt) & (gt > 0), gt, np.inf).astype(np.float32)
+    scale = next((v for prefix, v in FULL_SIZE_SCALE.items() if folder.name.startswith(prefix)), 1.0)
+    return {
+        "name": folder.name,
+        "left": left,
+        "right": right,
+        "disparity": torch.from_numpy(gt)[None],
+        "mask": torch.from_numpy(mask > 0.99)[None],  # 255: non-occluded with ground truth
+        "scale": scale,
+        "max_disparity": int(meta["ndisp"]),
+    }
+
+
+def real_pairs(root, names=None, grey: bool = False) -> Iterator[dict]:
+    """The real scenes of ``root`` (one folder each, :func:`real_scene`), in name order.
+
+    Args:
+        root: a folder of scene folders, e.g. ``shared/real/labelled``.
+        names: only these scenes (in this order); ``None``: every folder with a ``meta.json``.
+        grey: as :func:`real_scene`.
+
+    Raises:
+        DataError: ``root`` is not a folder, holds no scene, or lacks a named one (at the call).
+    """
+    from pathlib import Path
+
+    from kstereo.data.io import DataError
+
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: not a folder of real scenes")
+    found = sorted(p.name for p in root.iterdir() if (p / "meta.json").is_file())
+    if not found:
+        raise DataError(f"{root}: no scene folders (each with left.png, right.png, gt.pfm, meta.json)")
+    missing = [n for n in names or () if n not in found]
+    if missing:
+        raise DataError(f"{root}: no scene {', '.join(missing)}")
+    chosen = list(names) if names is not None else found
+    return (real_scene(root / name, grey) for name in chosen)

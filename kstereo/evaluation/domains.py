@@ -16,10 +16,7 @@ from pathlib import Path
 from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
 from kstereo.evaluation.report import budget_table, write_report
 from kstereo.evaluation.runner import evaluate_pairs
-from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN
-from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
-from kstereo.models import BayesianRefiner
+from kstereo.inference.pipeline import StereoPipeline
 
 __all__ = ["DOMAIN_PROFILES", "domain_matrix", "domain_table"]
 
@@ -68,61 +65,50 @@ def _per_refiner(rows: dict[str, dict[str, dict]], table) -> list[str]:
     return lines
 
 
+def _datasets(split: str, count: int, height: int, width: int, profiles: tuple[str, ...], ranges: tuple[int, int]):
+    """``(name, pairs, max disparity)`` of the matrix's datasets (``ranges``: renders, Motorcycle)."""
+    if split not in ("test", "validation"):
+        raise ValueError(f"split must be 'test' or 'validation', got {split!r}")
+    if split == "test":
+        datasets = [(p, rendered_pairs(count, height, width, p), ranges[0]) for p in profiles]
+        return datasets + [("motorcycle", motorcycle_pairs(), ranges[1])]
+    # the training mixture's validation scenes too; Motorcycle is a test scene
+    names = tuple(dict.fromkeys((*profiles, "randomised")))
+    return [(p, rendered_pairs(count, height, width, p, split), ranges[0]) for p in names]
+
+
 def domain_matrix(
-    refiners: dict[str, BayesianRefiner],
+    pipelines: dict[str, StereoPipeline],
     output: str | Path,
     count: int = 10,
     height: int = 480,
     width: int = 640,
-    max_disparity: int = 160,
-    motorcycle_max_disparity: int = 80,
-    profiles: tuple[str, ...] = DOMAIN_PROFILES,
-    threshold: float = 0.05,
-    progress: bool = True,
-    discontinuity_margin: int | None = None,
-    propagation: int = 0,
-    min_peak_margin: float = MIN_PEAK_MARGIN,
-    min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
-    full_search_reach: int = FULL_SEARCH_REACH,
     split: str = "test",
+    profiles: tuple[str, ...] = DOMAIN_PROFILES,
+    motorcycle_max_disparity: int = 80,
+    progress: bool = True,
 ) -> Path:
-    """Evaluate every refiner on ``count`` test scenes of each profile and on Motorcycle; with
+    """Evaluate every pipeline on ``count`` test scenes of each profile and on Motorcycle; with
     ``split="validation"``, on each profile's validation scenes and the training mixture's instead.
 
-    Each dataset's full report goes to ``output/<dataset>/``; the matrix to
-    ``output/domains.md`` and ``output/domains.json``. Returns the Markdown file's path.
-    ``discontinuity_margin``, ``propagation``, ``min_peak_margin``, ``min_full_search_margin`` and
-    ``full_search_reach`` go to :func:`~kstereo.evaluation.evaluate_pairs`.
+    The renders are searched over the first pipeline's range, Motorcycle over
+    ``motorcycle_max_disparity``; every pipeline keeps its own matcher and selection
+    (:func:`~kstereo.evaluation.evaluate_pairs`). Each dataset's full report goes to
+    ``output/<dataset>/``; the matrix to ``output/domains.md`` and ``output/domains.json``.
+    Returns the Markdown file's path.
     """
     import json
 
     output = Path(output)
-    margin = discontinuity_margin_for(discontinuity_margin, 7)  # evaluate_pairs' default window
+    first = next(iter(pipelines.values()))
+    max_disparity = first.max_disparity
     rows: dict[str, dict[str, dict]] = {}
     budgets: dict[str, dict[str, dict]] = {}
     in_range: dict[str, dict[str, dict]] = {}
     beyond: dict[str, float] = {}
-    if split not in ("test", "validation"):
-        raise ValueError(f"split must be 'test' or 'validation', got {split!r}")
-    if split == "test":
-        datasets = [(p, rendered_pairs(count, height, width, p), max_disparity) for p in profiles]
-        datasets.append(("motorcycle", motorcycle_pairs(), motorcycle_max_disparity))
-    else:  # the training mixture's validation scenes too; Motorcycle is a test scene
-        names = tuple(dict.fromkeys((*profiles, "randomised")))
-        datasets = [(p, rendered_pairs(count, height, width, p, split), max_disparity) for p in names]
+    datasets = _datasets(split, count, height, width, profiles, (max_disparity, motorcycle_max_disparity))
     for name, pairs, d_max in datasets:
-        run = evaluate_pairs(
-            pairs,
-            refiners,
-            d_max,
-            threshold,
-            progress=progress,
-            discontinuity_margin=margin,
-            propagation=propagation,
-            min_peak_margin=min_peak_margin,
-            min_full_search_margin=min_full_search_margin,
-            full_search_reach=full_search_reach,
-        )
+        run = evaluate_pairs(pairs, pipelines, d_max, progress=progress)
         write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} {split} scene(s)")
         rows[name] = run.results["generalisation"]
         budgets[name] = run.results["error_budget"]
@@ -142,13 +128,8 @@ def domain_matrix(
         )
         + ". Gross shares, the sub-pixel gain and the "
         "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
-        "not occluded (rendered), the whole search range inside the frame. Validated: p_out <= "
-        f"{threshold}"
-        + (f", more than {margin} px from a step of the raw disparity" if margin else "")
-        + (f", coarsest-level peak margin >= {min_peak_margin}" if min_peak_margin else "")
-        + (f", full-search margin >= {min_full_search_margin}" if min_full_search_margin is not None else "")
-        + (f" within {full_search_reach} px" if full_search_reach else "")  # evaluate_pairs checked it
-        + ".",
+        "not occluded (rendered), the whole search range inside the frame. Validated (the pipeline's "
+        f"selection): {first.selection.describe(first.matcher.window)}.",
         "",
         *domain_table(rows),
         "## Ground truth within the search range",

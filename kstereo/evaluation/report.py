@@ -57,6 +57,22 @@ def budget_table(budgets: dict[str, dict], label: str = "refiner") -> list[str]:
     return _table(header, rows)
 
 
+def _selection_text(results: dict) -> str:
+    """The validated map's rule, per refiner where their selections differ."""
+    from dataclasses import fields
+
+    from kstereo.inference.selection import Selection
+
+    settings = results.get("selection")
+    if not settings:
+        return f"p_out <= {results['threshold']}"
+    keys = [f.name for f in fields(Selection)]
+    texts = {name: Selection(**{k: own[k] for k in keys}).describe(own["window"]) for name, own in settings.items()}
+    if len(set(texts.values())) == 1:
+        return next(iter(texts.values()))
+    return "; ".join(f"{name}: {text}" for name, text in texts.items())
+
+
 def markdown_tables(results: dict) -> list[str]:
     """The report's lines: pooled metrics, MAE on each refiner's validated pixels, the
     generalisation figures, AUSE, the per-scene comparison with the paper's Table 5 where
@@ -70,7 +86,7 @@ def markdown_tables(results: dict) -> list[str]:
         >>> lines[4]
         '| refiner | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 |'
     """
-    lines = [f"Validated pixels: p_out <= {results['threshold']}.", ""]
+    lines = [f"Validated pixels: {_selection_text(results)}.", ""]
     header = ["method", "MAE validated [px]", "density", "MAE all [px]", "bad-0.5", "bad-1", "bad-2 (all)"]
     keys = ("mae_validated", "density", "mae_all", "bad0.5_all", "bad1_all", "bad2_all")
     lines += _table(header, [[n] + [f"{m[k]:.3f}" for k in keys] for n, m in results["methods"].items()])
@@ -125,10 +141,11 @@ def write_report(evaluation: Evaluation, output: str | Path, title: str) -> Path
         >>> import tempfile
         >>> from kstereo.data.render import RenderConfig, render_scene
         >>> from kstereo.evaluation.runner import evaluate_pairs
+        >>> from kstereo.inference import StereoPipeline
         >>> from kstereo.models import BayesianRefiner
         >>> tiny = RenderConfig(height=32, width=48, min_disparity=2, max_disparity=8, supersample=1)
-        >>> run = evaluate_pairs([render_scene(1, tiny)], {"refiner": BayesianRefiner().eval()}, 12, levels=2,
-        ...                      progress=False)
+        >>> pipe = StereoPipeline(BayesianRefiner(), 12, levels=2)
+        >>> run = evaluate_pairs([render_scene(1, tiny)], {"refiner": pipe}, progress=False)
         >>> write_report(run, tempfile.mkdtemp(), "tiny").name
         'results.md'
     """

@@ -10,79 +10,84 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from kstereo.core.checks import check_finite_number, check_probability
+from kstereo.core.checks import check_finite_number
+from kstereo.inference.selection import Selection
 from kstereo.inference.tiling import refine_tiled, tile_halo
 from kstereo.inference.weights import load_refiner, shipped_weights
-from kstereo.matching import HierarchicalZNCCMatcher
+from kstereo.matching import HierarchicalZNCCMatcher, MatchResult
 from kstereo.matching.cues import cue_map
-from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, check_screens, screen_p_out
-from kstereo.matching.discontinuities import discontinuity_margin as discontinuity_margin_for
 from kstereo.matching.propagation import propagate_match
-from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, _full_search_margin, verification_range
+from kstereo.matching.verification import full_search_margin, verification_range
 from kstereo.models import BayesianRefiner, FusedRefiner
 
-__all__ = ["PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained"]
+__all__ = ["MatchStage", "PipelineResult", "StereoPipeline", "pipeline_from_args", "pretrained", "selection_from_args"]
+
+
+class MatchStage(NamedTuple):
+    """What the matching stage gives the refiner and the selection, at the matcher's precision.
+
+    ``match`` is the matcher's :class:`~kstereo.matching.MatchResult` (after propagation);
+    ``cues`` the :data:`~kstereo.matching.cues.CUE_NAMES` stack, ``peak_margin`` its
+    ``peak_margin`` channel and ``full_search_margin`` the full-resolution check
+    (:func:`~kstereo.matching.verification.full_search_margin`), each ``None`` where neither
+    the refiner nor the selection reads it.
+    """
+
+    match: MatchResult
+    cues: torch.Tensor | None
+    peak_margin: torch.Tensor | None
+    full_search_margin: torch.Tensor | None
 
 
 class PipelineResult(NamedTuple):
-    """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated`` mask
-    (``p_out <= threshold``, away from the raw map's discontinuities, not ambiguous and, with
-    the full-search check, the range's best match)."""
+    """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated``
+    mask (the semi-dense map, :class:`~kstereo.inference.selection.Selection`); ``screened`` is
+    ``p_out`` with ``inf`` where a screen refused the pixel (``validated`` is ``screened <=
+    threshold``) and ``stage`` the :class:`MatchStage` it was refined from."""
 
     disparity: torch.Tensor
     p_out: torch.Tensor
     raw_disparity: torch.Tensor
     validated: torch.Tensor
+    screened: torch.Tensor | None = None
+    stage: MatchStage | None = None
 
 
 class StereoPipeline(nn.Module):
-    """The semi-dense pipeline: coarse-to-fine ZNCC matching, then Bayesian refinement.
+    """The semi-dense pipeline: match -> refine -> select.
+
+    1. **Match**: coarse-to-fine ZNCC (:class:`~kstereo.matching.HierarchicalZNCCMatcher`),
+       optionally hypothesis propagation, the confidence cues and the full-search check the
+       selection reads (:meth:`match`).
+    2. **Refine**: the :class:`~kstereo.models.BayesianRefiner`'s single-pass prediction,
+       whatever the module's mode (:meth:`refine`).
+    3. **Select**: ``p_out <= threshold`` and the screens of the
+       :class:`~kstereo.inference.selection.Selection`.
+
+    Evaluation, the command lines and the benchmarks all run this object, so the figures we
+    report are those of the map users get.
 
     Args:
         refiner: a trained :class:`~kstereo.models.BayesianRefiner`.
         max_disparity: matcher range (inclusive); below the image width.
-        threshold: pixels with ``p_out <= threshold`` are validated.
+        selection: the semi-dense map's settings; ``None``: the defaults of
+            :class:`~kstereo.inference.selection.Selection`.
         window, levels: matcher settings (the refiner's radius sets the matcher's).
         tile: refine in tiles of this size (bounded memory, same result); ``None``: whole frame.
         fused: run the refiner through :class:`~kstereo.models.FusedRefiner` (same result,
-            ~5x faster and ~10x less memory on a CPU); ``None``: fused on CPU tensors only,
-            the layer-by-layer forward elsewhere (a GPU has the memory and runs whole-frame
-            convolutions fast).
+            faster and with far less memory on a CPU); ``None``: fused on CPU tensors only, the
+            layer-by-layer prediction elsewhere (a GPU runs whole-frame convolutions fast).
         backend: the matcher's back end (``"auto"``: the numba kernel for CPU tensors, the
             PyTorch path on any other device; ``"torch"`` runs the device-agnostic path on a CPU).
-        discontinuity_margin: pixels within this many px of a step of the raw disparity (window
-            fattening) or of the frame's edge (a window over the border) are not validated,
-            whatever their ``p_out`` (:mod:`kstereo.matching.discontinuities`); ``None``:
-            ``window // 2``, how far a window reaches; 0: ``p_out`` alone decides.
-        min_peak_margin: pixels whose coarsest-level peak margin (the ``peak_margin`` cue) is
-            below this are not validated, whatever their ``p_out``: ambiguous matches, e.g. a
-            repetitive texture matched at a wrong period
-            (:data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN`); 0: no such screen.
-        min_full_search_margin: pixels whose raw disparity (+- 1 px) matches worse than this
-            margin against the best other disparity of the whole range, and a quarter past it
-            (:func:`~kstereo.matching.verification.verification_range`: surfaces nearer than
-            the range), at full resolution are not validated
-            (:mod:`kstereo.matching.verification`: where the coarse-to-fine search missed the
-            best match). The default, 0
-            (:data:`~kstereo.matching.verification.MIN_FULL_SEARCH_MARGIN`), asks for the best
-            match; ``None`` skips the check. It costs a full search at full resolution:
-            24.5-25 ms a 640x480 frame with 160 disparities (searched to 200) on this project's
-            2-core CPU (the pipeline: 205-206 to 229-234 ms).
-        full_search_reach: pixels within this many px of one the full-search check refuses are
-            not validated either: window fattening beside a wrong raw surface
-            (:func:`~kstereo.matching.discontinuities.screen_p_out`). The default 0 refuses the
-            checked pixels alone; ``window // 2`` (3) trades density on the renders (``active``
-            54% instead of 65% on validation scenes) for fewer gross errors on real scenes.
         propagation: rounds of hypothesis propagation after matching
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
-            resolution, against the coarsest level's window fattening); 0: none. On a CPU it
-            costs 376 ms a 640x480 frame on 2 cores (473 ms on one); the shipped refiner was
-            trained without it.
+            resolution, against the coarsest level's window fattening); 0: none. The shipped
+            refiner was trained without it.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
           matched as one window vector over the channels)
-        - Output: :class:`PipelineResult`, four :math:`(B, 1, H, W)` tensors
+        - Output: :class:`PipelineResult` of :math:`(B, 1, H, W)` tensors
 
     Example:
         >>> pipe = StereoPipeline(BayesianRefiner(radius=2), max_disparity=16, levels=2)
@@ -90,47 +95,103 @@ class StereoPipeline(nn.Module):
         >>> out = pipe(left, torch.roll(left, -4, dims=-1))
         >>> out.disparity.shape, out.validated.dtype
         (torch.Size([1, 1, 32, 48]), torch.bool)
+        >>> torch.equal(out.validated, out.screened <= pipe.selection.threshold)
+        True
     """
 
     def __init__(
         self,
         refiner: BayesianRefiner,
         max_disparity: int = 160,
-        threshold: float = 0.05,
+        selection: Selection | None = None,
         window: int = 7,
         levels: int = 3,
         tile: int | None = None,
         fused: bool | None = None,
         backend: str = "auto",
-        discontinuity_margin: int | None = None,
         propagation: int = 0,
-        min_peak_margin: float = MIN_PEAK_MARGIN,
-        min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN,
-        full_search_reach: int = FULL_SEARCH_REACH,
     ) -> None:
         super().__init__()
-        check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
-        self.min_full_search_margin = min_full_search_margin
-        self.full_search_reach = full_search_reach
+        if selection is None:
+            selection = Selection()
+        if not isinstance(selection, Selection):
+            raise TypeError(f"selection must be a kstereo.inference.Selection, got {type(selection).__name__}")
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
-        self.propagation = propagation
-        self.min_peak_margin = float(min_peak_margin)
-        check_probability(threshold, "threshold")
-        self.discontinuity_margin = discontinuity_margin_for(discontinuity_margin, window)
+        self.selection = selection
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius, backend=backend)
-        self.threshold = float(threshold)
+        selection.margin(window)  # a bad margin is refused now
         if tile is not None:
             tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
-        self.tile = tile
-        self.fused = fused
+        self.tile, self.fused, self.propagation = tile, fused, propagation
+        self._options = {"window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend}
+
+    @property
+    def threshold(self) -> float:
+        """The selection's ``p_out`` threshold."""
+        return self.selection.threshold
+
+    @property
+    def max_disparity(self) -> int:
+        return self.matcher.max_disparity
+
+    def with_range(self, max_disparity: int) -> StereoPipeline:
+        """The same pipeline (the same refiner object, settings and selection) searching
+        ``0..max_disparity``: one per range of a dataset whose scenes give their own.
+
+        Example:
+            >>> pipe = StereoPipeline(BayesianRefiner(), 64, window=5)
+            >>> other = pipe.with_range(32)
+            >>> other.max_disparity, other.matcher.window, other.refiner is pipe.refiner
+            (32, 5, True)
+        """
+        if max_disparity == self.max_disparity:
+            return self
+        options = {**self._options, "propagation": self.propagation}
+        other = StereoPipeline(self.refiner, max_disparity, self.selection, **options)
+        return other.to(next(self.refiner.parameters()).device)
+
+    def settings(self) -> dict:
+        """JSON-ready settings of the matcher, the propagation and the selection (resolved).
+
+        Example:
+            >>> StereoPipeline(BayesianRefiner(), 64).settings()["discontinuity_margin"]
+            3
+        """
+        matcher = self.matcher
+        return {
+            "max_disparity": matcher.max_disparity,
+            "window": matcher.window,
+            "levels": matcher.levels,
+            "propagation": self.propagation,
+            **self.selection.settings(matcher.window),
+        }
+
+    @property
+    def matching_key(self) -> tuple:
+        """What :meth:`match`'s output depends on: pipelines with equal keys can share it."""
+        matcher = self.matcher
+        return (
+            matcher.max_disparity,
+            matcher.window,
+            matcher.levels,
+            matcher.radius,
+            self._options["backend"],
+            self.propagation,
+            self._needs_cues,
+            self.selection.needs_full_search,
+        )
+
+    @property
+    def _needs_cues(self) -> bool:
+        return bool(self.refiner.cue_channels) or self.selection.needs_peak_margin
 
     @classmethod
     def from_checkpoint(
         cls,
         path: str | Path,
         max_disparity: int = 160,
-        threshold: float = 0.05,
+        selection: Selection | None = None,
         device: str | torch.device | None = None,
         **options: Any,
     ) -> StereoPipeline:
@@ -143,14 +204,14 @@ class StereoPipeline(nn.Module):
         for key in ("window", "levels"):
             if key in config and key not in options:
                 options[key] = config[key]
-        pipe = cls(refiner, max_disparity, threshold, **options)
+        pipe = cls(refiner, max_disparity, selection, **options)
         return pipe.to(device) if device is not None else pipe
 
     @classmethod
     def from_pretrained(
         cls,
         max_disparity: int = 160,
-        threshold: float = 0.05,
+        selection: Selection | None = None,
         device: str | torch.device | None = None,
         outlier_branch: bool = True,
         **options: Any,
@@ -159,55 +220,46 @@ class StereoPipeline(nn.Module):
 
         ``options`` go to the constructor (``tile``, ``fused``, matcher ``window`` / ``levels``).
         """
-        return cls.from_checkpoint(shipped_weights(outlier_branch), max_disparity, threshold, device, **options)
+        return cls.from_checkpoint(shipped_weights(outlier_branch), max_disparity, selection, device, **options)
 
     @torch.no_grad()
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> PipelineResult:
-        return self._refine(self._match(left, right))
+        return self.refine(self.match(left, right))
 
     @torch.no_grad()
-    def _match(self, left: torch.Tensor, right: torch.Tensor) -> tuple:
-        """The matcher's part: the refiner's inputs (in its dtype), the cues, ``d_raw`` and the
-        screens' maps ``(peak margin, full-search margin)``, each ``None`` where not needed."""
+    def match(self, left: torch.Tensor, right: torch.Tensor) -> MatchStage:
+        """The matching stage of a pair: the refiner's inputs and the selection's maps."""
         # the matcher checks the pair (shape, dtype, finite) itself
-        if self.refiner.cue_channels or self.min_peak_margin:  # the screen reads the peak_margin cue
+        if self._needs_cues:
             match, cues = self.matcher.match_with_cues(left, right)
         else:
             match, cues = self.matcher(left, right), None
         if self.propagation:
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         full = None
-        if self.min_full_search_margin is not None:  # verifies the final raw map (the matcher checked the pair)
+        if self.selection.needs_full_search:  # verifies the final raw map
             d_max = verification_range(self.matcher.max_disparity, left.shape[-1])  # past the range: nearer surfaces
-            full = _full_search_margin(left, right, match.disparity, d_max, self.matcher.window)
-        dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
-        inputs = tuple(t.to(dtype) for t in (match.disparity, match.cost_volume, match.support))
-        peak = None if cues is None else cue_map(cues, "peak_margin")
-        cues = cues.to(dtype) if cues is not None and self.refiner.cue_channels else None
-        return inputs, cues, match.disparity, (peak, full)
+            full = full_search_margin(left, right, match.disparity, d_max, self.matcher.window)
+        peak = cue_map(cues, "peak_margin") if self.selection.needs_peak_margin else None
+        return MatchStage(match, cues, peak, full)
 
     @torch.no_grad()
-    def _refine(self, matched: tuple) -> PipelineResult:
-        """The refiner's part, from :meth:`_match`'s output."""
-        inputs, cues, raw, (peak, full) = matched
+    def refine(self, stage: MatchStage) -> PipelineResult:
+        """The refining and selection stages, from :meth:`match`'s output."""
+        match = stage.match
+        dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
+        inputs = tuple(t.to(dtype) for t in match)
+        cues = stage.cues.to(dtype) if stage.cues is not None and self.refiner.cue_channels else None
         fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
             disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
         else:
-            out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner(*inputs, cues)
+            out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner.predict(*inputs, cues)
             disparity, p_out = out.disparity, out.p_out
-        screened = screen_p_out(
-            p_out,
-            raw,
-            self.discontinuity_margin,
-            peak,
-            self.min_peak_margin,
-            full,
-            self.min_full_search_margin,
-            self.full_search_reach,
+        screened = self.selection.screen(
+            p_out, match.disparity, self.matcher.window, stage.peak_margin, stage.full_search_margin
         )
-        validated = screened <= self.threshold
-        return PipelineResult(disparity, p_out, raw, validated)
+        return PipelineResult(disparity, p_out, match.disparity, screened <= self.selection.threshold, screened, stage)
 
     def stream(
         self, pairs: Iterable[tuple[torch.Tensor, torch.Tensor] | BaseException], return_exceptions: bool = False
@@ -241,7 +293,7 @@ class StereoPipeline(nn.Module):
             if isinstance(item, BaseException):
                 return item
             try:
-                return self._match(*item)
+                return self.match(*item)
             except errors as err:
                 return err
 
@@ -261,7 +313,7 @@ class StereoPipeline(nn.Module):
                 return matched
             raise matched
         try:
-            return self._refine(matched)
+            return self.refine(matched)
         except errors as err:
             return err
 
@@ -271,27 +323,35 @@ def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
     return StereoPipeline.from_pretrained(outlier_branch=outlier_branch).refiner
 
 
-def pipeline_from_args(args: Any, max_disparity: int | None) -> StereoPipeline:
-    """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights),
-    ``--threshold``, ``--device``, ``--tile``, ``--propagation``, ``--min-peak-margin`` and
-    ``--min-full-search-margin`` and ``--full-search-reach`` (``args`` is their
-    :class:`argparse.Namespace`; the last two may be absent).
+def selection_from_args(args: Any) -> Selection:
+    """The :class:`~kstereo.inference.selection.Selection` of the command lines' ``--threshold``,
+    ``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin`` and
+    ``--full-search-reach`` (``args`` is their :class:`argparse.Namespace`; an absent one takes
+    the library's default)."""
+    defaults = Selection()
+    return Selection(
+        **{key: getattr(args, key, getattr(defaults, key)) for key in defaults.settings(7) if key != "threshold"},
+        threshold=args.threshold,
+    )
+
+
+def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | None = None) -> StereoPipeline:
+    """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights;
+    ``checkpoint`` overrides it), ``--device``, ``--tile``, ``--propagation`` and the selection's
+    options (:func:`selection_from_args`).
 
     Example:
         >>> from argparse import Namespace
         >>> args = Namespace(checkpoint=None, threshold=0.05, device="cpu", tile=None, propagation=0,
         ...                  min_peak_margin=0.2, min_full_search_margin=0.0)
         >>> pipe = pipeline_from_args(args, 64)
-        >>> pipe.matcher.max_disparity, pipe.min_peak_margin, pipe.min_full_search_margin
+        >>> pipe.matcher.max_disparity, pipe.selection.min_peak_margin, pipe.selection.min_full_search_margin
         (64, 0.2, 0.0)
     """
-    options = {
-        "tile": args.tile,
-        "propagation": args.propagation,
-        "min_peak_margin": args.min_peak_margin,
-        "min_full_search_margin": getattr(args, "min_full_search_margin", MIN_FULL_SEARCH_MARGIN),
-        "full_search_reach": getattr(args, "full_search_reach", FULL_SEARCH_REACH),
-    }
-    if args.checkpoint:
-        return StereoPipeline.from_checkpoint(args.checkpoint, max_disparity, args.threshold, args.device, **options)
-    return StereoPipeline.from_pretrained(max_disparity, args.threshold, args.device, **options)
+    options = {"tile": getattr(args, "tile", None), "propagation": getattr(args, "propagation", 0)}
+    selection = selection_from_args(args)
+    device = getattr(args, "device", None)
+    path = checkpoint or getattr(args, "checkpoint", None)
+    if path:
+        return StereoPipeline.from_checkpoint(path, max_disparity, selection, device, **options)
+    return StereoPipeline.from_pretrained(max_disparity, selection, device, **options)

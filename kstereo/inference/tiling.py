@@ -46,7 +46,7 @@ def refine_tiled(
     :func:`tile_halo`, with window origins on the context's pooling grid, so every pooled
     block a kept pixel sees is the one the full frame has. Peak memory grows with the tile,
     not the frame. Each tile runs through :class:`~kstereo.models.FusedRefiner` when
-    ``fused`` (the default), else through the layer-by-layer forward. ``cues`` go with the
+    ``fused`` (the default), else through :meth:`~kstereo.models.BayesianRefiner.predict`. ``cues`` go with the
     other inputs to a refiner that takes them.
 
     Shape:
@@ -66,7 +66,7 @@ def refine_tiled(
     disparity = torch.empty_like(d_raw)
     p_out = torch.empty_like(d_raw)
     with eval_mode(refiner):
-        run = FusedRefiner(refiner) if fused else refiner
+        run = FusedRefiner(refiner) if fused else refiner.predict  # the single pass, whatever the mode
         for y0 in range(0, height, tile):
             for x0 in range(0, width, tile):
                 ys, xs = max(0, y0 - halo), max(0, x0 - halo)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange, uintp
 
-from kstereo.matching._zncc_kernel import _column_product, row_window_sums
+from kstereo.matching._zncc_kernel import column_product, row_window_sums
 
 #: Pixels of a row segment: with a 7 px window's halo, 64 columns of products per disparity.
 SEGMENT = 58
@@ -104,7 +104,7 @@ def _zncc_direct(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, 
             return 0.0
         s_lr = 0.0
         for j in range(-half, half + 1):
-            s_lr += _column_product(left, right, y, x + j, d, half)
+            s_lr += column_product(left, right, y, x + j, d, half)
         n = channels * (2 * half + 1) ** 2
         z = (s_lr / n - mean_l[y, x] * mean_r[y, x - d]) / np.sqrt(prod)
         return min(max(z, -1.0), 1.0)

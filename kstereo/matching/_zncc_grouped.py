@@ -17,13 +17,13 @@ from kstereo.core.box import box_sum
 __all__ = ["grouped_volume", "shift_columns"]
 
 
-def _box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
+def padded_box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
     """Sum over a ``window x window`` neighbourhood with zeros outside the image."""
     pad = window // 2
     return box_sum(F.pad(x, (pad, pad, pad, pad)), window)
 
 
-def _zncc_from_sums(
+def zncc_from_sums(
     count: torch.Tensor,
     s_l: torch.Tensor,
     s_r: torch.Tensor,
@@ -32,6 +32,18 @@ def _zncc_from_sums(
     s_lr: torch.Tensor,
     eps: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """ZNCC and texturedness from the window sums of the two images.
+
+    Args:
+        count: values in each window (0 where it lies wholly outside the other image).
+        s_l, s_r: window sums of each image.
+        s_ll, s_rr: window sums of their squares.
+        s_lr: window sums of their product.
+        eps: textureless floor on the product of the window variances.
+
+    Returns:
+        The ZNCC in ``[-1, 1]`` (0 where textureless or empty) and where both windows have texture.
+    """
     n = count.clamp_min(1.0)
     mean_l, mean_r = s_l / n, s_r / n
     var_l = (s_ll / n - mean_l * mean_l).clamp_min(0.0)
@@ -78,8 +90,8 @@ def _chunk(
     r_sq_d = torch.stack([shift_columns(r_sq, d) for d in ds], 2)
     lr = (left[:, :, None] * shifted).sum(3)
     planes = (mask * channels, l_sum * mask, r_sum_d, l_sq * mask, r_sq_d, lr)
-    sums = [_box_sum(q.reshape(batch, groups * k, height, width), window) for q in planes]
-    zncc, textured = _zncc_from_sums(*sums, eps=eps)
+    sums = [padded_box_sum(q.reshape(batch, groups * k, height, width), window) for q in planes]
+    zncc, textured = zncc_from_sums(*sums, eps=eps)
     valid = textured & (sums[0] >= float(window * window * channels) - 0.5)
     shape = (batch, groups, k, height, width)
     return zncc.view(shape), valid.view(shape)

@@ -140,7 +140,7 @@ def _zncc_overlap(left, right, y, x, d, half, eps):
 
 
 @njit(cache=True, inline="always")
-def _column_product(left, right, y, xc, d, half):
+def column_product(left, right, y, xc, d, half):
     """Sum over the window's rows and all channels of left(., xc) * right(., xc - d)."""
     acc = 0.0
     for c in range(left.shape[0]):
@@ -171,7 +171,7 @@ def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, c
         if run[d, 0] == y and run[d, 1] == x - 1:  # slide the neighbour's window by a column
             xc = x + half
             if stamp[d, xc] != y:
-                cols[d, xc] = _column_product(left, right, y, xc, d, half)
+                cols[d, xc] = column_product(left, right, y, xc, d, half)
                 stamp[d, xc] = y
             s_lr = run[d, 2] + cols[d, xc] - cols[d, x - half - 1]
         else:
@@ -179,7 +179,7 @@ def _zncc_pixel(left, right, mean_l, var_l, mean_r, var_r, y, x, d, half, eps, c
             for j in range(-half, half + 1):
                 xc = x + j
                 if stamp[d, xc] != y:
-                    cols[d, xc] = _column_product(left, right, y, xc, d, half)
+                    cols[d, xc] = column_product(left, right, y, xc, d, half)
                     stamp[d, xc] = y
                 s_lr += cols[d, xc]
         run[d, 0] = y

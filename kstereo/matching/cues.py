@@ -33,10 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from kstereo.core.box import box_mean
+from kstereo.core.box import box_mean, replicate_interior
 from kstereo.core.checks import check_finite_number, check_odd, check_shape
-from kstereo.matching.lookalike import _frame_median, lookalike_disagreement
-from kstereo.matching.zncc import DEFAULT_EPS, _center, _zncc_volume, check_pair_and_disparity
+from kstereo.matching.lookalike import frame_median, lookalike_disagreement
+from kstereo.matching.zncc import DEFAULT_EPS, center_images, check_pair_and_disparity, zncc_volume_unchecked
 
 __all__ = [
     "CUE_NAMES",
@@ -51,13 +51,6 @@ __all__ = [
 
 #: The cue channels, in order.
 CUE_NAMES = ("texture", "intensity", "peak_margin", "uniqueness", "lookalike_behind", "lookalike_ahead")
-
-
-def _replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
-    """Pad an interior map (full windows only) back to full size by replicating its borders."""
-    if t.shape[-1] == 0 or t.shape[-2] == 0:  # no full window fits: one value for the frame
-        return t.new_zeros(t.shape[0], 1, t.shape[-2] + 2 * half, t.shape[-1] + 2 * half)
-    return F.pad(t, (half, half, half, half), mode="replicate")
 
 
 def window_moments(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,7 +70,7 @@ def window_moments(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torc
     mean = box_mean(image.mean(1, keepdim=True), window)
     square = box_mean((image * image).mean(1, keepdim=True), window)
     var = (square - mean * mean).clamp_min(0.0)
-    return _replicate_interior(mean, half), _replicate_interior(var, half).sqrt()
+    return replicate_interior(mean, half), replicate_interior(var, half).sqrt()
 
 
 def peak_margin(volume: torch.Tensor) -> torch.Tensor:
@@ -98,10 +91,25 @@ def peak_margin(volume: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(best), margin, torch.zeros_like(margin))
 
 
-def _upsample_nearest(coarse: torch.Tensor, height: int, width: int, factor: int) -> torch.Tensor:
-    """Each full-resolution pixel takes its ancestor's value ``factor`` times coarser, as the
-    matcher's chain of 2x upsamplings does (the pyramid floors odd sizes, so ``factor`` cannot
-    be read off the shapes)."""
+def upsample_ancestor(coarse: torch.Tensor, height: int, width: int, factor: int) -> torch.Tensor:
+    """Each full-resolution pixel's ancestor value, ``factor`` times coarser (nearest upsampling).
+
+    Pixel ``(y, x)`` takes ``coarse[..., y // factor, x // factor]``, clamped to the last row and
+    column, as the matcher's chain of 2x upsamplings does (the pyramid floors odd sizes, so
+    ``factor`` cannot be read off the shapes).
+
+    Args:
+        coarse: the coarse map, :math:`(*, h, w)`.
+        height, width: the full-resolution size.
+        factor: how many times coarser ``coarse`` is, e.g. ``2 ** (levels - 1)``.
+
+    Returns:
+        :math:`(*, H, W)`, a new tensor of ``coarse``'s dtype.
+
+    Example:
+        >>> upsample_ancestor(torch.tensor([[1, 2], [3, 4]]), 3, 5, 2).tolist()
+        [[1, 1, 2, 2, 2], [1, 1, 2, 2, 2], [3, 3, 4, 4, 4]]
+    """
     rows = (torch.arange(height, device=coarse.device) // factor).clamp(max=coarse.shape[-2] - 1)
     cols = (torch.arange(width, device=coarse.device) // factor).clamp(max=coarse.shape[-1] - 1)
     return coarse[..., rows[:, None], cols[None, :]]
@@ -138,11 +146,11 @@ def cue_channels(
         :math:`(B, 6, H, W)`, each channel of order 1.
     """
     height, width = disparity.shape[-2:]
-    scale = _frame_median(std).clamp_min(1e-12)
+    scale = frame_median(std).clamp_min(1e-12)
     log_std = torch.log(std + 1e-3 * scale)
-    texture = ((log_std - _frame_median(log_std)) / 2).clamp(-2, 2)
+    texture = ((log_std - frame_median(log_std)) / 2).clamp(-2, 2)
     intensity = ((grey - mean) / (std + 0.1 * scale)).clamp(-3, 3) / 3
-    up = _upsample_nearest(margin, height, width, 2 ** (levels - 1))
+    up = upsample_ancestor(margin, height, width, 2 ** (levels - 1))
     lookalikes = lookalike_disagreement(grey, std, disparity)
     return torch.cat([texture, intensity, up, _uniqueness(disparity, radius), lookalikes], 1).to(disparity.dtype)
 
@@ -186,7 +194,7 @@ def refresh_cues(
         True
     """
     check_shape(cues, "cues", ["B", str(len(CUE_NAMES)), "H", "W"])
-    grey_left = _center(left)
+    grey_left = center_images(left)
     std = window_moments(grey_left, window)[1]
     out = cues.clone()
     first = CUE_NAMES.index("uniqueness")
@@ -231,13 +239,13 @@ def confidence_cues(
         True
     """
     check_pair_and_disparity(left, right, disparity)
-    left, right = _center(left), _center(right)
+    left, right = center_images(left), center_images(right)
     mean, std = window_moments(left, window)
     coarse_l, coarse_r = left, right
     for _ in range(levels - 1):
         coarse_l, coarse_r = F.avg_pool2d(coarse_l, 2), F.avg_pool2d(coarse_r, 2)
     d_max = math.ceil(max_disparity / 2 ** (levels - 1))
-    volume, _ = _zncc_volume(coarse_l, coarse_r, d_max, window, DEFAULT_EPS)
+    volume, _ = zncc_volume_unchecked(coarse_l, coarse_r, d_max, window, DEFAULT_EPS)
     return cue_channels(left.mean(1, keepdim=True), mean, std, peak_margin(volume), disparity, radius, levels)
 
 

@@ -10,11 +10,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kstereo.core.box import replicate_interior
 from kstereo.core.checks import check_finite_number, check_odd
 from kstereo.layers.truncate import cost_volume_truncate
 from kstereo.matching._backend import compiled_kernels_apply, numba_available
-from kstereo.matching.cues import _replicate_interior, cue_channels, peak_margin, window_moments
-from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, _zncc_volume, check_stereo_pair
+from kstereo.matching.cues import cue_channels, peak_margin, upsample_ancestor, window_moments
+from kstereo.matching.zncc import (
+    DEFAULT_EPS,
+    center_images,
+    check_stereo_pair,
+    check_zncc_settings,
+    zncc_volume_unchecked,
+)
 
 __all__ = ["HierarchicalZNCCMatcher", "MatchResult", "numba_available"]
 
@@ -47,13 +54,6 @@ def _pyramid(image: torch.Tensor, levels: int) -> list[torch.Tensor]:
     for _ in range(levels - 1):
         out.append(_half_size(out[-1]))
     return out
-
-
-def _upsample_center(coarse: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Centre of the finer search: twice the coarse disparity of the parent pixel."""
-    rows = (torch.arange(height, device=coarse.device) // 2).clamp(max=coarse.shape[-2] - 1)
-    cols = (torch.arange(width, device=coarse.device) // 2).clamp(max=coarse.shape[-1] - 1)
-    return 2 * coarse[..., rows[:, None], cols[None, :]]
 
 
 class HierarchicalZNCCMatcher(nn.Module):
@@ -157,14 +157,14 @@ class HierarchicalZNCCMatcher(nn.Module):
         """``(MatchResult, extras)``; extras (with ``cues``): the centred left grey image, its
         window moments and the coarsest level's peak margin, else ``None``."""
         check_stereo_pair(left, right)
-        _check_settings(self.max_disparity, self.window, left.shape[-1])
+        check_zncc_settings(self.max_disparity, self.window, left.shape[-1])
         smallest = min(left.shape[-2:]) // 2 ** (self.levels - 1)
         if smallest < 1:
             raise ValueError(
                 f"levels={self.levels} halves the {tuple(left.shape[-2:])} image below one pixel; use fewer levels"
             )
-        pyr_l = _pyramid(_center(left), self.levels)
-        pyr_r = _pyramid(_center(right), self.levels)
+        pyr_l = _pyramid(center_images(left), self.levels)
+        pyr_r = _pyramid(center_images(right), self.levels)
         if self._use_numba(left, right):
             match, margin, moments = self._forward_numba(pyr_l, pyr_r, cues)
         else:
@@ -182,12 +182,12 @@ class HierarchicalZNCCMatcher(nn.Module):
         for level in reversed(range(self.levels)):
             left, right = pyr_l[level], pyr_r[level]
             d_max = self._level_max(level)
-            volume, _ = _zncc_volume(left, right, d_max, self.window, self.eps)
+            volume, _ = zncc_volume_unchecked(left, right, d_max, self.window, self.eps)
             if best is None:
                 center = torch.full_like(left[:, :1], d_max // 2, dtype=torch.long)
                 radius = d_max - d_max // 2
             else:
-                center = _upsample_center(best, *left.shape[-2:])
+                center = 2 * upsample_ancestor(best, *left.shape[-2:], 2)  # twice the parent's disparity
                 radius = self.radius
             offsets = torch.arange(-radius, radius + 1, device=left.device).view(1, -1, 1, 1)
             cand = center + offsets
@@ -283,6 +283,6 @@ class HierarchicalZNCCMatcher(nn.Module):
 
         def full_size(index: int) -> torch.Tensor:  # the kernel fills full windows only
             interior = torch.stack([m[index] for m in moments])[:, None, half : height - half, half : width - half]
-            return _replicate_interior(interior.to(device=device, dtype=dtype), half)
+            return replicate_interior(interior.to(device=device, dtype=dtype), half)
 
         return match, margin, (full_size(0), full_size(1).clamp_min(0).sqrt())

@@ -55,7 +55,7 @@ def lookalike_disagreement(grey: torch.Tensor, std: torch.Tensor, disparity: tor
         >>> [round(float(c), 2) for c in cues[0, :, 4, 12]]  # the foreground itself is fine
         [0.0, 0.0]
     """
-    inv_scale = 1.0 / (_LOOKALIKE_TOLERANCE * (std + 0.1 * _frame_median(std)).clamp_min(1e-12))
+    inv_scale = 1.0 / (_LOOKALIKE_TOLERANCE * (std + 0.1 * frame_median(std)).clamp_min(1e-12))
     if _compiled_lookalike(grey, inv_scale, disparity):
         return _lookalike_numba(grey, inv_scale, disparity)
     reach = max(max(abs(dy), abs(dx)) for dy, dx in _LOOKALIKE_OFFSETS)
@@ -90,6 +90,6 @@ def _lookalike_numba(grey: torch.Tensor, inv_scale: torch.Tensor, disparity: tor
     return torch.from_numpy(out)
 
 
-def _frame_median(x: torch.Tensor) -> torch.Tensor:
+def frame_median(x: torch.Tensor) -> torch.Tensor:
     """Median of each frame, from every 4th row and column (cheap, and stable enough)."""
     return x[..., ::4, ::4].flatten(1).median(1).values.view(-1, 1, 1, 1)

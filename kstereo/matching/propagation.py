@@ -150,10 +150,16 @@ def propagate_match(matcher, left: torch.Tensor, right: torch.Tensor, match, cue
         ('MatchResult', torch.Size([1, 6, 32, 48]))
     """
     from kstereo.matching.cues import refresh_cues
-    from kstereo.matching.zncc import _center
+    from kstereo.matching.zncc import center_images
 
     found = propagate_hypotheses(
-        _center(left), _center(right), *match, matcher.max_disparity, matcher.window, eps=matcher.eps, **options
+        center_images(left),
+        center_images(right),
+        *match,
+        matcher.max_disparity,
+        matcher.window,
+        eps=matcher.eps,
+        **options,
     )
     new = type(match)(*found)
     if cues is None:
@@ -201,12 +207,12 @@ def _inside(d: torch.Tensor, reach: int, half: int, max_disparity: int) -> torch
 
 def _propagate_torch(left, right, match, max_disparity, window, iterations, margin, eps):
     """The reference: every score read from the full ZNCC volume (any device)."""
-    from kstereo.matching.zncc import _zncc_volume
+    from kstereo.matching.zncc import zncc_volume_unchecked
 
     disparity, cost_volume, support = match
     half, radius = window // 2, cost_volume.shape[1] // 2
     pad, (height, width) = max(PROPAGATION_DISTANCES), disparity.shape[-2:]
-    volume, valid = _zncc_volume(left, right, max_disparity, window, eps)
+    volume, valid = zncc_volume_unchecked(left, right, max_disparity, window, eps)
     scores = torch.where(valid, volume, torch.full_like(volume, -math.inf))
     raw = disparity.long()
     current = raw

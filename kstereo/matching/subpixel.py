@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
-from kstereo.matching.zncc import _center, check_pair_and_disparity
+from kstereo.matching.zncc import center_images, check_pair_and_disparity
 
 __all__ = ["cost_interpolation", "image_interpolation"]
 
@@ -138,8 +138,8 @@ def image_interpolation(
     if max_disparity is not None:
         check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
     width = left.shape[-1]
-    a = _patches(_center(left), window)
-    r_patches = _patches(_center(right), window)
+    a = _patches(center_images(left), window)
+    r_patches = _patches(center_images(right), window)
     a = a - a.mean(1, keepdim=True)
     d0 = disparity.round().long()
 

@@ -35,7 +35,13 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd
 from kstereo.matching._backend import compiled_kernels_apply
-from kstereo.matching.zncc import DEFAULT_EPS, _center, _check_settings, check_pair_and_disparity, zncc_cost_volume
+from kstereo.matching.zncc import (
+    DEFAULT_EPS,
+    center_images,
+    check_pair_and_disparity,
+    check_zncc_settings,
+    zncc_cost_volume,
+)
 
 __all__ = [
     "FULL_SEARCH_OVERFLOW",
@@ -167,14 +173,14 @@ def full_search_margin(
         raise ValueError("disparity must be finite")
     check_odd(window, "window")
     check_finite_number(eps, "eps", minimum=0.0, strict=True)
-    _check_settings(max_disparity, window, left.shape[-1])
-    return _full_search_margin(left, right, disparity, max_disparity, window, eps)
+    check_zncc_settings(max_disparity, window, left.shape[-1])
+    return full_search_margin_unchecked(left, right, disparity, max_disparity, window, eps)
 
 
-def _full_search_margin(left, right, disparity, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS):
+def full_search_margin_unchecked(left, right, disparity, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS):
     """:func:`full_search_margin` without its input checks, for callers whose pair and raw
     disparity are the matcher's own, already checked (the pipeline: 1.3 ms a 640x480 frame)."""
-    left, right = _center(left), _center(right)
+    left, right = center_images(left), center_images(right)
     with torch.no_grad():
         if compiled_kernels_apply(left, right, disparity):
             margin = _margin_numba(left, right, disparity, max_disparity, window, eps)

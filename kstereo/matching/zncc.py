@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_same_shape, check_shape
-from kstereo.matching._zncc_grouped import _box_sum, _zncc_from_sums, grouped_volume
+from kstereo.matching._zncc_grouped import grouped_volume, padded_box_sum, zncc_from_sums
 
 __all__ = ["ZNCCCostVolume", "zncc_cost_volume", "check_stereo_pair"]
 
@@ -67,15 +67,35 @@ def _check_pair_layout(left: torch.Tensor, right: torch.Tensor) -> None:
         raise ValueError(f"left and right must be on the same device, got {left.device} and {right.device}")
 
 
-def _check_settings(max_disparity: int, window: int, width: int) -> None:
+def check_zncc_settings(max_disparity: int, window: int, width: int) -> None:
+    """Validate a matcher's search settings against the image width.
+
+    Args:
+        max_disparity: largest disparity searched, an integer ``>= 0``.
+        window: side of the correlation window, odd.
+        width: the image width; ``max_disparity`` must be smaller.
+
+    Raises:
+        ValueError: if a setting is out of range.
+    """
     check_finite_number(max_disparity, "max_disparity", minimum=0, integer=True)
     check_odd(window, "window")
     if max_disparity >= width:
         raise ValueError(f"max_disparity must be smaller than the image width {width}, got {max_disparity}")
 
 
-def _center(image: torch.Tensor) -> torch.Tensor:
-    # ZNCC is bias invariant; removing the global mean keeps E[x^2] - E[x]^2 accurate in float32.
+def center_images(image: torch.Tensor) -> torch.Tensor:
+    """Remove each image's global mean (over channels, rows and columns).
+
+    ZNCC is bias invariant, so the scores do not change, and the centred images keep the
+    window statistics ``E[x^2] - E[x]^2`` accurate in float32.
+
+    Args:
+        image: a batch of images, :math:`(B, C, H, W)`.
+
+    Returns:
+        The centred batch, same shape.
+    """
     return image - image.mean(dim=(1, 2, 3), keepdim=True)
 
 
@@ -113,7 +133,7 @@ def _check_volume_settings(
 def _group_center(x: torch.Tensor, groups: int | None) -> torch.Tensor:
     """Centred ``(B, G, C / G, H, W)`` stack; each group loses its own mean (ZNCC is blind to it)."""
     if groups is None:
-        return _center(x).unsqueeze(1)
+        return center_images(x).unsqueeze(1)
     b, c, h, w = x.shape
     x = x.reshape(b, groups, c // groups, h, w)
     return x - x.mean(dim=(2, 3, 4), keepdim=True)
@@ -218,10 +238,21 @@ def zncc_cost_volume(
     return (volume, valid) if return_valid else volume
 
 
-def _zncc_volume(
+def zncc_volume_unchecked(
     left: torch.Tensor, right: torch.Tensor, max_disparity: int, window: int, eps: float, chunk: int = 16
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Unchecked volume of already centred images; disparities may exceed the width."""
+    """The ZNCC volume of disparities ``0..max_disparity`` without input checks.
+
+    Args:
+        left, right: images already centred (:func:`center_images`), :math:`(B, C, H, W)`.
+        max_disparity: largest disparity (inclusive); it may exceed the width.
+        window: odd side of the correlation window.
+        eps: textureless floor on the product of the window variances.
+        chunk: disparities evaluated at once.
+
+    Returns:
+        The volume and its validity mask, both :math:`(B, D + 1, H, W)`.
+    """
     batch, channels, height, width = left.shape
 
     # Channel sums first: the window vector spans every channel.
@@ -243,8 +274,8 @@ def _zncc_volume(
         r_sum_d = _shift_stack(r_sum, ds)[:, :, 0]
         r_sq_d = _shift_stack(r_sq, ds)[:, :, 0]
         lr = (left[:, None] * shifted).sum(2)
-        sums = [_box_sum(q, window) for q in (mask * channels, l_sum * mask, r_sum_d, l_sq * mask, r_sq_d, lr)]
-        zncc, textured = _zncc_from_sums(*sums, eps=eps)
+        sums = [padded_box_sum(q, window) for q in (mask * channels, l_sum * mask, r_sum_d, l_sq * mask, r_sq_d, lr)]
+        zncc, textured = zncc_from_sums(*sums, eps=eps)
         volumes.append(zncc)
         valids.append(textured & (sums[0] >= full - 0.5))
     return torch.cat(volumes, 1), torch.cat(valids, 1)

@@ -18,7 +18,7 @@ _LANES = 8
 _Step = tuple[Literal["linear", "leaky_relu", "leaky_hardswish", "hardswish_scaled"], object]
 
 
-def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+def linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
     """(out, in) weight and bias (zeros without one) of a 1x1 layer; variational layers give their means."""
     if isinstance(module, VariationalConv1x1):
         weight, bias = module.weight_mu.flatten(1), module.bias_mu
@@ -27,7 +27,7 @@ def _linear_weights(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
     return weight, weight.new_zeros(weight.shape[0]) if bias is None else bias
 
 
-def _prepared(steps: list[_Step]) -> list[_Step]:
+def prepared(steps: list[_Step]) -> list[_Step]:
     """Steps with each layer's weights as (out, in) contiguous matrix and bias, read once per call.
 
     A leaky hardswish between two layers becomes PyTorch's hardswish plus a scaled add, two
@@ -38,7 +38,7 @@ def _prepared(steps: list[_Step]) -> list[_Step]:
     scale_next = 1.0
     for i, (kind, arg) in enumerate(steps):
         if kind == "linear":
-            weight, bias = _linear_weights(arg)
+            weight, bias = linear_weights(arg)
             weight, scale_next = weight * scale_next, 1.0
             if _folded(steps, i + 1):
                 weight, bias = weight * 3.0, bias * 3.0
@@ -50,7 +50,7 @@ def _prepared(steps: list[_Step]) -> list[_Step]:
 
 
 def _folded(steps: list[_Step], i: int) -> bool:
-    """Whether step ``i`` is a leaky hardswish between two products, the one :func:`_prepared` folds."""
+    """Whether step ``i`` is a leaky hardswish between two products, the one :func:`prepared` folds."""
     return (
         0 < i < len(steps) - 1
         and steps[i][0] == "leaky_hardswish"
@@ -80,7 +80,8 @@ def _padded(steps: list[_Step]) -> list[_Step]:
     return out
 
 
-def _is_pointwise_conv(module: nn.Module) -> bool:
+def is_pointwise_conv(module: nn.Module) -> bool:
+    """Whether ``module`` is a plain 1x1 ``nn.Conv2d`` (stride 1, no dilation, one group)."""
     return (
         isinstance(module, nn.Conv2d)
         and module.kernel_size == (1, 1)
@@ -90,11 +91,11 @@ def _is_pointwise_conv(module: nn.Module) -> bool:
     )
 
 
-def _pointwise_steps(layers: nn.Sequential, name: str) -> list[_Step]:
+def pointwise_steps(layers: nn.Sequential, name: str) -> list[_Step]:
     """The per-pixel steps of a sequence of 1x1 layers, activations and (flattened) dropout."""
     steps: list[_Step] = []
     for module in layers:
-        if isinstance(module, VariationalConv1x1) or _is_pointwise_conv(module):
+        if isinstance(module, VariationalConv1x1) or is_pointwise_conv(module):
             steps.append(("linear", module))
         elif isinstance(module, nn.LeakyReLU):
             steps.append(("leaky_relu", float(module.negative_slope)))
@@ -107,7 +108,7 @@ def _pointwise_steps(layers: nn.Sequential, name: str) -> list[_Step]:
     return steps
 
 
-def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tensor:
+def run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tensor:
     """Apply prepared ``steps`` to pixel rows; activations work in place, on ``x`` itself only if ``owned``."""
     for kind, arg in steps:
         if kind == "linear":
@@ -119,7 +120,7 @@ def _run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tens
             x, owned = x.clone(), True
         if kind == "leaky_relu":
             x = F.leaky_relu_(x, arg)
-        elif kind == "hardswish_scaled":  # 3 * leaky_hardswish(u / 3), see _prepared
+        elif kind == "hardswish_scaled":  # 3 * leaky_hardswish(u / 3), see prepared
             x = F.hardswish(x).add_(x, alpha=arg)
         else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x = x * clamp(x / 2 + 1/2 + slope, slope, 1 + slope)
             x = x.mul_(x.mul(0.5).add_(0.5 + arg).clamp_(arg, 1.0 + arg))

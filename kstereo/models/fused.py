@@ -30,7 +30,7 @@ from torch import nn
 
 from kstereo.core.checks import check_finite_number
 from kstereo.layers.context import upsample_level, upsample_level_into
-from kstereo.models._fused_steps import _is_pointwise_conv, _linear_weights, _pointwise_steps, _prepared, _run
+from kstereo.models._fused_steps import is_pointwise_conv, linear_weights, pointwise_steps, prepared, run
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
 __all__ = ["FusedRefiner"]
@@ -120,16 +120,16 @@ class FusedRefiner(nn.Module):
         ):
             raise ValueError("FusedRefiner needs an odd square stem convolution with 'same' replicate padding")
         for conv in refiner.context.level_convs:
-            if not _is_pointwise_conv(conv):
+            if not is_pointwise_conv(conv):
                 raise ValueError(f"FusedRefiner needs 1x1 context convolutions, got kernel {conv.kernel_size}")
         self.refiner = refiner
         self.band_rows = band_rows
         self.chunk_pixels = chunk_pixels
         self._stem_slope = float(refiner.stem[1].negative_slope)
-        self._shared = _pointwise_steps(refiner.shared, "shared")
-        self._regression = _pointwise_steps(refiner.regression, "regression")
+        self._shared = pointwise_steps(refiner.shared, "shared")
+        self._regression = pointwise_steps(refiner.regression, "regression")
         if refiner.outlier is not None:
-            outlier = _pointwise_steps(refiner.outlier, "outlier")
+            outlier = pointwise_steps(refiner.outlier, "outlier")
             if not outlier or outlier[0][0] != "linear":
                 raise ValueError("the outlier branch must start with a 1x1 layer")
             self._outlier_first = outlier[0][1]
@@ -172,7 +172,7 @@ class FusedRefiner(nn.Module):
             high, low, total, count = _block_stats(*source, step)
             previous = window
             # the level's 1x1 convolution on pixel rows, one product per statistic (no concat)
-            weight, bias = _linear_weights(conv)
+            weight, bias = linear_weights(conv)
             c = stem.shape[1]
             out = bias.expand(high.shape[0] * high.shape[2] * high.shape[3], -1).clone()
             for i, t in enumerate((high, total / count, low)):
@@ -201,19 +201,19 @@ class FusedRefiner(nn.Module):
     def _plan(self, split: int) -> dict:
         """This call's weights. The two layers that read the context (the first shared one and
         the first outlier one) become one product per context part, stacked along outputs."""
-        first, first_bias = _linear_weights(self._shared[0][1])
+        first, first_bias = linear_weights(self._shared[0][1])
         context_w, context_b = first, first_bias
         plan = {
             "width": first.shape[0],
-            "shared": _prepared(self._shared[1:]),
-            "regression": _prepared(self._regression),
+            "shared": prepared(self._shared[1:]),
+            "regression": prepared(self._regression),
         }
         if self.refiner.outlier is not None:
-            weight, bias = _linear_weights(self._outlier_first)
+            weight, bias = linear_weights(self._outlier_first)
             ctx = first.shape[1]
             context_w, context_b = torch.cat([first, weight[:, :ctx]]), torch.cat([first_bias, bias])
             plan["outlier_from_shared"] = weight[:, ctx:].t().contiguous()
-            plan["outlier"] = _prepared(self._outlier)
+            plan["outlier"] = prepared(self._outlier)
         plan["from_stem"] = context_w[:, :split].t().contiguous()
         plan["from_levels"] = context_w[:, split:].t().contiguous()
         plan["context_bias"] = context_b
@@ -233,11 +233,11 @@ class FusedRefiner(nn.Module):
             both = torch.addmm(plan["context_bias"], stem[s:e], plan["from_stem"]).addmm_(
                 levels[s:e], plan["from_levels"]
             )
-            shared = _run(plan["shared"], both[:, :width], owned=True)
-            delta[s:e] = _run(plan["regression"], shared)[:, 0]
+            shared = run(plan["shared"], both[:, :width], owned=True)
+            delta[s:e] = run(plan["regression"], shared)[:, 0]
             if logit is not None:
                 outlier = both[:, width:].addmm_(shared, plan["outlier_from_shared"])
-                logit[s:e] = _run(plan["outlier"], outlier, owned=True)[:, 0]
+                logit[s:e] = run(plan["outlier"], outlier, owned=True)[:, 0]
         return delta, logit
 
     @torch.no_grad()

@@ -38,8 +38,8 @@ from kstereo.layers import (
     VariationalConv1x1,
 )
 from kstereo.layers.padding import ReplicateConv2d
-from kstereo.models.sampling import _stochastic_layers, mc_mode
-from kstereo.models.settings import _check_widths, _evidence_weights
+from kstereo.models.sampling import mc_mode, stochastic_layers
+from kstereo.models.settings import check_widths, evidence_weights
 
 __all__ = ["BayesianRefiner", "RefinerOutput"]
 
@@ -132,8 +132,8 @@ class BayesianRefiner(nn.Module):
         check_finite_number(cue_channels, "cue_channels", minimum=0, integer=True)
         regression_channels, hardswish_channels = tuple(regression_channels), tuple(hardswish_channels)
         outlier_channels = tuple(outlier_channels)
-        _check_widths(regression_channels, hardswish_channels, outlier_channels, variational_regression,
-                      variational_outlier, outlier_branch)  # fmt: skip
+        check_widths(regression_channels, hardswish_channels, outlier_channels, variational_regression,
+                     variational_outlier, outlier_branch)  # fmt: skip
         self.radius = radius
         self.taps = 2 * radius + 1
         self.has_outlier_branch = outlier_branch
@@ -167,7 +167,7 @@ class BayesianRefiner(nn.Module):
         else:
             self.outlier = None
             self.head = None
-        evidence = _evidence_weights(p_out_calibration, cue_channels)
+        evidence = evidence_weights(p_out_calibration, cue_channels)
         # a setting, not a weight (the state dict stays the same), but it follows .to()
         self.register_buffer("evidence_weights", torch.tensor(evidence).view(1, -1, 1, 1), persistent=False)
 
@@ -305,7 +305,7 @@ class BayesianRefiner(nn.Module):
             ...     torch.equal(model.predict(d, v, s).disparity, model.predict(d, v, s).disparity)
             True
         """
-        with eval_mode(self), _stochastic_layers(self, sample=False):
+        with eval_mode(self), stochastic_layers(self, sample=False):
             return self(d_raw, cost_volume, support, cues)
 
     @torch.no_grad()

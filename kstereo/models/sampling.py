@@ -18,7 +18,7 @@ __all__ = ["mc_mode"]
 
 
 @contextlib.contextmanager
-def _stochastic_layers(model: nn.Module, sample: bool) -> Iterator[nn.Module]:
+def stochastic_layers(model: nn.Module, sample: bool) -> Iterator[nn.Module]:
     """Set every MCDropout's ``mc`` to ``sample`` and every variational layer's ``mode`` to
     ``"sample"`` or ``"mean"`` for the block, then restore each one's own setting (also on errors)."""
     dropouts = [m for m in model.modules() if isinstance(m, MCDropout)]
@@ -59,5 +59,5 @@ def mc_mode(model: nn.Module) -> Iterator[nn.Module]:
         >>> torch.equal(model(d, v, s).disparity, model(d, v, s).disparity)
         True
     """
-    with _stochastic_layers(model, sample=True):
+    with stochastic_layers(model, sample=True):
         yield model

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from kstereo.core.checks import check_finite_number
 
 
-def _evidence_weights(calibration: Sequence[float], cue_channels: int) -> list[float]:
+def evidence_weights(calibration: Sequence[float], cue_channels: int) -> list[float]:
     """The evidence weights after ``(scale, shift)`` in ``p_out_calibration``; checks the length."""
     calibration = [float(v) for v in calibration]
     if len(calibration) not in (2, cue_channels + 3):
@@ -20,7 +20,7 @@ def _evidence_weights(calibration: Sequence[float], cue_channels: int) -> list[f
     return calibration[2:]
 
 
-def _check_widths(
+def check_widths(
     regression: tuple,
     hardswish: tuple,
     outlier: tuple,
@@ -28,6 +28,16 @@ def _check_widths(
     variational_outlier: int,
     branch: bool,
 ) -> None:
+    """Check the layer widths of :class:`~kstereo.models.BayesianRefiner`.
+
+    Args:
+        regression, hardswish, outlier: the ``*_channels`` settings.
+        variational_regression, variational_outlier: how many of those layers are variational.
+        branch: whether the refiner has an outlier branch.
+
+    Raises:
+        ValueError: if a width or count does not fit the architecture.
+    """
     if len(regression) != 2:
         raise ValueError(f"regression_channels must name the 2 shared layers, got {regression}")
     if not 0 <= variational_regression <= len(hardswish):

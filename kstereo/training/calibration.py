@@ -31,7 +31,7 @@ import torch
 
 from kstereo.core.checks import check_finite_number, check_probability
 from kstereo.models import BayesianRefiner, FusedRefiner
-from kstereo.models.settings import _evidence_weights
+from kstereo.models.settings import evidence_weights
 
 __all__ = [
     "fit_delta_offset",
@@ -58,7 +58,7 @@ def with_p_out_calibration(refiner: BayesianRefiner, calibration: Sequence[float
     """
     if not refiner.has_outlier_branch:
         raise ValueError("a refiner without an outlier branch has no p_out calibration")
-    evidence = _evidence_weights(calibration, refiner.cue_channels)
+    evidence = evidence_weights(calibration, refiner.cue_channels)
     out = copy.deepcopy(refiner)
     out.head.calibration = tuple(float(v) for v in calibration[:2])
     out.evidence_weights = torch.tensor(evidence, dtype=out.evidence_weights.dtype).view(1, -1, 1, 1)
@@ -199,8 +199,8 @@ def _validated_errors(refiner: BayesianRefiner, record: dict, max_disparity: int
     """Signed ``d_hat - d_gt`` on one record's evaluable pixels that the pipeline's screens it can
     apply without the images validate: ``p_out <= threshold``, away from raw steps and the frame's
     edge, a sound coarsest-level peak margin where the record has the cues."""
+    from kstereo.inference.selection import MIN_PEAK_MARGIN, screen_p_out
     from kstereo.matching.cues import cue_map
-    from kstereo.matching.discontinuities import MIN_PEAK_MARGIN, screen_p_out
 
     out, gt, evaluable, cues, d_raw = _refined_record(refiner, record, max_disparity)
     peak = cue_map(cues, "peak_margin") if cues is not None else None

@@ -9,6 +9,7 @@ import lightning as L
 import torch
 
 from kstereo.core.checks import check_finite_number, check_probability
+from kstereo.inference.selection import Selection
 from kstereo.losses import AdaptiveMixtureLoss, InlierReward, MixtureSigmaNLL, SigmaSchedule
 from kstereo.models import BayesianRefiner
 
@@ -63,6 +64,11 @@ class RefinerModule(L.LightningModule):
         lr, weight_decay: AdamW settings; the learning rate decays by cosine to ``lr_min``.
         pixels_per_epoch: ``N`` above, or ``None`` for the data module's.
         threshold: p_out threshold of the validated metrics.
+        selection: the other settings of the validated metrics' selection, as keyword arguments
+            of :class:`~kstereo.inference.selection.Selection` (``None``: its defaults). The
+            validation selects as the pipeline does, so the checkpoint chosen by
+            ``val/mae_validated`` is chosen on the map users get; the data module's validation
+            records carry the maps the screens read.
         max_bad_steps: consecutive non-finite losses tolerated before training stops.
 
     Example:
@@ -88,6 +94,7 @@ class RefinerModule(L.LightningModule):
         pixels_per_epoch: float | None = None,
         threshold: float = 0.05,
         max_bad_steps: int = 20,
+        selection: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -95,6 +102,10 @@ class RefinerModule(L.LightningModule):
         if pixels_per_epoch is not None:
             check_finite_number(pixels_per_epoch, "pixels_per_epoch", minimum=0.0, strict=True)
         check_probability(threshold, "threshold")
+        try:
+            self.selection = Selection(threshold=threshold, **dict(selection or {}))
+        except TypeError as err:
+            raise ValueError(f"model.selection: {err}") from None
         self.model = BayesianRefiner(**(model or {}))
         # the schedule, the NLL and the reward, as any training loop can use them
         self.objective = AdaptiveMixtureLoss(
@@ -213,34 +224,92 @@ class RefinerModule(L.LightningModule):
         return terms["loss"]
 
     def on_validation_epoch_start(self) -> None:
-        self._val_sums = torch.zeros(7, dtype=torch.float64)
+        self._val_rows: dict[int, torch.Tensor] = {}  # per validation record: its sums
+        self._val_window = self._matcher_window()
+
+    def _matcher_window(self) -> int:
+        """The window of the matcher behind the validation records (the discontinuity margin's
+        default is half of it)."""
+        matcher = getattr(getattr(self._attached_trainer(), "datamodule", None), "matcher", None)
+        if matcher is not None:
+            return int(matcher.window)
+        if self.selection.discontinuity_margin is None:
+            raise ValueError(
+                "validation without a StereoDataModule does not know the matcher's window: set "
+                "model.selection.discontinuity_margin (half the window; 0: no such screen)"
+            )
+        return 1  # unused: the margin is explicit
+
+    def _attached_trainer(self):
+        try:
+            return self.trainer
+        except RuntimeError:  # a module run by hand, outside a Trainer
+            return None
+
+    def _selection_maps(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
+        maps = {}
+        for key, needed in (
+            ("peak_margin", self.selection.needs_peak_margin),
+            ("full_search_margin", self.selection.needs_full_search),
+        ):
+            if needed and key not in batch:
+                raise ValueError(
+                    f"the validation batches carry no {key!r}, which model.selection's screens read: validate "
+                    "with kstereo.data.datamodule.StereoDataModule, or turn that screen off in model.selection"
+                )
+            maps[key] = batch[key] if needed else None
+        return maps
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
-        # Pixel-weighted over the whole validation set: sums here, ratios at epoch end.
-        out = self.model(*self._inputs(batch))
+        # Pixel-weighted over the whole validation set: sums per record here, ratios at epoch end.
+        out = self.model.predict(*self._inputs(batch))  # the pipeline's single pass
+        screened = self.selection.screen(out.p_out, batch["d_raw"], self._val_window, **self._selection_maps(batch))
         known = batch["valid"].bool() & torch.isfinite(batch["disparity"])
         error = torch.where(known, (out.disparity - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
         raw_error = torch.where(known, (batch["d_raw"] - batch["disparity"]).abs(), torch.zeros_like(out.disparity))
-        validated = known & (out.p_out <= self.hparams.threshold)
-        sums = (
-            torch.stack(
-                [
-                    known.sum(),
-                    validated.sum(),
-                    error.sum(),
-                    error[validated].sum(),
-                    raw_error[validated].sum(),
-                    (1 - out.p_out).sum() / out.p_out[0].numel(),
-                    out.p_out.new_tensor(float(out.p_out.shape[0])),  # images, however the loader batches them
-                ]
-            )
-            .double()
-            .cpu()
-        )
-        self._val_sums += sums
+        validated = known & (screened <= self.selection.threshold)
+        per_image = torch.stack(
+            [
+                known.sum((1, 2, 3)),
+                validated.sum((1, 2, 3)),
+                error.sum((1, 2, 3)),
+                (error * validated).sum((1, 2, 3)),
+                (raw_error * validated).sum((1, 2, 3)),
+                (1 - out.p_out).mean((1, 2, 3)),
+                torch.ones_like(out.p_out[:, 0, 0, 0]),  # images, however the loader batches them
+            ],
+            1,
+        ).double()
+        indices = batch.get("index")
+        for b, row in enumerate(per_image.cpu()):
+            # a record the distributed sampler repeats to even out the shards overwrites itself
+            key = int(indices[b]) if indices is not None else -1 - len(self._val_rows)
+            self._val_rows[key] = row
+
+    def _reduced_validation_sums(self) -> torch.Tensor:
+        """The sums over every validation record, each counted once across processes.
+
+        Under DDP each process holds its shard's rows by record index; the padding sampler
+        repeats a few records on other processes with the same rows, so the rows are combined
+        by their maximum (every sum is >= 0 and a process that did not see a record holds 0)
+        and then added up. Records without an index (another loader) are added as they come.
+        """
+        indexed = {k: v for k, v in self._val_rows.items() if k >= 0}
+        loose = sum((v for k, v in self._val_rows.items() if k < 0), torch.zeros(7, dtype=torch.float64))
+        trainer = self._attached_trainer()
+        distributed = trainer is not None and trainer.world_size > 1
+        size = torch.tensor([max(indexed, default=-1) + 1], device=self.device)
+        size = int(_all_reduce(size, "max")) if distributed else int(size)
+        table = torch.zeros(size, 7, dtype=torch.float64)
+        for k, row in indexed.items():
+            table[k] = row
+        if distributed:
+            table = _all_reduce(table.to(self.device), "max").cpu()
+            loose = _all_reduce(loose.to(self.device), "sum").cpu()
+        return table.sum(0) + loose
 
     def on_validation_epoch_end(self) -> None:
-        known, validated, err_all, err_val, raw_val, inliers, images = self._val_sums.tolist()
+        known, validated, err_all, err_val, raw_val, inliers, images = self._reduced_validation_sums().tolist()
         metrics = {
             "val/mae_all": err_all / max(known, 1.0),
             # no validated pixel: report the worst case so checkpoint selection never prefers it
@@ -249,12 +318,22 @@ class RefinerModule(L.LightningModule):
             "val/density": validated / max(known, 1.0),
             "val/inlier_ratio": inliers / max(images, 1.0),
         }
-        self.log_dict(metrics, prog_bar=False)
-        self.log("val_mae", metrics["val/mae_validated"], prog_bar=True)
-        self.log("val_density", metrics["val/density"], prog_bar=True)
+        # already the whole set's figures, equal on every process: their mean over processes is them
+        self.log_dict(metrics, prog_bar=False, sync_dist=True)
+        self.log("val_mae", metrics["val/mae_validated"], prog_bar=True, sync_dist=True)
+        self.log("val_density", metrics["val/density"], prog_bar=True, sync_dist=True)
 
     def configure_optimizers(self):
         optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         epochs = max(1, int(self.trainer.max_epochs or 1)) if self.trainer is not None else 1
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs, eta_min=self.hparams.lr_min)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+
+def _all_reduce(tensor: torch.Tensor, op: str) -> torch.Tensor:
+    """``tensor`` reduced over the default process group (``"max"`` or ``"sum"``)."""
+    import torch.distributed as dist
+
+    reduce_op = dist.ReduceOp.MAX if op == "max" else dist.ReduceOp.SUM
+    dist.all_reduce(tensor, op=reduce_op)
+    return tensor

@@ -83,10 +83,10 @@ def test_domain_matrix_on_the_validation_split(tmp_path, weights):
     """The matrix to choose on: every profile's validation scenes and the training mixture's, no
     Motorcycle (a test scene); other split names are refused."""
     from kstereo.evaluation.domains import domain_matrix
-    from kstereo.inference.weights import load_refiner
+    from kstereo.inference import StereoPipeline
 
-    refiners = {"refiner": load_refiner(weights)[0]}
-    size = {"count": 1, "height": 48, "width": 72, "max_disparity": 16, "progress": False}
+    refiners = {"refiner": StereoPipeline.from_checkpoint(weights, 16)}
+    size = {"count": 1, "height": 48, "width": 72, "progress": False}
     path = domain_matrix(refiners, tmp_path / "v", profiles=("passive",), split="validation", **size)
     rows = json.loads((tmp_path / "v" / "domains.json").read_text())
     assert list(rows) == ["passive", "randomised"] and "1 validation scenes each" in path.read_text()
@@ -111,14 +111,12 @@ def test_evaluate_cli_with_propagation(tmp_path, weights):
 
 def test_cli_defaults_are_the_library_constant():
     from kstereo.evaluate import _parser
-    from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN
-    from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
+    from kstereo.inference.pipeline import selection_from_args
+    from kstereo.inference.selection import Selection
     from kstereo.refine import _parser as refine_parser
 
     for args in (_parser().parse_args([]), refine_parser().parse_args(["l.png", "r.png", "--output", "o"])):
-        assert args.min_peak_margin == MIN_PEAK_MARGIN
-        assert args.min_full_search_margin == MIN_FULL_SEARCH_MARGIN
-        assert args.full_search_reach == FULL_SEARCH_REACH
+        assert selection_from_args(args) == Selection()
 
 
 def test_full_search_check_can_be_switched_off_and_rejects_bad_margins(capsys):

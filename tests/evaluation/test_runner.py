@@ -3,19 +3,28 @@ import torch
 
 from kstereo.evaluation import evaluate_pairs
 from kstereo.evaluation.report import markdown_tables
+from kstereo.inference import StereoPipeline
+from kstereo.inference.selection import Selection
 from kstereo.models import BayesianRefiner
+
+
+def _pipe(max_disparity: int, refiner: BayesianRefiner | None = None, **selection) -> StereoPipeline:
+    refiner = BayesianRefiner().eval() if refiner is None else refiner
+    return StereoPipeline(refiner, max_disparity, Selection(**selection), levels=2)
 
 
 def test_evaluating_no_pairs_is_named():
     with pytest.raises(ValueError, match="no pairs to evaluate"):
-        evaluate_pairs([], {"refiner": BayesianRefiner()}, 16, progress=False)
+        evaluate_pairs([], {"refiner": _pipe(16)}, progress=False)
 
 
 def test_a_pair_without_ground_truth_is_named():
-    import torch
-
     with pytest.raises(ValueError, match="pair 0 lacks disparity"):
-        evaluate_pairs([{"left": torch.rand(1, 8, 24), "right": torch.rand(1, 8, 24)}], {}, 8, progress=False)
+        evaluate_pairs([{"left": torch.rand(1, 8, 24), "right": torch.rand(1, 8, 24)}], {"r": _pipe(8)}, progress=False)
+    with pytest.raises(ValueError, match="needs at least one pipeline"):
+        evaluate_pairs(_pairs(None), {}, progress=False)
+    with pytest.raises(TypeError, match=r"pipelines\['r'\] must be a StereoPipeline, got BayesianRefiner"):
+        evaluate_pairs(_pairs(None), {"r": BayesianRefiner()}, progress=False)
 
 
 def _pairs(*max_disparities):
@@ -32,8 +41,8 @@ def _pairs(*max_disparities):
 @pytest.fixture(scope="module")
 def run():
     torch.manual_seed(0)
-    refiners = {"refiner": BayesianRefiner().eval(), "other": BayesianRefiner().eval()}
-    return evaluate_pairs(_pairs(None, 20), refiners, 12, levels=2, progress=False)
+    pipelines = {"refiner": _pipe(12), "other": _pipe(12)}
+    return evaluate_pairs(_pairs(None, 20), pipelines, progress=False)
 
 
 def test_each_pair_is_searched_to_its_own_max_disparity(run):
@@ -98,9 +107,7 @@ def test_the_discontinuity_margin_narrows_the_validated_pixels_not_the_calibrati
     tiny = RenderConfig(height=48, width=64, min_disparity=2, max_disparity=12, supersample=1)
     pairs = [render_scene(seed, tiny) for seed in (3, 4)]
     refiner = BayesianRefiner().eval()
-    runs = {
-        m: evaluate_pairs(pairs, {"r": refiner}, 16, levels=2, progress=False, discontinuity_margin=m) for m in (0, 3)
-    }
+    runs = {m: evaluate_pairs(pairs, {"r": _pipe(16, refiner, discontinuity_margin=m)}, progress=False) for m in (0, 3)}
     plain, guarded = (runs[m].results for m in (0, 3))
     assert guarded["discontinuity_margin"] == 3 and plain["discontinuity_margin"] == 0
     assert guarded["generalisation"]["r"]["density"] < plain["generalisation"]["r"]["density"]
@@ -118,7 +125,7 @@ def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
     near = pairs[0]["disparity"].clone()
     near[..., :20, :] = 40.0  # the top rows nearer than the 24 px search range (the scene: ~16 px)
     pairs[0] = {**pairs[0], "disparity": near}
-    run = evaluate_pairs(pairs, {"refiner": BayesianRefiner().eval()}, 24, levels=2, progress=False)
+    run = evaluate_pairs(pairs, {"refiner": _pipe(24)}, progress=False)
     known = torch.isfinite(near) & (near > 0) & (torch.arange(64) >= 24)  # no mask: every finite pixel
     assert run.results["beyond_range_share"] == pytest.approx(float((known & (near > 24)).sum() / known.sum()))
     assert 0.3 < run.results["beyond_range_share"] < 0.7
@@ -134,4 +141,4 @@ def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
 
 def _run_results() -> dict:
     """A run whose ground truth lies within the search range everywhere."""
-    return evaluate_pairs(_pairs(None), {"refiner": BayesianRefiner().eval()}, 24, levels=2, progress=False).results
+    return evaluate_pairs(_pairs(None), {"refiner": _pipe(24)}, progress=False).results

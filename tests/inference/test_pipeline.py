@@ -2,9 +2,15 @@ import pytest
 import torch
 
 from kstereo.inference import StereoPipeline
-from kstereo.matching.discontinuities import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, near_discontinuity
+from kstereo.inference.selection import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, Selection
+from kstereo.matching.discontinuities import near_discontinuity
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin, verification_range
 from kstereo.models import BayesianRefiner
+
+
+def selecting(refiner, max_disparity, levels=2, **selection) -> StereoPipeline:
+    """A pipeline of ``refiner`` whose selection takes ``selection``'s settings."""
+    return StereoPipeline(refiner, max_disparity, Selection(**selection), levels=levels)
 
 
 def test_pipeline_from_checkpoint(weights, pair):
@@ -24,7 +30,9 @@ def test_pipeline_rejects_bad_input(weights):
     with pytest.raises(ValueError, match="smaller than the image width"):
         pipe(torch.rand(1, 1, 30, 20), torch.rand(1, 1, 30, 20))
     with pytest.raises(ValueError, match="threshold"):
-        StereoPipeline(BayesianRefiner(), threshold=2.0)
+        StereoPipeline(BayesianRefiner(), selection=Selection(threshold=2.0))
+    with pytest.raises(TypeError, match="selection must be a kstereo.inference.Selection, got float"):
+        StereoPipeline(BayesianRefiner(), 64, 0.05)
 
 
 def test_pipeline_fused_and_layer_by_layer_agree(weights, pair):
@@ -102,7 +110,7 @@ def test_stream_equals_frame_by_frame(pair):
     assert len(streamed) == len(frames)
     for (left, right), got in zip(frames, streamed, strict=True):
         want = pipe(left, right)
-        for a, b in zip(want, got, strict=True):
+        for a, b in zip(want[:5], got[:5], strict=True):  # the maps (the stage holds the same inputs)
             assert torch.equal(a, b)
 
 
@@ -113,7 +121,7 @@ def test_stream_matches_the_next_frame_while_refining(pair):
     _, scene = pair
     pipe = _cue_pipeline()
     events = []
-    match, refine = pipe._match, pipe._refine
+    match, refine = pipe.match, pipe.refine
 
     def logged(name, fn):
         def run(*args):
@@ -125,7 +133,7 @@ def test_stream_matches_the_next_frame_while_refining(pair):
 
         return run
 
-    pipe._match, pipe._refine = logged("match", match), logged("refine", refine)
+    pipe.match, pipe.refine = logged("match", match), logged("refine", refine)
     list(pipe.stream(_frames(scene, 3)))
     assert {t for name, _, t in events if name == "match"} != {t for name, _, t in events if name == "refine"}
     # frame 1's matching starts before frame 0's refinement ends
@@ -156,8 +164,8 @@ def test_device_agnostic_path_on_cpu(pair, device):
     assert portable.matcher.backend == "torch"
     a = fast(left, right)
     b = portable(left.to(device), right.to(device))
-    assert all(t.device.type == device.type for t in b)
-    b = [t.cpu() for t in b]
+    assert all(t.device.type == device.type for t in b[:5])
+    b = [t.cpu() for t in b[:5]]
     same = a.raw_disparity == b[2]
     assert same.float().mean() > 0.999  # float32 cumulative sums against float64 kernels: near-ties may flip
     # a changed raw pixel changes its neighbours' context: compare away from those
@@ -172,9 +180,9 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps_and_th
     refiner = BayesianRefiner(radius=3).eval()
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
-    others_off = {"levels": 2, "min_peak_margin": 0, "min_full_search_margin": None}
-    plain = StereoPipeline(refiner, 24, discontinuity_margin=0, **others_off)(left, right)
-    guarded = StereoPipeline(refiner, 24, **others_off)(left, right)  # window // 2 = 3
+    others_off = {"min_peak_margin": 0, "min_full_search_margin": None}
+    plain = selecting(refiner, 24, discontinuity_margin=0, **others_off)(left, right)
+    guarded = selecting(refiner, 24, **others_off)(left, right)  # window // 2 = 3
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
     edge = torch.ones_like(near)
@@ -183,7 +191,7 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps_and_th
     assert guarded.validated[..., 3:-3, 3:-3].any()
     assert torch.equal(guarded.p_out, plain.p_out) and torch.equal(guarded.disparity, plain.disparity)
     with pytest.raises(ValueError, match="discontinuity_margin"):
-        StereoPipeline(refiner, 24, discontinuity_margin=-1)
+        Selection(discontinuity_margin=-1)
 
 
 def _confident_refiner_and_pair(pair):
@@ -198,55 +206,54 @@ def _confident_refiner_and_pair(pair):
 
 def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)  # no cues: the screen computes them
-    options = {"levels": 2, "discontinuity_margin": 0}
-    plain = StereoPipeline(refiner, 24, min_peak_margin=0, **options)(left, right)
-    screened = StereoPipeline(refiner, 24, min_peak_margin=0.3, **options)(left, right)
-    peak = StereoPipeline(refiner, 24, **options).matcher.match_with_cues(left, right)[1][:, 2:3]
+    options = {"discontinuity_margin": 0}
+    plain = selecting(refiner, 24, min_peak_margin=0, **options)(left, right)
+    screened = selecting(refiner, 24, min_peak_margin=0.3, **options)(left, right)
+    peak = selecting(refiner, 24, **options).matcher.match_with_cues(left, right)[1][:, 2:3]
     ambiguous = peak < 0.3
     assert ambiguous.any() and (~ambiguous).any()
     assert torch.equal(screened.validated, plain.validated & ~ambiguous)
     assert torch.equal(screened.p_out, plain.p_out) and torch.equal(screened.disparity, plain.disparity)
-    default = StereoPipeline(refiner, 24, **options)
-    assert default.min_peak_margin == MIN_PEAK_MARGIN == 0.2
+    assert StereoPipeline(refiner, 24).selection.min_peak_margin == MIN_PEAK_MARGIN == 0.2
     with pytest.raises(ValueError, match="min_peak_margin"):
-        StereoPipeline(refiner, 24, min_peak_margin=-0.1)
+        Selection(min_peak_margin=-0.1)
 
 
 def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)
-    options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
-    plain = StereoPipeline(refiner, 24, min_full_search_margin=None, **options)(left, right)
-    checked = StereoPipeline(refiner, 24, **options)(left, right)  # the default: the range's best
+    options = {"discontinuity_margin": 0, "min_peak_margin": 0}
+    plain = selecting(refiner, 24, min_full_search_margin=None, **options)(left, right)
+    checked = selecting(refiner, 24, **options)(left, right)  # the default: the range's best
     margin = full_search_margin(left, right, plain.raw_disparity, verification_range(24, left.shape[-1]))
     beaten = margin < 0
     assert beaten.any() and (~beaten).any()
     assert torch.equal(checked.validated, plain.validated & ~beaten)
     assert torch.equal(checked.p_out, plain.p_out) and torch.equal(checked.disparity, plain.disparity)
-    assert StereoPipeline(refiner, 24).min_full_search_margin == MIN_FULL_SEARCH_MARGIN == 0.0
+    assert StereoPipeline(refiner, 24).selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN == 0.0
     with pytest.raises(ValueError, match="min_full_search_margin"):
-        StereoPipeline(refiner, 24, min_full_search_margin=float("inf"))
+        Selection(min_full_search_margin=float("inf"))
     # margins are ZNCC differences in [-2, 2], as the command lines accept
     with pytest.raises(ValueError, match=r"min_full_search_margin must be <= 2.0, got 2.5"):
-        StereoPipeline(refiner, 24, min_full_search_margin=2.5)
+        Selection(min_full_search_margin=2.5)
     with pytest.raises(ValueError, match=r"min_full_search_margin must be >= -2.0, got -3.0"):
-        StereoPipeline(refiner, 24, min_full_search_margin=-3.0)
+        Selection(min_full_search_margin=-3.0)
 
 
 def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)
-    options = {"levels": 2, "discontinuity_margin": 0, "min_peak_margin": 0}
-    checked = StereoPipeline(refiner, 24, **options)(left, right)
-    reached = StereoPipeline(refiner, 24, full_search_reach=2, **options)(left, right)
+    options = {"discontinuity_margin": 0, "min_peak_margin": 0}
+    checked = selecting(refiner, 24, **options)(left, right)
+    reached = selecting(refiner, 24, full_search_reach=2, **options)(left, right)
     beaten = full_search_margin(left, right, checked.raw_disparity, verification_range(24, left.shape[-1])) < 0
     near = torch.nn.functional.max_pool2d(beaten.float(), 5, stride=1, padding=2) > 0
     assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
     assert torch.equal(reached.validated, checked.validated & ~near)
     assert torch.equal(reached.p_out, checked.p_out) and torch.equal(reached.disparity, checked.disparity)
-    assert StereoPipeline(refiner, 24).full_search_reach == FULL_SEARCH_REACH == 0
+    assert StereoPipeline(refiner, 24).selection.full_search_reach == FULL_SEARCH_REACH == 0
     with pytest.raises(ValueError, match="full_search_reach > 0 needs the full-search check"):
-        StereoPipeline(refiner, 24, min_full_search_margin=None, full_search_reach=3)
+        Selection(min_full_search_margin=None, full_search_reach=3)
     with pytest.raises(ValueError, match="full_search_reach"):
-        StereoPipeline(refiner, 24, full_search_reach=-1)
+        Selection(full_search_reach=-1)
 
 
 def test_pipeline_from_args_takes_every_cli_setting():
@@ -256,13 +263,16 @@ def test_pipeline_from_args_takes_every_cli_setting():
 
     args = Namespace(checkpoint=None, threshold=0.1, device="cpu", tile=None, propagation=2, min_peak_margin=0.3)
     pipe = pipeline_from_args(args, 48)
-    assert (pipe.threshold, pipe.propagation, pipe.min_peak_margin, pipe.matcher.max_disparity) == (0.1, 2, 0.3, 48)
-    assert pipe.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
-    assert pipe.full_search_reach == FULL_SEARCH_REACH
-    args.full_search_reach = 3
-    assert pipeline_from_args(args, 48).full_search_reach == 3
+    chosen = (pipe.threshold, pipe.propagation, pipe.selection.min_peak_margin, pipe.matcher.max_disparity)
+    assert chosen == (0.1, 2, 0.3, 48)
+    assert pipe.selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
+    assert pipe.selection.full_search_reach == FULL_SEARCH_REACH
+    assert pipe.selection.discontinuity_margin is None and pipe.settings()["discontinuity_margin"] == 3
+    args.full_search_reach, args.discontinuity_margin = 3, 1
+    assert pipeline_from_args(args, 48).settings()["full_search_reach"] == 3
+    assert pipeline_from_args(args, 48).settings()["discontinuity_margin"] == 1
     args.min_full_search_margin, args.full_search_reach = None, 0
-    assert pipeline_from_args(args, 48).min_full_search_margin is None
+    assert pipeline_from_args(args, 48).selection.min_full_search_margin is None
 
 
 def test_a_surface_nearer_than_the_range_is_not_validated():
@@ -270,7 +280,7 @@ def test_a_surface_nearer_than_the_range_is_not_validated():
     with torch.no_grad():
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: only the screens refuse
     image = torch.rand(1, 1, 40, 150, generator=torch.Generator().manual_seed(3))
-    pipe = StereoPipeline(refiner, 40, levels=2, min_peak_margin=0, discontinuity_margin=0)
+    pipe = selecting(refiner, 40, min_peak_margin=0, discontinuity_margin=0)
     assert verification_range(40, 120) == 50
     interior = (..., slice(3, 37), slice(55, 117))  # the check's windows fit there
     inside = pipe(image[..., :120], image[..., 20:140])  # left(x) = right(x - 20): inside the range

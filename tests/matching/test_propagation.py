@@ -7,7 +7,7 @@ from kstereo.layers.truncate import cost_volume_truncate
 from kstereo.matching import HierarchicalZNCCMatcher
 from kstereo.matching.cues import confidence_cues, refresh_cues
 from kstereo.matching.propagation import neighbour_offsets, propagate_hypotheses, propagate_match
-from kstereo.matching.zncc import _center, zncc_cost_volume
+from kstereo.matching.zncc import center_images, zncc_cost_volume
 from kstereo.models import BayesianRefiner
 
 SMALL = RenderConfig(height=64, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
@@ -51,7 +51,7 @@ class TestPropagateHypotheses:
         scene = render_scene(5, SMALL)
         left, right = scene["left"][None], scene["right"][None]
         match = HierarchicalZNCCMatcher(24, levels=2)(left, right)
-        args = (_center(left), _center(right), *match, 24)
+        args = (center_images(left), center_images(right), *match, 24)
         compiled = propagate_hypotheses(*args, backend="numba")
         reference = propagate_hypotheses(*args, backend="torch")
         same = compiled[0] == reference[0]
@@ -63,11 +63,11 @@ class TestPropagateHypotheses:
         scene = render_scene(6, SMALL)
         left, right = scene["left"][None], scene["right"][None]
         match = HierarchicalZNCCMatcher(24, levels=2)(left, right)
-        out = propagate_hypotheses(_center(left), _center(right), *match, 24)
+        out = propagate_hypotheses(center_images(left), center_images(right), *match, 24)
         kept = (out[0] == match.disparity)[:, 0]
         assert kept.float().mean() > 0.5
         assert torch.equal(out[1].permute(0, 2, 3, 1)[kept], match.cost_volume.permute(0, 2, 3, 1)[kept])
-        untouched = propagate_hypotheses(_center(left), _center(right), *match, 24, iterations=0)
+        untouched = propagate_hypotheses(center_images(left), center_images(right), *match, 24, iterations=0)
         assert all(t is u for t, u in zip(untouched, match, strict=True))
 
     def test_margin_guards_against_chance_winners(self):

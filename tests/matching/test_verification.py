@@ -11,7 +11,7 @@ from kstereo.matching.verification import (
     full_search_margin,
     verification_range,
 )
-from kstereo.matching.zncc import _center
+from kstereo.matching.zncc import center_images
 
 SMALL = RenderConfig(height=48, width=96, focal=87.0, min_disparity=4, max_disparity=20, supersample=1)
 
@@ -37,7 +37,7 @@ class TestFullSearchMargin:
 
     def test_numba_equals_volume_form(self, scene):
         left, right, d = scene
-        reference = _margin_torch(_center(left), _center(right), d, 24, 7, 1e-8)
+        reference = _margin_torch(center_images(left), center_images(right), d, 24, 7, 1e-8)
         # float32 with the left factor applied last, against the box sums of the volume
         torch.testing.assert_close(full_search_margin(left, right, d, 24), reference, atol=2e-3, rtol=0)
 
@@ -45,7 +45,7 @@ class TestFullSearchMargin:
     def test_numba_equals_volume_form_at_the_range_edges(self, max_disparity):
         left, right = _shifted_rows(9, width=40, height=20)
         d = torch.randint(0, max_disparity + 1, (1, 1, 20, 40)).float()
-        reference = _margin_torch(_center(left), _center(right), d, max_disparity, 5, 1e-8)
+        reference = _margin_torch(center_images(left), center_images(right), d, max_disparity, 5, 1e-8)
         torch.testing.assert_close(full_search_margin(left, right, d, max_disparity, 5), reference, atol=2e-3, rtol=0)
 
     def test_right_disparity_is_positive_wrong_one_negative(self):

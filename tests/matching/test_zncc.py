@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from kstereo.matching import ZNCCCostVolume, zncc_cost_volume
-from kstereo.matching.zncc import _center, _zncc_volume
+from kstereo.matching.zncc import center_images, zncc_volume_unchecked
 
 
 def brute_force(left, right, max_disparity, window, eps=1e-8, min_disparity=0):
@@ -227,7 +227,8 @@ class TestUnchangedDefaults:
     @pytest.mark.parametrize("chunk", [1, 5, 16])
     def test_bit_identical_to_the_matcher_engine(self, shape, max_disparity, window, chunk, dtype):
         left, right = torch.rand(shape, dtype=dtype), torch.rand(shape, dtype=dtype)
-        want, want_valid = _zncc_volume(_center(left), _center(right), max_disparity, window, 1e-8, chunk)
+        centred = center_images(left), center_images(right)
+        want, want_valid = zncc_volume_unchecked(*centred, max_disparity, window, 1e-8, chunk)
         got, got_valid = zncc_cost_volume(left, right, max_disparity, window, return_valid=True, chunk=chunk)
         assert torch.equal(got, want) and torch.equal(got_valid, want_valid)
 
@@ -374,7 +375,7 @@ class TestMemory:
         right = torch.rand(1, 32, 68, 120, requires_grad=True)
         saved, volume = saved_bytes(lambda: zncc_cost_volume(left, right, 47, 7))
         assert saved <= 4 * volume.nbytes  # measured 1.33x: the two centred inputs
-        old, _ = saved_bytes(lambda: _zncc_volume(_center(left), _center(right), 47, 7, 1e-8)[0])
+        old, _ = saved_bytes(lambda: zncc_volume_unchecked(center_images(left), center_images(right), 47, 7, 1e-8)[0])
         assert old > 40 * volume.nbytes  # measured 54.6x for the engine without recomputation
         volume.sum().backward()
         assert torch.isfinite(left.grad).all() and left.grad.abs().sum() > 0

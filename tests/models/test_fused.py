@@ -159,7 +159,7 @@ def test_exception():
 
 
 def test_products_are_padded_to_whole_lanes_with_the_same_result():
-    from kstereo.models._fused_steps import _padded, _run
+    from kstereo.models._fused_steps import _padded, run
 
     w1, b1, w2, b2 = torch.randn(25, 10), torch.randn(25), torch.randn(1, 25), torch.randn(1)
     steps = [("linear", (w1, b1)), ("leaky_relu", 0.1), ("linear", (w2, b2))]
@@ -167,4 +167,4 @@ def test_products_are_padded_to_whole_lanes_with_the_same_result():
     assert padded[0][1][0].shape == (32, 10) and padded[0][1][1].shape == (32,)
     assert padded[2][1][0].shape == (1, 32)  # the last product keeps its one output
     x = torch.randn(50, 10)
-    torch.testing.assert_close(_run(padded, x), _run(steps, x))
+    torch.testing.assert_close(run(padded, x), run(steps, x))

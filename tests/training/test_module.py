@@ -33,8 +33,64 @@ def test_nonfinite_loss_is_skipped_then_stops(constant_batch):
         module.training_step(batch, 2)
 
 
+SCREENS_OFF = {"discontinuity_margin": 0, "min_peak_margin": 0.0, "min_full_search_margin": None}
+
+
+def _validate(module, batches) -> dict:
+    """The metrics one validation epoch over ``batches`` logs."""
+    logged = {}
+    module.log_dict = lambda values, **_: logged.update(values)
+    module.log = lambda *_, **__: None
+    with torch.no_grad():
+        module.on_validation_epoch_start()
+        for i, batch in enumerate(batches):
+            module.validation_step(batch, i)
+        module.on_validation_epoch_end()
+    return logged
+
+
+def test_validation_selects_as_the_pipeline_does(constant_batch):
+    """The validated metrics use the pipeline's Selection: screens included, not p_out alone."""
+    from kstereo.inference.selection import Selection
+
+    batch = constant_batch(2, 32, d_raw=5.0, disparity=5.5)
+    batch["d_raw"][:, :, :, 16:] = 9.0  # a raw step: the discontinuity margin refuses pixels
+    batch["disparity"][:, :, :, 16:] = 9.5
+    batch["peak_margin"] = torch.full_like(batch["d_raw"], 0.5)
+    batch["peak_margin"][..., :4, :] = 0.1  # ambiguous rows
+    batch["full_search_margin"] = torch.full_like(batch["d_raw"], 0.3)
+    batch["full_search_margin"][..., -3:, :] = -0.2  # beaten rows
+    module = RefinerModule(model={"radius": 3}, threshold=1.0, selection={"discontinuity_margin": 3}).eval()
+    p_out = module.model.predict(batch["d_raw"], batch["cost_volume"], batch["support"]).p_out
+    maps = {k: batch[k] for k in ("peak_margin", "full_search_margin")}
+    expected = Selection(threshold=1.0, discontinuity_margin=3).validated(p_out, batch["d_raw"], 7, **maps)
+    logged = _validate(module, [batch])
+    assert 0 < expected.float().mean() < 1
+    assert logged["val/density"] == pytest.approx(float(expected.float().mean()))
+    plain = _validate(RefinerModule(model={"radius": 3}, threshold=1.0, selection=SCREENS_OFF).eval(), [batch])
+    assert plain["val/density"] == 1.0
+
+
+def test_validation_without_the_maps_a_screen_reads_is_one_clear_error(constant_batch):
+    module = RefinerModule(model={"radius": 3}, selection={"discontinuity_margin": 0}).eval()
+    with pytest.raises(ValueError, match="no 'peak_margin'.*model.selection"):
+        _validate(module, [constant_batch(1, 16, d_raw=5.0, disparity=5.5)])
+    with pytest.raises(ValueError, match="model.selection: .*unexpected keyword"):
+        RefinerModule(model={"radius": 3}, selection={"margin": 3})
+
+
+def test_validation_counts_a_repeated_record_once(constant_batch):
+    """A distributed sampler pads its shards by repeating records: each index counts once."""
+    module = RefinerModule(model={"radius": 3}, selection=SCREENS_OFF).eval()
+    first, second = (constant_batch(1, 16, d_raw=5.0, disparity=d) for d in (5.5, 7.0))
+    first["index"], second["index"] = torch.tensor([0]), torch.tensor([1])
+    once = _validate(module, [first, second])
+    repeated = _validate(module, [first, second, first])
+    assert repeated["val/mae_all"] == once["val/mae_all"] and once["val/mae_all"] > 0
+
+
 def test_validation_inlier_ratio_counts_images_not_batches(constant_batch):
-    module = RefinerModule(model={"radius": 3}).eval()
+    module = RefinerModule(model={"radius": 3}, selection=SCREENS_OFF).eval()
     batch = constant_batch(3, 16, d_raw=5.0, disparity=5.5)
     logged = {}
     module.log_dict = lambda values, **_: logged.update(values)

@@ -52,3 +52,7 @@ weight_decay: 0.0
 # module when fitting (RefinerModule.setup).
 pixels_per_epoch: null
 threshold: 0.05
+# The rest of the validated metrics' selection (keyword arguments of kstereo.inference.Selection:
+# discontinuity_margin, min_peak_margin, min_full_search_margin, full_search_reach); null: the
+# library's defaults, the map the pipeline and the refine command give users.
+selection: null
