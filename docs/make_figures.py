@@ -95,19 +95,19 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     """What each screen of the semi-dense map refuses, on a validation scene of repetitive textures."""
     from kstereo import StereoPipeline
     from kstereo.data.render import profile_seed, scaled_config
+    from kstereo.inference.selection import Selection
     from kstereo.matching.cues import cue_map
 
     scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
     left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
     unchecked = {"min_full_search_margin": None}
-    runs = {
-        "p_out <= 0.05 alone": StereoPipeline.from_pretrained(
-            160, discontinuity_margin=0, min_peak_margin=0, **unchecked
-        ),
-        "and 3 px from raw steps and the edge": StereoPipeline.from_pretrained(160, min_peak_margin=0, **unchecked),
-        "and peak margin >= 0.2": StereoPipeline.from_pretrained(160, **unchecked),
-        "and the range's best match (default)": StereoPipeline.from_pretrained(160),
+    selections = {
+        "p_out <= 0.05 alone": Selection(discontinuity_margin=0, min_peak_margin=0, **unchecked),
+        "and 3 px from raw steps and the edge": Selection(min_peak_margin=0, **unchecked),
+        "and peak margin >= 0.2": Selection(**unchecked),
+        "and the range's best match (default)": Selection(),
     }
+    runs = {name: StereoPipeline.from_pretrained(160, selection) for name, selection in selections.items()}
     margin = cue_map(runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1], "peak_margin")[0, 0]
     fig, axes = _pyplot().subplots(1, 6, figsize=(20, 3.5))
     axes[0].imshow(left[0, 0].numpy(), cmap="gray")

@@ -136,11 +136,11 @@ def main() -> None:
     histories = {v: _history(runs / v) for v in VARIANTS}
 
     from kstereo.evaluation.domains import domain_matrix
-    from kstereo.inference.weights import load_refiner
+    from kstereo.inference import StereoPipeline
 
-    refiners = {v: load_refiner(runs / v / "checkpoints" / "last.ckpt")[0] for v in VARIANTS}
+    pipelines = {v: StereoPipeline.from_checkpoint(runs / v / "checkpoints" / "last.ckpt") for v in VARIANTS}
     output.mkdir(parents=True, exist_ok=True)
-    domain_matrix(refiners, output / "evaluation", count=args.count, profiles=("active", "passive"))
+    domain_matrix(pipelines, output / "evaluation", count=args.count, profiles=("active", "passive"))
     rows = json.loads((output / "evaluation" / "domains.json").read_text())
     plot(histories, output / "learning_curves.png")
     lines = [

@@ -42,6 +42,7 @@ _EXPORTS = {
     "StereoCalibration": "kstereo.inference",
     "disparity_to_points": "kstereo.inference",
     "StereoPipeline": "kstereo.inference",
+    "Selection": "kstereo.inference",
     "pretrained": "kstereo.inference",
     "refine_tiled": "kstereo.inference",
     "evaluate_pairs": "kstereo.evaluation",

@@ -8,6 +8,7 @@ Examples::
     python -m kstereo.evaluate --dataset domains --split validation --count 4 --output eval/val  # to choose on
     python -m kstereo.evaluate --dataset apss --root /data/simstereo --split test --modality nir
     python -m kstereo.evaluate --dataset middlebury --root /data/MiddEval3 --resolution Q  # ndisp per scene
+    python -m kstereo.evaluate --dataset real --root ../shared/real/labelled --split validation --output eval/real
 """
 
 from __future__ import annotations
@@ -28,17 +29,25 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "--dataset", choices=("rendered", "motorcycle", "middlebury", "apss", "domains"), default="rendered"
+        "--dataset", choices=("rendered", "motorcycle", "middlebury", "apss", "real", "domains"), default="rendered"
     )
     parser.add_argument("--profile", choices=PROFILE_NAMES, default="active", help="render profile (rendered)")
     parser.add_argument(
-        "--root", default=None, help="dataset folder: Active-Passive SimStereo (apss) or Middlebury 2014 (middlebury)"
+        "--root",
+        default=None,
+        help="dataset folder: Active-Passive SimStereo (apss), Middlebury 2014 (middlebury) or a folder of real "
+        "scene folders (real: left.png, right.png, gt.pfm, mask_nocc.png, meta.json each)",
     )
     parser.add_argument(
         "--split",
         default=None,
         help="apss: split folder (default test); rendered and domains: test (default) or validation "
-        "(domains: every profile's validation scenes and the training mixture's, no Motorcycle)",
+        "(domains: every profile's validation scenes and the training mixture's, no Motorcycle); real: "
+        "validation or test (kstereo.evaluation.datasets.real_split; default: every scene)",
+    )
+    parser.add_argument("--grey", action="store_true", help="real: match colour pairs as grey images")
+    parser.add_argument(
+        "--real-root", default=None, help="domains: also the real scenes of this folder (that part of the split)"
     )
     parser.add_argument("--modality", choices=("nir", "rgb"), default="nir", help="apss: active NIR or passive RGB")
     parser.add_argument("--resolution", default="Q", choices=("F", "H", "Q"), help="middlebury")
@@ -94,7 +103,7 @@ def _pairs(args, parser):
     """(pairs, title, max disparity) of a single dataset."""
     from kstereo.evaluation import apss_pairs, middlebury_pairs, motorcycle_pairs, rendered_pairs
 
-    if args.dataset in ("middlebury", "apss") and not args.root:
+    if args.dataset in ("middlebury", "apss", "real") and not args.root:
         parser.error(f"--dataset {args.dataset} needs --root")
     d_max = args.max_disparity
     if args.dataset == "rendered":
@@ -105,12 +114,38 @@ def _pairs(args, parser):
         split, frames = args.split or "test", "active NIR" if args.modality == "nir" else "passive RGB"
         title = f"Active-Passive SimStereo, {split} split, {frames} frames ({args.root})"
         return apss_pairs(args.root, split, args.modality), title, d_max or 160
+    if args.dataset == "real":
+        return _real_pairs(args, parser), _real_title(args), d_max or 160
     if args.dataset == "middlebury":
         ranges = f"max disparity {d_max}" if d_max else "each scene's ndisp from calib.txt"
         title = f"Middlebury 2014 {args.resolution} (non-occluded pixels; errors at full resolution; {ranges})"
         return middlebury_pairs(args.root, args.resolution, d_max), title, d_max or 160
     title = "Middlebury 2014 Motorcycle (scikit-image, quarter resolution; errors at full resolution)"
     return motorcycle_pairs(), title, d_max or 80
+
+
+def _real_pairs(args, parser):
+    """The real scenes of ``--root``, all or one part of :func:`~kstereo.evaluation.datasets.real_split`."""
+    from pathlib import Path
+
+    from kstereo.evaluation.datasets import real_pairs, real_split
+
+    if args.split not in (None, "validation", "test"):
+        parser.error(f"--dataset real: --split must be validation or test, got {args.split!r}")
+    root = Path(args.root)
+    names = None
+    if args.split is not None and root.is_dir():
+        names = real_split([p.name for p in root.iterdir() if (p / "meta.json").is_file()])[args.split]
+    return real_pairs(root, names, grey=args.grey)
+
+
+def _real_title(args) -> str:
+    part = f"the {args.split} part" if args.split else "every scene"
+    colour = "grey" if args.grey else "as published (colour or grey)"
+    return (
+        f"Real scenes of {args.root}, {part}, matched {colour}; each scene searched to its ndisp, "
+        "non-occluded pixels with ground truth; MiddEval3 quarter-size MAE x4 (full-resolution units)"
+    )
 
 
 def _evaluate(args, parser):
@@ -146,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.dataset == "domains":
             pipelines = _pipelines(args, args.max_disparity or 160)  # Motorcycle gets its own range
             split = args.split or "test"
-            path = domain_matrix(pipelines, args.output, args.count, args.height, args.width, split=split)
+            path = domain_matrix(
+                pipelines, args.output, args.count, args.height, args.width, split=split, real_root=args.real_root
+            )
         else:
             path = _evaluate(args, parser)
     except (DataError, OSError, ValueError) as err:  # a bad folder, file, checkpoint or setting: named in one line

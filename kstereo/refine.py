@@ -1,7 +1,7 @@
 """``python -m kstereo.refine LEFT RIGHT --max-disparity D --output DIR``: semi-dense disparity for a pair.
 
 Writes ``disparity.pfm`` (refined, every pixel), ``p_out.pfm``, ``disparity_semidense.pfm``
-(``+inf`` where p_out > threshold), ``raw_disparity.pfm`` and PNG pictures; with
+(``+inf`` where the pipeline's selection does not validate the pixel), ``raw_disparity.pfm`` and PNG pictures; with
 ``--calib`` also ``points.ply``, the validated pixels in 3D. Every file is written to a
 temporary folder first and moved into place only when all succeeded, so an error never
 leaves a half-written result that looks complete.

@@ -37,7 +37,7 @@ def bench_pipeline(
 
     from kstereo.core.memory import freed_memory_reused, reuse_freed_memory
     from kstereo.data.render import RenderConfig, render_scene
-    from kstereo.inference import StereoPipeline
+    from kstereo.inference import Selection, StereoPipeline
     from kstereo.matching.cues import cue_channels
     from kstereo.matching.propagation import propagate_match
     from kstereo.matching.verification import full_search_margin, verification_range
@@ -49,7 +49,7 @@ def bench_pipeline(
     )
     left, right = scene["left"][None], scene["right"][None]
     pipe = StereoPipeline.from_pretrained(max_disparity)
-    unchecked = StereoPipeline.from_pretrained(max_disparity, min_full_search_margin=None)
+    unchecked = StereoPipeline.from_pretrained(max_disparity, Selection(min_full_search_margin=None))
     matcher, refiner = pipe.matcher, pipe.refiner
     pixels = height * width
     checked = verification_range(max_disparity, width)  # the pipeline's check searches past the range

@@ -11,7 +11,15 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-__all__ = ["apss_pairs", "middlebury_pairs", "motorcycle_pairs", "real_pairs", "real_scene", "rendered_pairs"]
+__all__ = [
+    "apss_pairs",
+    "middlebury_pairs",
+    "motorcycle_pairs",
+    "real_pairs",
+    "real_scene",
+    "real_split",
+    "rendered_pairs",
+]
 
 #: Scene-name prefixes of quarter-size MiddEval3 scenes: their errors are reported x4 (full size).
 FULL_SIZE_SCALE = {"mb2014q_": 4.0, "mb2014h_": 2.0}
@@ -191,3 +199,32 @@ def real_pairs(root, names=None, grey: bool = False) -> Iterator[dict]:
         raise DataError(f"{root}: no scene {', '.join(missing)}")
     chosen = list(names) if names is not None else found
     return (real_scene(root / name, grey) for name in chosen)
+
+
+def real_split(names) -> dict[str, list[str]]:
+    """Split real scene names into ``validation`` and ``test`` by a rule fixed before any result.
+
+    Scenes are grouped by their dataset prefix (the name up to its last ``_``: ``mb2006t``,
+    ``kitti2012``, ...); within a group they are ordered by the SHA-256 of their name, and the
+    first half (rounded down) validates, the rest tests. Every kind of scene with two or more
+    members lands on both sides, a lone scene (KITTI here) tests, and the split of a name never
+    depends on results or on which other groups exist. Settings are chosen on ``validation``
+    only; ``test`` is reported.
+
+    Example:
+        >>> real_split(["mb2003_cones", "mb2003_teddy", "kitti2012_000070"])
+        {'validation': ['mb2003_teddy'], 'test': ['kitti2012_000070', 'mb2003_cones']}
+    """
+    import hashlib
+    from collections import defaultdict
+
+    groups: dict[str, list[str]] = defaultdict(list)
+    for name in names:
+        groups[name.rpartition("_")[0] or name].append(name)
+    split: dict[str, list[str]] = {"validation": [], "test": []}
+    for members in groups.values():
+        ordered = sorted(members, key=lambda n: hashlib.sha256(n.encode()).hexdigest())
+        half = len(ordered) // 2
+        split["validation"] += ordered[:half]
+        split["test"] += ordered[half:]
+    return {part: sorted(chosen) for part, chosen in split.items()}

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kstereo.evaluation.datasets import motorcycle_pairs, rendered_pairs
+from kstereo.evaluation.datasets import motorcycle_pairs, real_pairs, real_split, rendered_pairs
 from kstereo.evaluation.report import budget_table, write_report
 from kstereo.evaluation.runner import evaluate_pairs
 from kstereo.inference.pipeline import StereoPipeline
@@ -65,16 +65,23 @@ def _per_refiner(rows: dict[str, dict[str, dict]], table) -> list[str]:
     return lines
 
 
-def _datasets(split: str, count: int, height: int, width: int, profiles: tuple[str, ...], ranges: tuple[int, int]):
-    """``(name, pairs, max disparity)`` of the matrix's datasets (``ranges``: renders, Motorcycle)."""
+def _datasets(split: str, count: int, size: tuple[int, int], profiles: tuple[str, ...], ranges, real_root=None):
+    """``(name, pairs, max disparity)`` of the matrix's datasets (``ranges``: renders, Motorcycle);
+    with ``real_root``, the real scenes of that part of :func:`~kstereo.evaluation.datasets.real_split`
+    too, each searched to its own ``ndisp``."""
     if split not in ("test", "validation"):
         raise ValueError(f"split must be 'test' or 'validation', got {split!r}")
+    height, width = size
     if split == "test":
         datasets = [(p, rendered_pairs(count, height, width, p), ranges[0]) for p in profiles]
-        return datasets + [("motorcycle", motorcycle_pairs(), ranges[1])]
-    # the training mixture's validation scenes too; Motorcycle is a test scene
-    names = tuple(dict.fromkeys((*profiles, "randomised")))
-    return [(p, rendered_pairs(count, height, width, p, split), ranges[0]) for p in names]
+        datasets.append(("motorcycle", motorcycle_pairs(), ranges[1]))
+    else:  # the training mixture's validation scenes too; Motorcycle is a test scene
+        names = tuple(dict.fromkeys((*profiles, "randomised")))
+        datasets = [(p, rendered_pairs(count, height, width, p, split), ranges[0]) for p in names]
+    if real_root is not None:
+        scenes = real_split([p.name for p in Path(real_root).iterdir() if (p / "meta.json").is_file()])[split]
+        datasets.append(("real", real_pairs(real_root, scenes), ranges[0]))
+    return datasets
 
 
 def domain_matrix(
@@ -87,13 +94,17 @@ def domain_matrix(
     profiles: tuple[str, ...] = DOMAIN_PROFILES,
     motorcycle_max_disparity: int = 80,
     progress: bool = True,
+    real_root: str | Path | None = None,
 ) -> Path:
     """Evaluate every pipeline on ``count`` test scenes of each profile and on Motorcycle; with
     ``split="validation"``, on each profile's validation scenes and the training mixture's instead.
 
     The renders are searched over the first pipeline's range, Motorcycle over
     ``motorcycle_max_disparity``; every pipeline keeps its own matcher and selection
-    (:func:`~kstereo.evaluation.evaluate_pairs`). Each dataset's full report goes to
+    (:func:`~kstereo.evaluation.evaluate_pairs`). With ``real_root`` (a folder like
+    ``shared/real/labelled``), the row ``real`` pools that part of its scenes
+    (:func:`~kstereo.evaluation.datasets.real_split`), with a row per scene in its report.
+    Each dataset's full report goes to
     ``output/<dataset>/``; the matrix to ``output/domains.md`` and ``output/domains.json``.
     Returns the Markdown file's path.
     """
@@ -106,10 +117,12 @@ def domain_matrix(
     budgets: dict[str, dict[str, dict]] = {}
     in_range: dict[str, dict[str, dict]] = {}
     beyond: dict[str, float] = {}
-    datasets = _datasets(split, count, height, width, profiles, (max_disparity, motorcycle_max_disparity))
+    ranges = (max_disparity, motorcycle_max_disparity)
+    datasets = _datasets(split, count, (height, width), profiles, ranges, real_root)
     for name, pairs, d_max in datasets:
         run = evaluate_pairs(pairs, pipelines, d_max, progress=progress)
-        write_report(run, output / name, f"{name}: {count if name != 'motorcycle' else 1} {split} scene(s)")
+        scenes = len(run.results["per_image"][next(iter(pipelines))])
+        write_report(run, output / name, f"{name}: {scenes} {split} scene(s)")
         rows[name] = run.results["generalisation"]
         budgets[name] = run.results["error_budget"]
         in_range[name] = run.results["generalisation_in_range"]
@@ -126,6 +139,7 @@ def domain_matrix(
             if split == "test"
             else " (randomised: the training mixture)"
         )
+        + (f"; real: the {split} part of {real_root}, each scene searched to its ndisp" if real_root else "")
         + ". Gross shares, the sub-pixel gain and the "
         "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
         "not occluded (rendered), the whole search range inside the frame. Validated (the pipeline's "

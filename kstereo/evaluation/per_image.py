@@ -66,6 +66,8 @@ def image_row(
     share of its validated pixels off by more than 1 px (input resolution), its inlier
     proportion (share of *all* the image's pixels with ``p_out <= threshold``), its MAE on
     every evaluable pixel and every method's MAE on its validated pixels (``on_validated``).
+    ``p_out`` is the screened one (:meth:`~kstereo.inference.selection.Selection.screen`:
+    ``inf`` where a screen refuses the pixel), so validated means the pipeline's map.
 
     Example:
         >>> err = {"refiner": torch.tensor([0.1, 0.3, 2.0]), "raw": torch.tensor([0.4, 0.2, 3.0])}
@@ -249,7 +251,7 @@ def _mae_figure(ref: str, rows: list[dict], methods: dict, path: Path) -> None:
     on_val = {m: [r.get("on_validated", {}).get(m, nan) for r in rows] for m in chosen}
     on_all = {m: [r["mae_all"] for r in methods[m]] for m in chosen if len(methods.get(m, ())) == len(rows)}
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(max(6.0, 0.35 * len(rows) * len(chosen) / 2), 7), sharex=True)
-    _bars(top, on_val, names, "MAE [px]", f"on the pixels {ref} validates (p_out <= threshold)")
+    _bars(top, on_val, names, "MAE [px]", f"on the pixels {ref} validates (its selection)")
     _bars(bottom, on_all, names, "MAE [px]", "on every evaluable pixel")
     top.legend(fontsize=7)
     fig.suptitle(f"per-image MAE: {ref}", fontsize=10)

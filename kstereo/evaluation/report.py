@@ -73,6 +73,45 @@ def _selection_text(results: dict) -> str:
     return "; ".join(f"{name}: {text}" for name, text in texts.items())
 
 
+SGBM = "OpenCV SGBM"
+
+
+def per_scene_lines(results: dict) -> list[str]:
+    """Markdown: per refiner, a row of generalisation figures per scene (``per_scene``), with
+    OpenCV SGBM's MAE and density on the scene's evaluable pixels beside them (its own
+    validity check: the peer's semi-dense map). Nothing for a single scene.
+
+    Example:
+        >>> row = dict.fromkeys(("mae_validated", "density", "gross1_validated", "gross2_validated", "ece", "ause",
+        ...                      "subpixel_gain"), 0.5)
+        >>> sgbm = [{"name": "a", "mae_all": 1.0, "density": 0.8}, {"name": "b", "mae_all": 2.0, "density": 0.7}]
+        >>> lines = per_scene_lines({"per_scene": {"a": {"r": row}, "b": {"r": row}},
+        ...                          "per_image_methods": {"OpenCV SGBM": sgbm}})
+        >>> lines[-1]
+        '| b | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 0.500 | 2.000 | 0.700 |'
+    """
+    scenes = results.get("per_scene") or {}
+    if len(scenes) < 2:
+        return []
+    sgbm = {row["name"]: row for row in results.get("per_image_methods", {}).get(SGBM, [])}
+    keys = ("mae_validated", "density", "gross1_validated", "gross2_validated", "ece", "ause", "subpixel_gain")
+    header = ["scene", "MAE validated [px]", "density", "> 1 px", "> 2 px", "ECE", "AUSE", "sub-pixel gain"]
+    header += ["SGBM MAE [px]", "SGBM density"]
+    lines: list[str] = []
+    refiners = list(dict.fromkeys(ref for per in scenes.values() for ref in per))
+    for ref in refiners:
+        rows = []
+        for name, per in scenes.items():
+            if ref in per:
+                peer = sgbm.get(name, {})
+                cells = [f"{per[ref][k]:.3f}" for k in keys]
+                cells += [f"{peer.get('mae_all', float('nan')):.3f}", f"{peer.get('density', float('nan')):.3f}"]
+                rows.append([name, *cells])
+        lines += ["", f"Per scene, **{ref}** (generalisation figures of each scene alone; SGBM: its own map):", ""]
+        lines += _table(header, rows)
+    return lines
+
+
 def markdown_tables(results: dict) -> list[str]:
     """The report's lines: pooled metrics, MAE on each refiner's validated pixels, the
     generalisation figures, AUSE, the per-scene comparison with the paper's Table 5 where
@@ -111,6 +150,7 @@ def markdown_tables(results: dict) -> list[str]:
                 "",
             ]
             lines += _table(header, [[n] + [f"{g[k]:.3f}" for k in keys] for n, g in within.items()])
+    lines += per_scene_lines(results)
     if results.get("error_budget"):
         lines += [
             "",

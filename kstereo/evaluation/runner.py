@@ -45,7 +45,8 @@ class Evaluation:
             ``error_budget`` (per refiner, each error bin's part of the validated MAE,
             :func:`~kstereo.evaluation.metrics.error_budget`), ``calibration`` (reliability
             bins), ``sparsification``, ``per_image`` (a row per refiner and image),
-            ``per_image_methods`` (every method's MAE per image), ``selection`` (each refiner's
+            ``per_image_methods`` (every method's MAE per image), ``per_scene`` (each pair's
+            ``generalisation`` figures per refiner, by pair name), ``selection`` (each refiner's
             selection settings and matcher) and, from the first refiner's selection,
             ``threshold`` and the screens.
         maps: the first pairs' maps (left image, ground truth, predictions, p_out and each
@@ -71,6 +72,21 @@ class _Pixels:
     def validated(self, name: str, t: float) -> torch.Tensor:
         return self.known & (self.screened[name] <= t)
 
+    def part(self, start: int, end: int) -> _Pixels:
+        """The pixels ``start:end`` (one pair's)."""
+
+        def cut(table: dict) -> dict:
+            return {k: v[start:end] for k, v in table.items()}
+
+        return _Pixels(
+            cut(self.errors),
+            cut(self.p_out),
+            cut(self.screened),
+            self.scale[start:end],
+            self.known[start:end],
+            cut(self.confidence),
+        )
+
 
 @dataclass
 class _Pooled:
@@ -85,6 +101,7 @@ class _Pooled:
     # range cannot be matched: its pixels are scored, and also reported apart)
     in_range: list[torch.Tensor] = field(default_factory=list)
     confidence: dict[str, list[torch.Tensor]] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)
 
     def add(self, table: dict[str, list[torch.Tensor]], name: str, value: torch.Tensor) -> None:
         table.setdefault(name, []).append(value.flatten().cpu())
@@ -196,7 +213,20 @@ def _summarise(pooled: _Pooled, per_image: dict, per_method: dict, thresholds: d
         results["generalisation_in_range"][name] = _generalisation_within(name, in_range, t)
     results["per_image"] = per_image
     results["per_image_methods"] = per_method
+    results["per_scene"] = _per_scene(px, pooled, thresholds)
     return results
+
+
+def _per_scene(px: _Pixels, pooled: _Pooled, thresholds: dict[str, float]) -> dict[str, dict[str, dict]]:
+    """Each pair's generalisation figures per refiner (the pooled ones, on its pixels alone)."""
+    scenes: dict[str, dict[str, dict]] = {}
+    start = 0
+    for name, known in zip(pooled.names, pooled.known, strict=True):
+        part = px.part(start, start + known.numel())
+        start += known.numel()
+        if part.known.any():
+            scenes[name] = {ref: _generalisation_within(ref, part, t) for ref, t in thresholds.items()}
+    return scenes
 
 
 class _Ranges:
@@ -214,14 +244,20 @@ class _Ranges:
 
 
 def _run_pipelines(pipelines: dict[str, StereoPipeline], left: torch.Tensor, right: torch.Tensor):
-    """Every pipeline's result on one pair; pipelines whose matching stages agree share one."""
+    """Every pipeline's result on one pair. Pipelines of the same matcher share one matching
+    stage (with every map any selection reads); those that also refine alike share the
+    refiner's output and differ in their selection alone."""
     stages: dict[tuple, object] = {}
+    predictions: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
     results: dict[str, PipelineResult] = {}
     for name, pipe in pipelines.items():
         key = pipe.matching_key
         if key not in stages:
-            stages[key] = pipe.match(left, right)
-        results[name] = pipe.refine(stages[key])
+            stages[key] = pipe.match(left, right, all_maps=True)
+        refined = (key, pipe.refining_key)
+        if refined not in predictions:
+            predictions[refined] = pipe.predict(stages[key])
+        results[name] = pipe.select(stages[key], *predictions[refined])
     return results
 
 
@@ -319,6 +355,7 @@ def evaluate_pairs(
         pooled.add(pooled.confidence, "ZNCC peak", -match.cost_volume[:, matcher.radius])
         pooled.add(pooled.confidence, "left-right check", left_right_difference(matcher, left, right, match.disparity))
         pooled.known.append(known.flatten())
+        pooled.names.append(name)
         pooled.in_range.append((gt <= d_max).flatten())
         pooled.scale.append(torch.full((known.numel(),), scale))
         if len(maps) < MAPS_KEPT:

@@ -169,18 +169,16 @@ class StereoPipeline(nn.Module):
 
     @property
     def matching_key(self) -> tuple:
-        """What :meth:`match`'s output depends on: pipelines with equal keys can share it."""
+        """What ``match(..., all_maps=True)`` depends on: pipelines with equal keys can share it."""
         matcher = self.matcher
-        return (
-            matcher.max_disparity,
-            matcher.window,
-            matcher.levels,
-            matcher.radius,
-            self._options["backend"],
-            self.propagation,
-            self._needs_cues,
-            self.selection.needs_full_search,
-        )
+        return (matcher.max_disparity, matcher.window, matcher.levels, matcher.radius, self._options["backend"],
+                self.propagation)
+
+    @property
+    def refining_key(self) -> tuple:
+        """What :meth:`predict` depends on beside the stage: pipelines with equal keys (and an
+        equal :attr:`matching_key`) refine alike and differ in their selection alone."""
+        return (id(self.refiner), self.tile, self.fused)
 
     @property
     def _needs_cues(self) -> bool:
@@ -227,39 +225,49 @@ class StereoPipeline(nn.Module):
         return self.refine(self.match(left, right))
 
     @torch.no_grad()
-    def match(self, left: torch.Tensor, right: torch.Tensor) -> MatchStage:
-        """The matching stage of a pair: the refiner's inputs and the selection's maps."""
+    def match(self, left: torch.Tensor, right: torch.Tensor, all_maps: bool = False) -> MatchStage:
+        """The matching stage of a pair: the refiner's inputs and the selection's maps (with
+        ``all_maps``, the cues and both screens' maps whether or not this pipeline reads them:
+        a stage that any pipeline of the same :attr:`matching_key` can refine and select from)."""
         # the matcher checks the pair (shape, dtype, finite) itself
-        if self._needs_cues:
+        if self._needs_cues or all_maps:
             match, cues = self.matcher.match_with_cues(left, right)
         else:
             match, cues = self.matcher(left, right), None
         if self.propagation:
             match, cues = propagate_match(self.matcher, left, right, match, cues, iterations=self.propagation)
         full = None
-        if self.selection.needs_full_search:  # verifies the final raw map
+        if self.selection.needs_full_search or all_maps:  # verifies the final raw map
             d_max = verification_range(self.matcher.max_disparity, left.shape[-1])  # past the range: nearer surfaces
             full = full_search_margin(left, right, match.disparity, d_max, self.matcher.window)
-        peak = cue_map(cues, "peak_margin") if self.selection.needs_peak_margin else None
+        peak = cue_map(cues, "peak_margin") if self.selection.needs_peak_margin or all_maps else None
         return MatchStage(match, cues, peak, full)
 
     @torch.no_grad()
     def refine(self, stage: MatchStage) -> PipelineResult:
         """The refining and selection stages, from :meth:`match`'s output."""
+        return self.select(stage, *self.predict(stage))
+
+    @torch.no_grad()
+    def predict(self, stage: MatchStage) -> tuple[torch.Tensor, torch.Tensor]:
+        """The refiner's single-pass ``(disparity, p_out)`` of a stage, whatever the module's mode."""
         match = stage.match
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in match)
         cues = stage.cues.to(dtype) if stage.cues is not None and self.refiner.cue_channels else None
+        if self.refiner.cue_channels and cues is None:
+            raise ValueError("the stage holds no cues, which this pipeline's refiner reads: match with this pipeline")
         fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
-            disparity, p_out = refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
-        else:
-            out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner.predict(*inputs, cues)
-            disparity, p_out = out.disparity, out.p_out
-        screened = self.selection.screen(
-            p_out, match.disparity, self.matcher.window, stage.peak_margin, stage.full_search_margin
-        )
-        return PipelineResult(disparity, p_out, match.disparity, screened <= self.selection.threshold, screened, stage)
+            return refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
+        out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner.predict(*inputs, cues)
+        return out.disparity, out.p_out
+
+    def select(self, stage: MatchStage, disparity: torch.Tensor, p_out: torch.Tensor) -> PipelineResult:
+        """The selection stage: the validated map of refined ``disparity`` and ``p_out``."""
+        raw = stage.match.disparity
+        screened = self.selection.screen(p_out, raw, self.matcher.window, stage.peak_margin, stage.full_search_margin)
+        return PipelineResult(disparity, p_out, raw, screened <= self.selection.threshold, screened, stage)
 
     def stream(
         self, pairs: Iterable[tuple[torch.Tensor, torch.Tensor] | BaseException], return_exceptions: bool = False

@@ -116,6 +116,6 @@ def test_evaluation_validates_what_the_pipeline_validates_on_motorcycle():
 @pytest.mark.slow
 @pytest.mark.skipif(not REAL.is_dir(), reason="shared/real is not on this machine")
 def test_evaluation_validates_what_the_pipeline_validates_on_a_real_scene():
-    pairs = list(real_pairs(REAL, ["mb2003_cones"]))
+    pairs = list(real_pairs(REAL, ["mb2003_teddy"]))
     assert pairs[0]["max_disparity"] == 64 and pairs[0]["left"].shape[0] == 3  # colour, its own range
     _assert_evaluated_as_the_pipeline_maps(pairs, _shipped(160))
