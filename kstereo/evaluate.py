@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
         "(domains: every profile's validation scenes and the training mixture's, no Motorcycle); real: "
         "validation or test (kstereo.evaluation.datasets.real_split; default: every scene)",
     )
-    parser.add_argument("--grey", action="store_true", help="real: match colour pairs as grey images")
+    parser.add_argument("--grey", action="store_true", help="match colour pairs as grey (StereoPipeline(grey=True))")
     parser.add_argument(
         "--real-root", default=None, help="domains: also the real scenes of this folder (that part of the split)"
     )
@@ -89,9 +89,11 @@ def _pipelines(args, max_disparity: int) -> dict:
         selection = selection_from_args(args)
         return {
             "refiner w/o outlier branch": StereoPipeline.from_pretrained(
-                max_disparity, selection, outlier_branch=False, propagation=args.propagation
+                max_disparity, selection, outlier_branch=False, propagation=args.propagation, grey=args.grey
             ),
-            "refiner": StereoPipeline.from_pretrained(max_disparity, selection, propagation=args.propagation),
+            "refiner": StereoPipeline.from_pretrained(
+                max_disparity, selection, propagation=args.propagation, grey=args.grey
+            ),
         }
     return {
         name or path: pipeline_from_args(args, max_disparity, checkpoint=path)
@@ -136,7 +138,7 @@ def _real_pairs(args, parser):
     names = None
     if args.split is not None and root.is_dir():
         names = real_split([p.name for p in root.iterdir() if (p / "meta.json").is_file()])[args.split]
-    return real_pairs(root, names, grey=args.grey)
+    return real_pairs(root, names)  # as published: --grey converts in the pipeline
 
 
 def _real_title(args) -> str:

@@ -44,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--propagation", type=int, default=0, help="rounds of hypothesis propagation after matching (slow; 0: none)"
     )
-    add_screen_arguments(parser)  # --min-peak-margin, --min-full-search-margin
+    parser.add_argument("--grey", action="store_true", help="match colour pairs as grey images")
+    add_screen_arguments(parser)  # --discontinuity-margin, --min-peak-margin, --min-full-search-margin, ...
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )

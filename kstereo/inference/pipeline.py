@@ -83,6 +83,8 @@ class StereoPipeline(nn.Module):
             (:mod:`kstereo.matching.propagation`: neighbours' disparities re-tested at full
             resolution, against the coarsest level's window fattening); 0: none. The shipped
             refiner was trained without it.
+        grey: match colour pairs as grey images (Kornia's luma) instead of one window vector
+            over the channels; grey pairs are unchanged.
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -110,6 +112,7 @@ class StereoPipeline(nn.Module):
         fused: bool | None = None,
         backend: str = "auto",
         propagation: int = 0,
+        grey: bool = False,
     ) -> None:
         super().__init__()
         if selection is None:
@@ -124,7 +127,11 @@ class StereoPipeline(nn.Module):
         if tile is not None:
             tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile, self.fused, self.propagation = tile, fused, propagation
-        self._options = {"window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend}
+        if not isinstance(grey, bool):
+            raise TypeError(f"grey must be True or False, got {grey!r}")
+        self.grey = grey
+        options = {"window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend, "grey": grey}
+        self._options = options
 
     @property
     def threshold(self) -> float:
@@ -164,6 +171,7 @@ class StereoPipeline(nn.Module):
             "window": matcher.window,
             "levels": matcher.levels,
             "propagation": self.propagation,
+            "grey": self.grey,
             **self.selection.settings(matcher.window),
         }
 
@@ -171,8 +179,9 @@ class StereoPipeline(nn.Module):
     def matching_key(self) -> tuple:
         """What ``match(..., all_maps=True)`` depends on: pipelines with equal keys can share it."""
         matcher = self.matcher
-        return (matcher.max_disparity, matcher.window, matcher.levels, matcher.radius, self._options["backend"],
-                self.propagation)
+        options = self._options
+        return (matcher.max_disparity, matcher.window, matcher.levels, matcher.radius, options["backend"],
+                self.propagation, self.grey)
 
     @property
     def refining_key(self) -> tuple:
@@ -230,6 +239,8 @@ class StereoPipeline(nn.Module):
         ``all_maps``, the cues and both screens' maps whether or not this pipeline reads them:
         a stage that any pipeline of the same :attr:`matching_key` can refine and select from)."""
         # the matcher checks the pair (shape, dtype, finite) itself
+        if self.grey:
+            left, right = _grey(left), _grey(right)
         if self._needs_cues or all_maps:
             match, cues = self.matcher.match_with_cues(left, right)
         else:
@@ -326,6 +337,15 @@ class StereoPipeline(nn.Module):
             return err
 
 
+def _grey(image: torch.Tensor) -> torch.Tensor:
+    """A colour batch :math:`(B, 3, H, W)` as grey :math:`(B, 1, H, W)`; other channel counts as they are."""
+    if image.dim() != 4 or image.shape[1] != 3:
+        return image  # the matcher names a bad shape itself
+    from kornia.color import rgb_to_grayscale
+
+    return rgb_to_grayscale(image)
+
+
 def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
     """The shipped refiner alone (eval mode)."""
     return StereoPipeline.from_pretrained(outlier_branch=outlier_branch).refiner
@@ -345,8 +365,8 @@ def selection_from_args(args: Any) -> Selection:
 
 def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | None = None) -> StereoPipeline:
     """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights;
-    ``checkpoint`` overrides it), ``--device``, ``--tile``, ``--propagation`` and the selection's
-    options (:func:`selection_from_args`).
+    ``checkpoint`` overrides it), ``--device``, ``--tile``, ``--propagation``, ``--grey`` and the
+    selection's options (:func:`selection_from_args`).
 
     Example:
         >>> from argparse import Namespace
@@ -356,7 +376,11 @@ def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | N
         >>> pipe.matcher.max_disparity, pipe.selection.min_peak_margin, pipe.selection.min_full_search_margin
         (64, 0.2, 0.0)
     """
-    options = {"tile": getattr(args, "tile", None), "propagation": getattr(args, "propagation", 0)}
+    options = {
+        "tile": getattr(args, "tile", None),
+        "propagation": getattr(args, "propagation", 0),
+        "grey": bool(getattr(args, "grey", False)),
+    }
     selection = selection_from_args(args)
     device = getattr(args, "device", None)
     path = checkpoint or getattr(args, "checkpoint", None)
