@@ -56,7 +56,7 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         >>> add_screen_arguments(parser)
         >>> args = parser.parse_args(["--min-full-search-margin", "off"])
         >>> args.discontinuity_margin, args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
-        (None, 0.2, None, 0)
+        (None, 0.0, None, None)
     """
     parser.add_argument(
         "--discontinuity-margin",
@@ -68,9 +68,9 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--min-peak-margin",
         type=float,
-        default=0.2,
-        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches; "
-        "default 0.2); 0: no such screen",
+        default=0.0,
+        help="never validate pixels whose coarsest-level peak margin is below this (ambiguous matches, e.g. "
+        "0.2, the renders' choice); default 0: no such screen (re-decided on real scenes)",
     )
     parser.add_argument(
         "--min-full-search-margin",
@@ -83,8 +83,8 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--full-search-reach",
         type=pixels_setting,
-        default=0,
+        default=None,
         help="never validate pixels within this many px of one the full-search check refuses (window "
-        "fattening beside a wrong raw surface; 3, half the matcher's window, for data far from the renders: "
-        "fewer gross errors, less density); default 0: the refused pixels alone",
+        "fattening beside a wrong raw surface); default: half the matcher's window (3 for the shipped "
+        "weights); 0: the refused pixels alone",
     )

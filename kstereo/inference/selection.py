@@ -9,9 +9,11 @@ see by itself, each named by one setting:
 - ``min_peak_margin``: ambiguous matches, whose coarsest-level full search found a rival peak
   almost as high as the best (the ``peak_margin`` cue). Such a wrong period of a repetitive
   texture is consistent over a whole surface, with a strong peak at the finest level, and the
-  refiner validates it. :data:`MIN_PEAK_MARGIN` (0.2) was the smallest margin at which the
-  validated share off by more than 1 px stayed within the 5% that ``p_out <= 0.05`` promises
-  on the validation scenes of every render profile (``docs/results/domains.md``);
+  refiner validates it. Chosen on renders alone, 0.2 kept the renders' gross share within the
+  5% that ``p_out <= 0.05`` promises, but on real scenes it refused most good pixels (real
+  validation: 16% density at 1.7% gross). Re-decided on renders + real validation scenes by a
+  rule fixed beforehand (``docs/results/real_scenes.md``), the default is now off
+  (:data:`MIN_PEAK_MARGIN` = 0), with the full-search reach below taking its place;
 - ``min_full_search_margin`` and ``full_search_reach``: pixels whose raw disparity is not the
   best match of the whole range at full resolution, and their neighbours
   (:mod:`kstereo.matching.verification`).
@@ -32,19 +34,24 @@ from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
 
 __all__ = ["FULL_SEARCH_REACH", "MIN_PEAK_MARGIN", "Selection", "check_screens", "screen_p_out"]
 
-#: Pixels whose coarsest-level peak margin is below this are never validated (see above).
-MIN_PEAK_MARGIN = 0.2
+#: Pixels whose coarsest-level peak margin is below this are never validated: 0, no such screen
+#: (re-decided on real validation scenes, see above; 0.2 was the renders' choice).
+MIN_PEAK_MARGIN = 0.0
 
-#: The default reach of the full-search check's refusals (:func:`screen_p_out`): 0, the refused
-#: pixels alone. ``window // 2`` (3 px) refuses their fattening reach too, for less density on
-#: the renders (``docs/results/domains.md``), so it is opt-in.
-FULL_SEARCH_REACH = 0
+#: The default reach of the full-search check's refusals (:func:`screen_p_out`): ``None``, half
+#: the matcher's window (3 px for the shipped weights), the fattening reach of the refused pixels
+#: (0 where the check is off). Re-decided on renders + real validation scenes
+#: (``docs/results/real_scenes.md``): 0 (the refused pixels alone) let 1.0% of the real
+#: validated pixels be off by more than 1 px, 3 px 0.76%.
+FULL_SEARCH_REACH = None
 
 
-def check_screens(min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int) -> None:
+def check_screens(
+    min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int | None
+) -> None:
     """Check the settings of :func:`screen_p_out`'s screens: a peak margin of at least 0, a
     full-search margin in [-2, 2] (ZNCC differences) or ``None`` (no check), and a whole reach
-    of at least 0 px that needs the check.
+    of at least 0 px that needs the check (``None``: :class:`Selection`'s default).
 
     Example:
         >>> check_screens(0.2, 0.0, 3)
@@ -56,6 +63,8 @@ def check_screens(min_peak_margin: float, min_full_search_margin: float | None, 
     check_finite_number(min_peak_margin, "min_peak_margin", minimum=0.0)
     if min_full_search_margin is not None:
         check_finite_number(min_full_search_margin, "min_full_search_margin", minimum=-2.0, maximum=2.0)
+    if full_search_reach is None:
+        return
     check_finite_number(full_search_reach, "full_search_reach", minimum=0, integer=True)
     if full_search_reach and min_full_search_margin is None:
         raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
@@ -115,6 +124,8 @@ def screen_p_out(
         [inf, inf, inf, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
+    if full_search_reach is None:
+        raise ValueError("screen_p_out needs a whole full_search_reach (Selection.reach resolves its default)")
     refused = near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
@@ -151,10 +162,11 @@ class Selection:
             at full resolution are not validated; the default 0 asks for the best match;
             ``None`` skips the check (and its full search).
         full_search_reach: pixels within this many px of one the full-search check refuses are
-            not validated either (:data:`FULL_SEARCH_REACH`).
+            not validated either; ``None`` (:data:`FULL_SEARCH_REACH`): the matcher's
+            ``window // 2`` with the check, 0 without.
 
     Example:
-        >>> selection = Selection(min_peak_margin=0.0, min_full_search_margin=None)
+        >>> selection = Selection(min_full_search_margin=None)
         >>> p = torch.tensor([[[[0.01, 0.2, 0.04, 0.0]]]])
         >>> selection.validated(p, torch.full_like(p, 5.0), window=1).tolist()
         [[[[True, False, True, True]]]]
@@ -168,7 +180,7 @@ class Selection:
     discontinuity_margin: int | None = None
     min_peak_margin: float = MIN_PEAK_MARGIN
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN
-    full_search_reach: int = FULL_SEARCH_REACH
+    full_search_reach: int | None = FULL_SEARCH_REACH
 
     def __post_init__(self) -> None:
         check_probability(self.threshold, "threshold")
@@ -192,6 +204,12 @@ class Selection:
         """The discontinuity margin for a matcher of this ``window``."""
         return discontinuity_margin(self.discontinuity_margin, window)
 
+    def reach(self, window: int) -> int:
+        """The full-search reach for a matcher of this ``window`` (0 without the check)."""
+        if self.full_search_reach is not None:
+            return self.full_search_reach
+        return window // 2 if self.needs_full_search else 0
+
     def screen(
         self,
         p_out: torch.Tensor,
@@ -209,7 +227,7 @@ class Selection:
             self.min_peak_margin,
             full_search_margin,
             self.min_full_search_margin,
-            self.full_search_reach,
+            self.reach(window),
         )
 
     def validated(self, p_out: torch.Tensor, raw_disparity: torch.Tensor, window: int, **maps) -> torch.Tensor:
@@ -218,13 +236,13 @@ class Selection:
 
     def settings(self, window: int) -> dict:
         """JSON-ready settings, the discontinuity margin resolved for ``window``."""
-        return {**asdict(self), "discontinuity_margin": self.margin(window)}
+        return {**asdict(self), "discontinuity_margin": self.margin(window), "full_search_reach": self.reach(window)}
 
     def describe(self, window: int) -> str:
         """The rule in words, for reports.
 
         Example:
-            >>> Selection(min_full_search_margin=None).describe(7)
+            >>> Selection(min_peak_margin=0.2, min_full_search_margin=None).describe(7)
             'p_out <= 0.05, more than 3 px from a step of the raw disparity or the frame edge, peak margin >= 0.2'
         """
         margin = self.margin(window)
@@ -234,6 +252,6 @@ class Selection:
         if self.min_peak_margin:
             parts.append(f"peak margin >= {self.min_peak_margin}")
         if self.min_full_search_margin is not None:
-            reach = f" within {self.full_search_reach} px" if self.full_search_reach else ""
+            reach = f" within {self.reach(window)} px" if self.reach(window) else ""
             parts.append(f"full-search margin >= {self.min_full_search_margin}{reach}")
         return ", ".join(parts)

@@ -224,7 +224,7 @@ def fit_delta_offset(
     Validated as the pipeline does, but for the full-search check (it needs the images):
     ``p_out <= threshold``, more than ``margin`` px from a step of the raw disparity and from the
     frame's edge, a coarsest-level peak margin of at least
-    :data:`~kstereo.matching.discontinuities.MIN_PEAK_MARGIN` where the records have the cues.
+    :data:`~kstereo.inference.selection.MIN_PEAK_MARGIN` where the records have the cues.
     Inliers: ``|d_hat - d_gt| <= outlier_px`` (a gross error says nothing of the sub-pixel bias).
 
     Args:

@@ -233,12 +233,14 @@ class RefinerModule(L.LightningModule):
         matcher = getattr(getattr(self._attached_trainer(), "datamodule", None), "matcher", None)
         if matcher is not None:
             return int(matcher.window)
-        if self.selection.discontinuity_margin is None:
+        selection = self.selection
+        reach_unknown = selection.needs_full_search and selection.full_search_reach is None
+        if selection.discontinuity_margin is None or reach_unknown:
             raise ValueError(
                 "validation without a StereoDataModule does not know the matcher's window: set "
-                "model.selection.discontinuity_margin (half the window; 0: no such screen)"
+                "model.selection.discontinuity_margin and model.selection.full_search_reach (half the window; 0: none)"
             )
-        return 1  # unused: the margin is explicit
+        return 1  # unused: the margin and the reach are explicit
 
     def _attached_trainer(self):
         try:

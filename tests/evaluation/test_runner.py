@@ -67,9 +67,11 @@ def test_per_image_rows_add_up_to_the_pooled_figures(run):
         for method, mae in results["on_refiner_validated"][ref].items():
             if method == "OpenCV SGBM":  # its own invalid pixels are left out per image
                 continue
-            per_image = sum(r["on_validated"][method] * r["validated_pixels"] for r in rows) / n_val
+            # an image without validated pixels has no MAE there (nan) and weighs nothing
+            per_image = sum(r["on_validated"][method] * r["validated_pixels"] for r in rows if r["validated_pixels"])
+            per_image /= n_val
             assert per_image == pytest.approx(mae, rel=1e-4), (ref, method)
-        assert all(r["on_validated"][ref] == r["mae_validated"] for r in rows)
+        assert all(r["on_validated"][ref] == r["mae_validated"] or r["validated_pixels"] == 0 for r in rows)
         assert all(0 <= r["inlier_proportion"] <= 1 and r["mae_all"] > 0 for r in rows)
 
 

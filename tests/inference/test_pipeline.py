@@ -214,14 +214,14 @@ def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
     assert ambiguous.any() and (~ambiguous).any()
     assert torch.equal(screened.validated, plain.validated & ~ambiguous)
     assert torch.equal(screened.p_out, plain.p_out) and torch.equal(screened.disparity, plain.disparity)
-    assert StereoPipeline(refiner, 24).selection.min_peak_margin == MIN_PEAK_MARGIN == 0.2
+    assert StereoPipeline(refiner, 24).selection.min_peak_margin == MIN_PEAK_MARGIN == 0.0
     with pytest.raises(ValueError, match="min_peak_margin"):
         Selection(min_peak_margin=-0.1)
 
 
 def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)
-    options = {"discontinuity_margin": 0, "min_peak_margin": 0}
+    options = {"discontinuity_margin": 0, "min_peak_margin": 0, "full_search_reach": 0}
     plain = selecting(refiner, 24, min_full_search_margin=None, **options)(left, right)
     checked = selecting(refiner, 24, **options)(left, right)  # the default: the range's best
     margin = full_search_margin(left, right, plain.raw_disparity, verification_range(24, left.shape[-1]))
@@ -242,14 +242,19 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
 def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)
     options = {"discontinuity_margin": 0, "min_peak_margin": 0}
-    checked = selecting(refiner, 24, **options)(left, right)
+    checked = selecting(refiner, 24, full_search_reach=0, **options)(left, right)
     reached = selecting(refiner, 24, full_search_reach=2, **options)(left, right)
     beaten = full_search_margin(left, right, checked.raw_disparity, verification_range(24, left.shape[-1])) < 0
     near = torch.nn.functional.max_pool2d(beaten.float(), 5, stride=1, padding=2) > 0
     assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
     assert torch.equal(reached.validated, checked.validated & ~near)
     assert torch.equal(reached.p_out, checked.p_out) and torch.equal(reached.disparity, checked.disparity)
-    assert StereoPipeline(refiner, 24).selection.full_search_reach == FULL_SEARCH_REACH == 0
+    assert StereoPipeline(refiner, 24).selection.full_search_reach is FULL_SEARCH_REACH is None
+    assert StereoPipeline(refiner, 24).settings()["full_search_reach"] == 3  # half the window
+    assert StereoPipeline(refiner, 24, Selection(min_full_search_margin=None)).settings()["full_search_reach"] == 0
+    default = selecting(refiner, 24, **options)(left, right)
+    near3 = torch.nn.functional.max_pool2d(beaten.float(), 7, stride=1, padding=3) > 0
+    assert torch.equal(default.validated, checked.validated & ~near3)
     with pytest.raises(ValueError, match="full_search_reach > 0 needs the full-search check"):
         Selection(min_full_search_margin=None, full_search_reach=3)
     with pytest.raises(ValueError, match="full_search_reach"):
@@ -268,6 +273,7 @@ def test_pipeline_from_args_takes_every_cli_setting():
     assert pipe.selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
     assert pipe.selection.full_search_reach == FULL_SEARCH_REACH
     assert pipe.selection.discontinuity_margin is None and pipe.settings()["discontinuity_margin"] == 3
+    assert pipe.settings()["full_search_reach"] == 3
     args.full_search_reach, args.discontinuity_margin = 3, 1
     assert pipeline_from_args(args, 48).settings()["full_search_reach"] == 3
     assert pipeline_from_args(args, 48).settings()["discontinuity_margin"] == 1

@@ -36,6 +36,12 @@ def test_nonfinite_loss_is_skipped_then_stops(constant_batch):
 SCREENS_OFF = {"discontinuity_margin": 0, "min_peak_margin": 0.0, "min_full_search_margin": None}
 
 
+def test_validation_outside_a_trainer_needs_the_window_dependent_settings(constant_batch):
+    module = RefinerModule(model={"radius": 3}, selection={"discontinuity_margin": 0}).eval()
+    with pytest.raises(ValueError, match="does not know the matcher's window.*full_search_reach"):
+        _validate(module, [constant_batch(1, 16, d_raw=5.0, disparity=5.5)])
+
+
 def _validate(module, batches) -> dict:
     """The metrics one validation epoch over ``batches`` logs."""
     logged = {}
@@ -60,10 +66,11 @@ def test_validation_selects_as_the_pipeline_does(constant_batch):
     batch["peak_margin"][..., :4, :] = 0.1  # ambiguous rows
     batch["full_search_margin"] = torch.full_like(batch["d_raw"], 0.3)
     batch["full_search_margin"][..., -3:, :] = -0.2  # beaten rows
-    module = RefinerModule(model={"radius": 3}, threshold=1.0, selection={"discontinuity_margin": 3}).eval()
+    explicit = {"discontinuity_margin": 3, "min_peak_margin": 0.2, "full_search_reach": 3}
+    module = RefinerModule(model={"radius": 3}, threshold=1.0, selection=explicit).eval()
     p_out = module.model.predict(batch["d_raw"], batch["cost_volume"], batch["support"]).p_out
     maps = {k: batch[k] for k in ("peak_margin", "full_search_margin")}
-    expected = Selection(threshold=1.0, discontinuity_margin=3).validated(p_out, batch["d_raw"], 7, **maps)
+    expected = Selection(threshold=1.0, **explicit).validated(p_out, batch["d_raw"], 7, **maps)
     logged = _validate(module, [batch])
     assert 0 < expected.float().mean() < 1
     assert logged["val/density"] == pytest.approx(float(expected.float().mean()))
@@ -72,7 +79,8 @@ def test_validation_selects_as_the_pipeline_does(constant_batch):
 
 
 def test_validation_without_the_maps_a_screen_reads_is_one_clear_error(constant_batch):
-    module = RefinerModule(model={"radius": 3}, selection={"discontinuity_margin": 0}).eval()
+    screens = {"discontinuity_margin": 0, "min_peak_margin": 0.2, "full_search_reach": 0}
+    module = RefinerModule(model={"radius": 3}, selection=screens).eval()
     with pytest.raises(ValueError, match="no 'peak_margin'.*model.selection"):
         _validate(module, [constant_batch(1, 16, d_raw=5.0, disparity=5.5)])
     with pytest.raises(ValueError, match="model.selection: .*unexpected keyword"):
