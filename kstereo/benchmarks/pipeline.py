@@ -54,13 +54,13 @@ def bench_pipeline(
     pixels = height * width
     checked = verification_range(max_disparity, width)  # the pipeline's check searches past the range
     with torch.no_grad():
-        match, extras = matcher._match(left, right, cues=True)
+        match, extras = matcher.match_with_statistics(left, right)
         cues = cue_channels(*extras, match.disparity, matcher.radius, matcher.levels)
         inputs = (*match, cues) if refiner.cue_channels else tuple(match)
         fused = FusedRefiner(refiner)
         ms = {
             "matcher (coarse-to-fine search, V^t, chi, window moments)": median_ms(
-                lambda: matcher._match(left, right, cues=True), repeats
+                lambda: matcher.match_with_statistics(left, right), repeats
             ),
             f"confidence cues (6 channels; the refiner reads {refiner.cue_channels})": median_ms(
                 lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats

@@ -150,8 +150,26 @@ class HierarchicalZNCCMatcher(nn.Module):
             >>> cues.shape
             torch.Size([1, 6, 32, 48])
         """
-        match, (grey, mean, std, margin) = self._match(left, right, cues=True)
+        match, (grey, mean, std, margin) = self.match_with_statistics(left, right)
         return match, cue_channels(grey, mean, std, margin, match.disparity, self.radius, self.levels)
+
+    def match_with_statistics(self, left: torch.Tensor, right: torch.Tensor) -> tuple[MatchResult, tuple]:
+        """The match and the statistics the cues are built from, before they are: the centred
+        left grey image, its window mean and standard deviation, and the coarsest level's peak
+        margin (:func:`~kstereo.matching.cues.cue_channels` turns them into the cues).
+
+        Shape:
+            - Output: :class:`MatchResult` and ``(grey, mean, std)`` :math:`(B, 1, H, W)` each, the
+              margin :math:`(B, 1, h, w)` at the coarsest level
+
+        Example:
+            >>> matcher = HierarchicalZNCCMatcher(16, levels=2)
+            >>> left = torch.rand(1, 1, 32, 48)
+            >>> match, (grey, mean, std, margin) = matcher.match_with_statistics(left, torch.roll(left, -4, -1))
+            >>> grey.shape, margin.shape
+            (torch.Size([1, 1, 32, 48]), torch.Size([1, 1, 16, 24]))
+        """
+        return self._match(left, right, cues=True)
 
     def _match(self, left: torch.Tensor, right: torch.Tensor, cues: bool = False):
         """``(MatchResult, extras)``; extras (with ``cues``): the centred left grey image, its
