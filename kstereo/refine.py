@@ -8,8 +8,15 @@ leaves a half-written result that looks complete.
 
 Many pairs: give two folders (files of the same name are a pair) or ``--pairs LIST`` (a
 text file, one ``LEFT RIGHT [NAME]`` per line, paths relative to the list); each pair's
-results go to ``DIR/NAME``. A pair that fails is reported in one line and the others go
-on; the exit code is then 2.
+results go to ``DIR/NAME``. This batch mode runs through Lightning's ``Trainer.predict``
+(:func:`kstereo.inference.batch.refine_dataset`): ``--devices N`` processes (CPU) or GPUs per
+node, ``--num-nodes M``, ``--accelerator cpu|gpu|auto`` and ``--strategy`` (``ddp`` when
+N x M > 1: on a CPU, N gloo processes that share the cores, ``--threads T`` numba and torch
+threads each, 1 by default, so that the files do not depend on N). Each pair is refined
+once; a re-run skips the pairs whose folder is complete and says how many, so a killed run
+run again completes the set. ``DIR/summary.jsonl`` has one line per complete pair (density,
+seconds, rank); a pair that fails is reported in one line and in ``DIR/failures.txt``, the
+others go on, and the exit code is then 2.
 
 RealSense cameras: ``--realsense [SERIAL]`` or ``--recording FILE`` (see :mod:`kstereo.sources.cli`).
 """
@@ -17,14 +24,16 @@ RealSense cameras: ``--realsense [SERIAL]`` or ``--recording FILE`` (see :mod:`k
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from kstereo.core.memory import reuse_freed_memory
 from kstereo.core.screen_arguments import add_screen_arguments
-from kstereo.sources.cli import add_camera_arguments, dispatch
+from kstereo.sources.cli import add_camera_arguments, camera_mode, dispatch
+
+_DISTRIBUTED = ("devices", "num_nodes", "accelerator", "strategy", "threads")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,8 +58,38 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"
     )
+    batch = parser.add_argument_group("batch mode on many processes, GPUs and nodes (Lightning's Trainer.predict)")
+    batch.add_argument("--devices", default=None, metavar="N", help="processes (CPU) or GPUs per node, or 'auto' (1)")
+    batch.add_argument("--num-nodes", type=int, default=None, metavar="M", help="machines (1)")
+    batch.add_argument(
+        "--accelerator", default=None, choices=("cpu", "gpu", "auto"), help="default: gpu for --device cuda, else cpu"
+    )
+    batch.add_argument("--strategy", default=None, help="a Lightning strategy (default: ddp when N x M > 1)")
+    batch.add_argument(
+        "--threads", type=int, default=None, metavar="T",
+        help="matcher (numba) and torch threads per process (1; the same T gives the same files for any N)",
+    )  # fmt: skip
     add_camera_arguments(parser)  # --realsense, --recording, --min-depth, --frames, --view, ...
     return parser
+
+
+def _devices(text: str | None, device: str) -> int | str | list[int]:
+    """``--devices`` as Lightning takes it: a count, ``"auto"`` or GPU indices (``0,1``)."""
+    if text is None:
+        index = re.fullmatch(r"cuda:(\d+)", device)
+        return [int(index[1])] if index else 1
+    text = text.strip()
+    if text == "auto":
+        return text
+    if re.fullmatch(r"\d+", text) and int(text) >= 1:
+        return int(text)
+    if re.fullmatch(r"(\d+,)+\d*", text):  # GPU indices: "0,1", or "1," for GPU 1 alone
+        return [int(i) for i in text.split(",") if i]
+    raise ValueError(f"--devices must be a whole number >= 1, 'auto' or GPU indices such as 0,1; got {text!r}")
+
+
+def _distributed_flags(args) -> list[str]:
+    return [f"--{name.replace('_', '-')}" for name in _DISTRIBUTED if getattr(args, name) is not None]
 
 
 def _pairs(args) -> tuple[list[tuple[Path, Path, str]] | None, str | None]:
@@ -69,32 +108,45 @@ def _pairs(args) -> tuple[list[tuple[Path, Path, str]] | None, str | None]:
     return (folder_pairs(left, right), None) if left.is_dir() else (None, None)
 
 
-def _run_batch(pipeline, pairs, output: Path, calibration) -> int:
-    from tqdm import tqdm
+def _run_batch(args, pairs, output: Path, calibration) -> int:
+    """Batch mode through Lightning's predict; every process of the run comes here."""
+    from kstereo.inference.batch import FAILURES, refine_dataset
+    from kstereo.inference.pipeline import pipeline_from_args
 
-    from kstereo.inference.outputs import refine_pairs
+    devices = _devices(args.devices, args.device)
+    num_nodes = 1 if args.num_nodes is None else args.num_nodes
+    if num_nodes < 1:
+        raise ValueError(f"--num-nodes must be at least 1, got {num_nodes}")
+    threads = 1 if args.threads is None else args.threads
+    if threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {threads}")
+    accelerator = args.accelerator or ("gpu" if args.device.startswith("cuda") else "cpu")
+    # each process builds its pipeline on the CPU; the Trainer moves it to the process's device
+    pipeline = pipeline_from_args(argparse.Namespace(**{**vars(args), "device": "cpu"}), args.max_disparity)
+    report = refine_dataset(
+        pairs, output, pipeline, calibration, accelerator=accelerator, devices=devices, num_nodes=num_nodes,
+        strategy=args.strategy, prefix="kstereo.refine: ", threads=threads,
+    )  # fmt: skip
+    if report is None:  # another process of the run (rank 0 reports), or ddp_spawn's launcher
+        return 2 if (output / FAILURES).is_file() and _is_launcher() else 0
+    return 2 if report.failed else 0
 
-    failed = 0
-    densities = []
-    # the next pair is read and matched while this one is refined (StereoPipeline.stream)
-    bar = tqdm(refine_pairs(pipeline, pairs, output, calibration), total=len(pairs), desc="refining", unit="pair")
-    for name, info in bar:
-        if isinstance(info, BaseException):
-            failed += 1
-            bar.write(f"kstereo.refine: {name}: {info}", file=sys.stderr)
-        else:
-            densities.append(info["density"])
-    mean = f", mean validated density {100 * np.mean(densities):.1f}%" if densities else ""
-    print(f"wrote {len(pairs) - failed} of {len(pairs)} pairs into {output}{mean}")
-    if failed:
-        print(f"kstereo.refine: {failed} of {len(pairs)} pairs failed (see above)", file=sys.stderr)
-    return 2 if failed else 0
+
+def _is_launcher() -> bool:
+    return "LOCAL_RANK" not in os.environ and "RANK" not in os.environ
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     reuse_freed_memory()  # frame after frame: reuse the buffers a frame frees (kstereo.core.memory)
+    if camera_mode(args) and _distributed_flags(args):
+        print(
+            f"kstereo.refine: {', '.join(_distributed_flags(args))}: for folders and --pairs lists; "
+            "a camera or a recording is refined frame by frame in one process",
+            file=sys.stderr,
+        )
+        return 2
     camera = dispatch(args, parser)  # the camera mode's exit code, or None for files
     if camera is not None:
         return camera
@@ -119,9 +171,11 @@ def main(argv: list[str] | None = None) -> int:
         if error:
             return fail(error)
         calibration = StereoCalibration.parse(args.calib) if args.calib else None
-        pipeline = pipeline_from_args(args, args.max_disparity)
         if pairs is not None:
-            return _run_batch(pipeline, pairs, Path(args.output), calibration)
+            return _run_batch(args, pairs, Path(args.output), calibration)
+        if _distributed_flags(args):
+            return fail(f"{', '.join(_distributed_flags(args))}: only in batch mode (two folders or --pairs LIST)")
+        pipeline = pipeline_from_args(args, args.max_disparity)
         info = refine_pair(pipeline, args.left, args.right, Path(args.output), calibration)
     except (ValueError, TypeError, OSError) as err:
         return fail(str(err))

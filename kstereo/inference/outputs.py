@@ -24,7 +24,7 @@ def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:
     return int(points.shape[0])
 
 
-def write_result(result, left: torch.Tensor, output: str | Path, calibration=None) -> dict:
+def write_result(result, left: torch.Tensor, output: str | Path, calibration=None, on_staged=None) -> dict:
     """Write one :class:`~kstereo.inference.pipeline.PipelineResult` into the folder ``output``.
 
     Files: ``disparity.pfm`` (refined, every pixel), ``p_out.pfm``, ``disparity_semidense.pfm``
@@ -37,6 +37,10 @@ def write_result(result, left: torch.Tensor, output: str | Path, calibration=Non
         left: the left image :math:`(1, C, H, W)`, the cloud's colours.
         output: the folder to write.
         calibration: a :class:`~kstereo.inference.geometry.StereoCalibration`, or ``None``.
+        on_staged: called with the returned dictionary once every file is written to the
+            temporary folder, just before it is moved into place (a record written there
+            exists for every complete folder; :mod:`kstereo.inference.batch` logs there). An
+            error it raises leaves no folder.
 
     Returns:
         ``density`` of the validated map, ``output`` and, with a calibration, ``points``.
@@ -69,6 +73,8 @@ def write_result(result, left: torch.Tensor, output: str | Path, calibration=Non
         save_png(staging / "disparity_semidense.png", colorize(semi, 0, hi))
         if calibration is not None:
             info["points"] = _point_cloud(staging / "points.ply", disparity, validated, left.cpu(), calibration)
+        if on_staged is not None:
+            on_staged(info)
     return info
 
 

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -150,7 +151,12 @@ def test_refine_list_goes_on_after_a_bad_pair(weights, pair, tmp_path, capsys):
     )
     assert (tmp_path / "out" / "good" / "disparity.pfm").is_file()
     assert not (tmp_path / "out" / "broken").exists()
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["good"]  # no staging folder left
+    # no staging folder left; the run's records: one summary line per complete pair, the failure with its reason
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["failures.txt", "good", "summary.jsonl"]
+    assert (tmp_path / "out" / "failures.txt").read_text().startswith("broken: ")
+    assert [json.loads(line)["name"] for line in (tmp_path / "out" / "summary.jsonl").read_text().splitlines()] == [
+        "good"
+    ]
 
 
 @pytest.mark.parametrize(

@@ -102,7 +102,9 @@ def test_recording_to_metric_cloud(rendered, rendered_run):
         semi = read_pfm(folder / "disparity_semidense.pfm")
         z = read_ply_z(folder / "points.ply")
         validated = np.isfinite(semi)
-        assert z.size == validated.sum() > 0.3 * semi.size  # every validated pixel, one point each, row-major
+        # every validated pixel, one point each, row-major; the selection re-decided on real scenes
+        # (docs/results/real_scenes.md) keeps 26.7% of this render's first frame (over 30% before)
+        assert z.size == validated.sum() > 0.25 * semi.size
         truth = scene["disparity"][0].numpy()[validated]
         known = np.isfinite(truth) & (truth > 0)
         true_z = config.focal * config.baseline / truth[known]
