@@ -300,8 +300,8 @@ def evaluate_pairs(
             unknown); optional ``mask`` (pixels to score), ``scale`` (default 1), ``name`` and
             ``max_disparity`` (this pair's search range, e.g. a Middlebury scene's ``ndisp``).
         pipelines: the refiners to evaluate, as pipelines, by the name they get in the tables.
-        max_disparity: the search range of pairs that do not give their own; ``None``: each
-            pipeline's own.
+        max_disparity: the search range of pairs that do not give their own; ``None``: the
+            first pipeline's.
         progress: show a progress bar.
 
     Example:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -130,8 +131,9 @@ class StereoPipeline(nn.Module):
         if not isinstance(grey, bool):
             raise TypeError(f"grey must be True or False, got {grey!r}")
         self.grey = grey
-        options = {"window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend, "grey": grey}
-        self._options = options
+        self._options = {
+            "window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend, "grey": grey
+        }
 
     @property
     def threshold(self) -> float:
@@ -179,9 +181,8 @@ class StereoPipeline(nn.Module):
     def matching_key(self) -> tuple:
         """What ``match(..., all_maps=True)`` depends on: pipelines with equal keys can share it."""
         matcher = self.matcher
-        options = self._options
-        return (matcher.max_disparity, matcher.window, matcher.levels, matcher.radius, options["backend"],
-                self.propagation, self.grey)
+        settings = (matcher.max_disparity, matcher.window, matcher.levels, matcher.radius)
+        return (*settings, self._options["backend"], self.propagation, self.grey)
 
     @property
     def refining_key(self) -> tuple:
@@ -355,12 +356,16 @@ def selection_from_args(args: Any) -> Selection:
     """The :class:`~kstereo.inference.selection.Selection` of the command lines' ``--threshold``,
     ``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin`` and
     ``--full-search-reach`` (``args`` is their :class:`argparse.Namespace`; an absent one takes
-    the library's default)."""
+    the library's default).
+
+    Example:
+        >>> from argparse import Namespace
+        >>> selection = selection_from_args(Namespace(threshold=0.1, min_peak_margin=0.2))
+        >>> selection.threshold, selection.min_peak_margin, selection == Selection(0.1, min_peak_margin=0.2)
+        (0.1, 0.2, True)
+    """
     defaults = Selection()
-    return Selection(
-        **{key: getattr(args, key, getattr(defaults, key)) for key in defaults.settings(7) if key != "threshold"},
-        threshold=args.threshold,
-    )
+    return Selection(**{f.name: getattr(args, f.name, getattr(defaults, f.name)) for f in fields(Selection)})
 
 
 def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | None = None) -> StereoPipeline:
