@@ -48,8 +48,8 @@ def pixels_setting(text: str) -> int:
 
 
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin`` and
-    ``--full-search-reach``, with the library's defaults.
+    """``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin``,
+    ``--hard-screens`` and ``--full-search-reach``, with the library's defaults.
 
     Example:
         >>> parser = argparse.ArgumentParser()
@@ -78,7 +78,15 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="never validate pixels that another disparity of the whole range matches better than this "
         "margin at full resolution (kstereo.matching.verification; default 0: the raw disparity must be "
-        "the range's best); 'off': no such check (35 ms faster a 640x480 frame)",
+        "the range's best); 'off': no such check (faster, more outliers)",
+    )
+    parser.add_argument(
+        "--hard-screens",
+        action="store_true",
+        help="refuse the screened pixels outright, with the network's own p_out, instead of the weights' "
+        "calibration, which folds the screens into p_out (then the map is exactly p_out <= --threshold); "
+        "needed to change --discontinuity-margin, --min-full-search-margin or --full-search-reach, or to "
+        "use --min-peak-margin",
     )
     parser.add_argument(
         "--full-search-reach",

@@ -43,8 +43,13 @@ class MatchStage(NamedTuple):
 class PipelineResult(NamedTuple):
     """Refined ``disparity``, ``p_out``, the matcher's ``raw_disparity`` and the ``validated``
     mask (the semi-dense map, :class:`~kstereo.inference.selection.Selection`); ``screened`` is
-    ``p_out`` with ``inf`` where a screen refused the pixel (``validated`` is ``screened <=
-    threshold``) and ``stage`` the :class:`MatchStage` it was refined from."""
+    what the map thresholds (``validated`` is ``screened <= threshold``) and ``stage`` the
+    :class:`MatchStage` it was refined from.
+
+    With a calibrated selection (the shipped weights' default) ``p_out`` is the probability
+    that the refined disparity is off by more than a pixel, the screens' evidence included, and
+    ``screened`` is ``p_out``: the map is ``p_out <= threshold``. With hard screens ``p_out``
+    is the refiner's and ``screened`` holds ``inf`` where a screen refused the pixel."""
 
     disparity: torch.Tensor
     p_out: torch.Tensor
@@ -72,7 +77,9 @@ class StereoPipeline(nn.Module):
         refiner: a trained :class:`~kstereo.models.BayesianRefiner`.
         max_disparity: matcher range (inclusive); below the image width.
         selection: the semi-dense map's settings; ``None``: the defaults of
-            :class:`~kstereo.inference.selection.Selection`.
+            :class:`~kstereo.inference.selection.Selection` (built here from a bare refiner,
+            they are hard screens: the folded calibration comes with weights files,
+            :meth:`from_checkpoint`).
         window, levels: matcher settings (the refiner's radius sets the matcher's).
         tile: refine in tiles of this size (bounded memory, same result); ``None``: whole frame.
         fused: run the refiner through :class:`~kstereo.models.FusedRefiner` (same result,
@@ -121,10 +128,11 @@ class StereoPipeline(nn.Module):
         if not isinstance(selection, Selection):
             raise TypeError(f"selection must be a kstereo.inference.Selection, got {type(selection).__name__}")
         check_finite_number(propagation, "propagation", minimum=0, integer=True)
+        selection = selection.with_stored_calibration(None)  # a bare refiner has no stored calibration
+        selection.check(window)  # a bad margin, or screens the calibration was not fitted with, are refused now
         self.selection = selection
         self.refiner = refiner.eval()
         self.matcher = HierarchicalZNCCMatcher(max_disparity, window, levels, refiner.radius, backend=backend)
-        selection.margin(window)  # a bad margin is refused now
         if tile is not None:
             tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile, self.fused, self.propagation = tile, fused, propagation
@@ -206,12 +214,21 @@ class StereoPipeline(nn.Module):
         """Build from shipped weights or a Lightning checkpoint (loaded with ``weights_only=True``).
 
         ``options`` go to the constructor; the matcher's ``window`` and ``levels`` default to
-        the ones the weights were trained with.
+        the ones the weights were trained with. A selection that asks for the weights'
+        calibration (``Selection(screen_calibration="weights")``, the default) gets the one stored with
+        them (``screen_calibration`` in their meta), hard screens where they have none.
+
+        Example:
+            >>> StereoPipeline.from_pretrained(64).selection.calibrated
+            True
+            >>> StereoPipeline.from_pretrained(64, Selection(screen_calibration=None)).selection.calibrated
+            False
         """
         refiner, config = load_refiner(path)
         for key in ("window", "levels"):
             if key in config and key not in options:
                 options[key] = config[key]
+        selection = (selection or Selection()).with_stored_calibration(config.get("screen_calibration"))
         pipe = cls(refiner, max_disparity, selection, **options)
         return pipe.to(device) if device is not None else pipe
 
@@ -279,6 +296,8 @@ class StereoPipeline(nn.Module):
         """The selection stage: the validated map of refined ``disparity`` and ``p_out``."""
         raw = stage.match.disparity
         screened = self.selection.screen(p_out, raw, self.matcher.window, stage.peak_margin, stage.full_search_margin)
+        if self.selection.calibrated:  # one probability: the screens are in it
+            p_out = screened
         return PipelineResult(disparity, p_out, raw, screened <= self.selection.threshold, screened, stage)
 
     def stream(
@@ -354,9 +373,10 @@ def pretrained(outlier_branch: bool = True) -> BayesianRefiner:
 
 def selection_from_args(args: Any) -> Selection:
     """The :class:`~kstereo.inference.selection.Selection` of the command lines' ``--threshold``,
-    ``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin`` and
-    ``--full-search-reach`` (``args`` is their :class:`argparse.Namespace`; an absent one takes
-    the library's default).
+    ``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin``,
+    ``--full-search-reach`` and ``--hard-screens`` (``args`` is their
+    :class:`argparse.Namespace`; an absent one takes the library's default: the weights'
+    calibration, hard screens with ``--hard-screens``).
 
     Example:
         >>> from argparse import Namespace
@@ -365,7 +385,10 @@ def selection_from_args(args: Any) -> Selection:
         (0.1, 0.2, True)
     """
     defaults = Selection()
-    return Selection(**{f.name: getattr(args, f.name, getattr(defaults, f.name)) for f in fields(Selection)})
+    chosen = {f.name: getattr(args, f.name, getattr(defaults, f.name)) for f in fields(Selection)}
+    if getattr(args, "hard_screens", False):
+        chosen["calibration"] = None
+    return Selection(**chosen)
 
 
 def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | None = None) -> StereoPipeline:
@@ -376,7 +399,7 @@ def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | N
     Example:
         >>> from argparse import Namespace
         >>> args = Namespace(checkpoint=None, threshold=0.05, device="cpu", tile=None, propagation=0,
-        ...                  min_peak_margin=0.2, min_full_search_margin=0.0)
+        ...                  min_peak_margin=0.2, min_full_search_margin=0.0, hard_screens=True)
         >>> pipe = pipeline_from_args(args, 64)
         >>> pipe.matcher.max_disparity, pipe.selection.min_peak_margin, pipe.selection.min_full_search_margin
         (64, 0.2, 0.0)

@@ -18,13 +18,20 @@ see by itself, each named by one setting:
   best match of the whole range at full resolution, and their neighbours
   (:mod:`kstereo.matching.verification`).
 
+With a :class:`ScreenCalibration` (the shipped weights carry one) the screens are no longer
+hard: they become evidence of a calibration fitted on renders and real validation scenes
+(``docs/results/real_calibration.md``), :meth:`Selection.screen` gives one probability that the
+refined disparity is off by more than a pixel, and the map is exactly ``p_out <= threshold``:
+a user who thresholds at 1%, 5% or 20% gets what the number says.
+
 One object holds these settings for the pipeline, the command lines, the evaluation and the
 training's validation, so the map a user gets and the figures we report are selected alike.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
 
 import torch
 
@@ -32,7 +39,16 @@ from kstereo.core.checks import check_finite_number, check_probability, check_sh
 from kstereo.matching.discontinuities import dilate_mask, discontinuity_margin, near_discontinuity, near_frame_edge
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
 
-__all__ = ["FULL_SEARCH_REACH", "MIN_PEAK_MARGIN", "Selection", "check_screens", "screen_p_out"]
+__all__ = [
+    "FULL_SEARCH_REACH",
+    "MIN_PEAK_MARGIN",
+    "SCREEN_FEATURES",
+    "ScreenCalibration",
+    "Selection",
+    "check_screens",
+    "screen_features",
+    "screen_p_out",
+]
 
 #: Pixels whose coarsest-level peak margin is below this are never validated: 0, no such screen
 #: (re-decided on real validation scenes, see above; 0.2 was the renders' choice).
@@ -146,6 +162,156 @@ def screen_p_out(
     return torch.where(refused, torch.full_like(p_out, float("inf")), p_out)
 
 
+#: The evidence a :class:`ScreenCalibration` may read, channels of :func:`screen_features`:
+#: the network's ``logit(p_out)``; near a raw-disparity step or the frame's edge; the
+#: full-search check failing; within its reach of such a pixel; the coarsest level's peak
+#: margin (clamped to [0, 1]); the full-search margin (clamped to [-1, 1]); the logit's
+#: products with the three screens.
+SCREEN_FEATURES = (
+    "logit",
+    "near_edge",
+    "beaten",
+    "beaten_reach",
+    "peak_margin",
+    "full_search_margin",
+    "logit*near_edge",
+    "logit*beaten",
+    "logit*beaten_reach",
+)
+_LOGIT_LIMIT = 12.0  # logit(p) of p within [6e-6, 1 - 6e-6]: beyond, the network's p_out says no more
+
+
+def _full_search_maps(
+    full_search_margin: torch.Tensor | None, min_full_search_margin: float | None, reach: int, like: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(beaten, within reach of beaten but not beaten)`` of the full-search check."""
+    if min_full_search_margin is None or full_search_margin is None:
+        raise ValueError("the full-search features need the check: min_full_search_margin and its map")
+    _check_map(full_search_margin, "full_search_margin", like)
+    beaten = full_search_margin < min_full_search_margin
+    return beaten, (dilate_mask(beaten, reach) & ~beaten if reach else torch.zeros_like(beaten))
+
+
+def screen_features(
+    p_out: torch.Tensor,
+    disparity: torch.Tensor,
+    margin: int,
+    names: tuple[str, ...] = SCREEN_FEATURES,
+    peak_margin: torch.Tensor | None = None,
+    full_search_margin: torch.Tensor | None = None,
+    min_full_search_margin: float | None = 0.0,
+    full_search_reach: int = 0,
+) -> torch.Tensor:
+    """The evidence :data:`SCREEN_FEATURES` ``names`` of every pixel, one channel each, in
+    ``p_out``'s dtype: what a :class:`ScreenCalibration` weighs.
+
+    The screens are those of :func:`screen_p_out` with the same settings; a screen's channel is
+    1 where it would refuse the pixel, 0 elsewhere.
+
+    Shape:
+        - p_out, disparity, peak_margin, full_search_margin: :math:`(B, 1, H, W)`
+        - Output: :math:`(B, F, H, W)`, ``F = len(names)``
+
+    Example:
+        >>> d = torch.tensor([5.0, 5, 5, 5, 9, 9, 9, 9]).repeat(1, 1, 3, 1)  # 3 rows
+        >>> p = torch.full_like(d, 0.5)
+        >>> screen_features(p, d, 1, ("logit", "near_edge"))[0, :, 1].tolist()  # the middle row
+        [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0]]
+    """
+    unknown = [n for n in names if n not in SCREEN_FEATURES]
+    if unknown:
+        raise ValueError(f"unknown screen features {unknown}; known: {', '.join(SCREEN_FEATURES)}")
+    check_screens(0.0, min_full_search_margin, full_search_reach)
+    _check_map(disparity, "disparity", p_out)
+    maps: dict[str, torch.Tensor] = {}
+    logit = torch.logit(p_out.clamp(0.0, 1.0), eps=1e-6).clamp(-_LOGIT_LIMIT, _LOGIT_LIMIT)
+    maps["logit"] = logit
+    maps["near_edge"] = (near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin)).to(p_out.dtype)
+    if any("beaten" in n or n == "full_search_margin" for n in names):
+        beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
+        maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
+        maps["full_search_margin"] = full_search_margin.to(p_out.dtype).clamp(-1.0, 1.0)
+    if "peak_margin" in names:
+        if peak_margin is None:
+            raise ValueError("the peak_margin feature needs the peak_margin map (the matcher's peak_margin cue)")
+        _check_map(peak_margin, "peak_margin", p_out)
+        maps["peak_margin"] = peak_margin.to(p_out.dtype).clamp(0.0, 1.0)
+    for name in names:
+        if "*" in name:
+            a, b = name.split("*")
+            maps[name] = maps[a] * maps[b]
+    return torch.cat([maps[n] for n in names], 1)
+
+
+@dataclass(frozen=True)
+class ScreenCalibration:
+    """The screens folded into ``p_out``: ``sigmoid(bias + sum_k weights[k] * features[k])``
+    over :func:`screen_features`, with the screen settings it was fitted with
+    (:func:`~kstereo.training.calibration.fit_screen_calibration`).
+
+    Args:
+        features: names of :data:`SCREEN_FEATURES`, ``"logit"`` among them.
+        weights: one weight per feature.
+        bias: the constant term.
+        discontinuity_margin, min_full_search_margin, full_search_reach: the screens' settings
+            the features were computed with; a :class:`Selection` holding this calibration must
+            have the same (its features would mean something else).
+
+    Example:
+        >>> cal = ScreenCalibration(("logit", "near_edge"), (1.0, 4.0), 0.0, 1, None, 0)
+        >>> d = torch.tensor([5.0, 5, 5, 5, 9, 9, 9, 9]).repeat(1, 1, 3, 1)  # 3 rows
+        >>> [round(v, 3) for v in cal(torch.full_like(d, 0.01), d)[0, 0, 1].tolist()]  # the middle row
+        [0.355, 0.01, 0.355, 0.355, 0.355, 0.355, 0.01, 0.355]
+    """
+
+    features: tuple[str, ...]
+    weights: tuple[float, ...]
+    bias: float
+    discontinuity_margin: int
+    min_full_search_margin: float | None
+    full_search_reach: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "features", tuple(self.features))
+        object.__setattr__(self, "weights", tuple(float(w) for w in self.weights))
+        unknown = [n for n in self.features if n not in SCREEN_FEATURES]
+        if unknown or "logit" not in self.features:
+            raise ValueError(f"features must be names of SCREEN_FEATURES with 'logit' among them, got {self.features}")
+        if len(self.weights) != len(self.features):
+            raise ValueError(f"{len(self.weights)} weights for {len(self.features)} features {self.features}")
+        for w in (*self.weights, self.bias):
+            check_finite_number(w, "a calibration weight")
+        check_finite_number(self.discontinuity_margin, "discontinuity_margin", minimum=0, integer=True)
+        check_screens(0.0, self.min_full_search_margin, self.full_search_reach)
+        if self.min_full_search_margin is None and any("beaten" in n or "full" in n for n in self.features):
+            raise ValueError("the full-search features need min_full_search_margin (the check)")
+
+    @property
+    def needs_peak_margin(self) -> bool:
+        return "peak_margin" in self.features
+
+    def __call__(
+        self,
+        p_out: torch.Tensor,
+        raw_disparity: torch.Tensor,
+        peak_margin: torch.Tensor | None = None,
+        full_search_margin: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The calibrated ``p_out`` :math:`(B, 1, H, W)` of the network's, with the screens as evidence."""
+        features = screen_features(
+            p_out,
+            raw_disparity,
+            self.discontinuity_margin,
+            self.features,
+            peak_margin,
+            full_search_margin,
+            self.min_full_search_margin,
+            self.full_search_reach,
+        )
+        weights = torch.tensor(self.weights, dtype=features.dtype, device=features.device).view(1, -1, 1, 1)
+        return torch.sigmoid((features * weights).sum(1, keepdim=True) + self.bias)
+
+
 @dataclass(frozen=True)
 class Selection:
     """The semi-dense map's settings: ``p_out <= threshold`` and the screens beside it.
@@ -164,6 +330,13 @@ class Selection:
         full_search_reach: pixels within this many px of one the full-search check refuses are
             not validated either; ``None`` (:data:`FULL_SEARCH_REACH`): the matcher's
             ``window // 2`` with the check, 0 without.
+        screen_calibration: the screens folded into ``p_out`` (:class:`ScreenCalibration`, or its
+            fields as a mapping): :meth:`screen` is then the calibrated ``p_out``, with no
+            ``inf``, and the map is exactly ``p_out <= threshold``; the screen settings above
+            must be those it was fitted with. ``None``: hard screens. ``"weights"`` (the
+            default): the calibration stored with the weights
+            (:meth:`~kstereo.inference.StereoPipeline.from_checkpoint` resolves it), hard
+            screens where they have none.
 
     Example:
         >>> selection = Selection(min_full_search_margin=None)
@@ -181,6 +354,7 @@ class Selection:
     min_peak_margin: float = MIN_PEAK_MARGIN
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN
     full_search_reach: int | None = FULL_SEARCH_REACH
+    screen_calibration: ScreenCalibration | Mapping | str | None = "weights"
 
     def __post_init__(self) -> None:
         check_probability(self.threshold, "threshold")
@@ -189,11 +363,53 @@ class Selection:
         check_screens(self.min_peak_margin, self.min_full_search_margin, self.full_search_reach)
         object.__setattr__(self, "threshold", float(self.threshold))
         object.__setattr__(self, "min_peak_margin", float(self.min_peak_margin))
+        calibration = self.screen_calibration
+        if isinstance(calibration, Mapping):
+            object.__setattr__(self, "screen_calibration", ScreenCalibration(**calibration))
+        elif not (calibration is None or calibration == "weights" or isinstance(calibration, ScreenCalibration)):
+            raise ValueError(
+                f"screen_calibration must be a ScreenCalibration, its fields, 'weights' or None; got {calibration!r}"
+            )
+        if self.calibrated and self.min_peak_margin > 0:
+            raise ValueError(
+                "min_peak_margin is a hard screen and this selection folds its screens into a calibrated p_out; "
+                "choose hard screens (screen_calibration=None, --hard-screens) to use it"
+            )
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the screens are folded into ``p_out`` (a :class:`ScreenCalibration`)."""
+        return isinstance(self.screen_calibration, ScreenCalibration)
+
+    def with_stored_calibration(self, stored: ScreenCalibration | Mapping | None) -> Selection:
+        """This selection with the weights' calibration ``stored`` where it asks for it (``"weights"``).
+
+        Example:
+            >>> Selection().with_stored_calibration(None).screen_calibration is None
+            True
+        """
+        return replace(self, screen_calibration=stored) if self.screen_calibration == "weights" else self
+
+    def check(self, window: int) -> None:
+        """Refuse settings that do not fit a matcher of this ``window``: a bad margin, or screens
+        other than those the calibration was fitted with."""
+        margin, reach = self.margin(window), self.reach(window)
+        if not self.calibrated:
+            return
+        cal = self.screen_calibration
+        asked = (margin, self.min_full_search_margin, reach)
+        fitted = (cal.discontinuity_margin, cal.min_full_search_margin, cal.full_search_reach)
+        if asked != fitted:
+            raise ValueError(
+                "the p_out calibration was fitted with (discontinuity margin, full-search margin, reach) = "
+                f"{fitted}, this selection asks for {asked}: keep those settings, or choose hard screens "
+                "(screen_calibration=None, --hard-screens)"
+            )
 
     @property
     def needs_peak_margin(self) -> bool:
         """Whether :meth:`screen` reads the ``peak_margin`` cue."""
-        return self.min_peak_margin > 0
+        return self.min_peak_margin > 0 or (self.calibrated and self.screen_calibration.needs_peak_margin)
 
     @property
     def needs_full_search(self) -> bool:
@@ -218,7 +434,11 @@ class Selection:
         peak_margin: torch.Tensor | None = None,
         full_search_margin: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``p_out`` with ``inf`` where a screen refuses the pixel (:func:`screen_p_out`)."""
+        """``p_out`` with ``inf`` where a screen refuses the pixel (:func:`screen_p_out`); with a
+        calibration, the calibrated ``p_out`` (:class:`ScreenCalibration`)."""
+        if self.calibrated:
+            self.check(window)
+            return self.screen_calibration(p_out, raw_disparity, peak_margin, full_search_margin)
         return screen_p_out(
             p_out,
             raw_disparity,
@@ -247,6 +467,9 @@ class Selection:
         """
         margin = self.margin(window)
         parts = [f"p_out <= {self.threshold}"]
+        if self.calibrated:
+            features = ", ".join(f for f in self.screen_calibration.features if f != "logit") or "none"
+            return f"{parts[0]}, p_out calibrated with the screens as evidence ({features}; margin {margin} px)"
         if margin:
             parts.append(f"more than {margin} px from a step of the raw disparity or the frame edge")
         if self.min_peak_margin:

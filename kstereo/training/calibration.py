@@ -105,12 +105,15 @@ def outlier_evidence(
     return features, (out.disparity - gt).abs()[evaluable] > outlier_px
 
 
-def fit_logistic(features: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tuple[float, ...]:
+def fit_logistic(
+    features: torch.Tensor, y: torch.Tensor, steps: int = 50, sample_weight: torch.Tensor | None = None
+) -> tuple[float, ...]:
     """Weights maximising the likelihood of ``y ~ Bernoulli(sigmoid(w . features + b))``.
 
     ``features`` is :math:`(N,)` or :math:`(N, F)`; the result is ``(w_1, b, w_2, ..., w_F)``:
     for one feature the Platt map's ``(scale, shift)``. Newton's method with backtracking (the
-    problem is convex), with a tiny ridge.
+    problem is convex), with a tiny ridge. ``sample_weight`` :math:`(N,)` weighs each sample's
+    likelihood (default: all alike).
 
     Example:
         >>> gen = torch.Generator().manual_seed(0)
@@ -125,18 +128,23 @@ def fit_logistic(features: torch.Tensor, y: torch.Tensor, steps: int = 50) -> tu
     design = torch.cat([features[:, :1], torch.ones_like(features[:, :1]), features[:, 1:]], 1)
     target = y.double()
     ridge = 1e-6 * torch.eye(design.shape[1], dtype=torch.float64)
+    if sample_weight is None:
+        sample_weight = torch.ones_like(target)
+    if sample_weight.shape != target.shape or not bool((sample_weight >= 0).all()) or float(sample_weight.sum()) <= 0:
+        raise ValueError(f"sample_weight must be {tuple(target.shape)}, non-negative and not all 0")
+    w = sample_weight.double() / sample_weight.double().sum()
 
     def loss(theta: torch.Tensor) -> torch.Tensor:  # mean negative log-likelihood, stable form
         logits = design @ theta
-        return (torch.nn.functional.softplus(logits) - target * logits).mean() + 5e-7 * theta.square().sum()
+        return ((torch.nn.functional.softplus(logits) - target * logits) * w).sum() + 5e-7 * theta.square().sum()
 
     theta = torch.zeros(design.shape[1], dtype=torch.float64)
     theta[0] = 1.0
     current = loss(theta)
     for _ in range(steps):
         p = torch.sigmoid(design @ theta)
-        grad = design.t() @ (p - target) / len(design) + 1e-6 * theta
-        hessian = (design * (p * (1 - p))[:, None]).t() @ design / len(design) + ridge
+        grad = design.t() @ ((p - target) * w) + 1e-6 * theta
+        hessian = (design * (p * (1 - p) * w)[:, None]).t() @ design + ridge
         step = torch.linalg.solve(hessian, grad)
         size = 1.0  # backtracking: a full Newton step can overshoot far from the optimum
         while size > 1e-4 and loss(theta - size * step) > current:
@@ -199,13 +207,14 @@ def _validated_errors(refiner: BayesianRefiner, record: dict, max_disparity: int
     """Signed ``d_hat - d_gt`` on one record's evaluable pixels that the pipeline's screens it can
     apply without the images validate: ``p_out <= threshold``, away from raw steps and the frame's
     edge, a sound coarsest-level peak margin where the record has the cues."""
-    from kstereo.inference.selection import MIN_PEAK_MARGIN, screen_p_out
+    from kstereo.inference.selection import MIN_PEAK_MARGIN, Selection
     from kstereo.matching.cues import cue_map
 
     out, gt, evaluable, cues, d_raw = _refined_record(refiner, record, max_disparity)
     peak = cue_map(cues, "peak_margin") if cues is not None else None
-    screened = screen_p_out(out.p_out, d_raw, margin, peak, MIN_PEAK_MARGIN if peak is not None else 0.0)
-    validated = evaluable & (screened <= threshold)
+    peak_screen = MIN_PEAK_MARGIN if peak is not None else 0.0
+    selection = Selection(threshold, margin, peak_screen, min_full_search_margin=None, screen_calibration=None)
+    validated = evaluable & selection.validated(out.p_out, d_raw, window=2 * margin + 1, peak_margin=peak)
     return (out.disparity - gt)[validated]
 
 

@@ -297,3 +297,39 @@ def test_a_surface_nearer_than_the_range_is_not_validated():
     # searched only to 40, the check would have passed a fifth of them
     range_only = full_search_margin(left, right, nearer.raw_disparity, 40)[..., 3:37, 55:97]
     assert (range_only >= 0).float().mean() > 0.1
+
+
+def calibrated_weights(weights, tmp_path, margin=3, reach=3):
+    """The fixture's weights with a screen calibration in their meta, as the shipped ones carry."""
+    from dataclasses import asdict
+
+    from kstereo.inference.selection import ScreenCalibration
+    from kstereo.inference.weights import save_weights
+
+    features = ("logit", "near_edge", "beaten", "beaten_reach")
+    cal = ScreenCalibration(features, (1.2, 2.0, 4.0, 1.0), -0.3, margin, 0.0, reach)
+    return save_weights(weights, tmp_path / "calibrated.pt", meta={"levels": 2, "screen_calibration": asdict(cal)}), cal
+
+
+def test_weights_with_a_screen_calibration_give_one_probability_whose_threshold_is_the_map(weights, pair, tmp_path):
+    _, scene = pair
+    path, cal = calibrated_weights(weights, tmp_path)
+    left, right = scene["left"][None], scene["right"][None]
+    pipe = StereoPipeline.from_checkpoint(path, max_disparity=24)
+    assert pipe.selection.calibrated and pipe.selection.screen_calibration == cal
+    out = pipe(left, right)
+    assert torch.isfinite(out.p_out).all() and torch.equal(out.screened, out.p_out)
+    assert torch.equal(out.validated, out.p_out <= 0.05)
+    hard_screens = Selection(screen_calibration=None)
+    hard = StereoPipeline.from_checkpoint(path, max_disparity=24, selection=hard_screens)(left, right)
+    stage = out.stage
+    torch.testing.assert_close(out.p_out, cal(hard.p_out, hard.raw_disparity, None, stage.full_search_margin))
+    assert torch.equal(hard.disparity, out.disparity)  # the selection alone differs
+    assert StereoPipeline.from_checkpoint(weights, max_disparity=24).selection.screen_calibration is None  # none stored
+    with pytest.raises(ValueError, match="fitted with"):
+        StereoPipeline.from_checkpoint(path, max_disparity=24, selection=Selection(discontinuity_margin=1))
+    with pytest.raises(ValueError, match="hard screen"):
+        StereoPipeline.from_checkpoint(path, max_disparity=24, selection=Selection(min_peak_margin=0.2))
+    for t in (0.01, 0.2):  # a user's threshold is the map too
+        chosen = StereoPipeline.from_checkpoint(path, max_disparity=24, selection=Selection(t))(left, right)
+        assert torch.equal(chosen.validated, out.p_out <= t)

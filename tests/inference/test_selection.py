@@ -119,6 +119,7 @@ def test_selection_equals_screen_p_out_with_its_settings():
         "min_peak_margin": 0.2,
         "min_full_search_margin": 0.0,
         "full_search_reach": 1,
+        "screen_calibration": "weights",  # unresolved: no weights file behind it
     }
     assert "within 1 px" in selection.describe(5) and "more than 2 px" in selection.describe(5)
 
@@ -144,3 +145,95 @@ def test_a_selection_is_frozen_and_compares_by_value():
     assert Selection() == Selection(0.05) and Selection() != Selection(0.1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         Selection().threshold = 0.2
+
+
+# --- the screens folded into p_out -------------------------------------------------------------
+
+from kstereo.inference.selection import SCREEN_FEATURES, ScreenCalibration, screen_features  # noqa: E402
+
+
+def calibration(features=("logit", "near_edge", "beaten", "beaten_reach"), weights=None, margin=2, reach=1):
+    weights = weights or (1.0, *range(2, len(features) + 1))
+    return ScreenCalibration(features, weights, -0.5, margin, 0.0, reach)
+
+
+def full_search_map(d):
+    full = torch.full_like(d, 0.3)
+    full[..., 3, 4] = -0.2  # one pixel another disparity matches better
+    return full
+
+
+def test_screen_features_mark_what_each_screen_refuses():
+    d, p = step(8, 20), torch.rand(1, 1, 8, 20) * 0.98 + 0.01
+    full, peak = full_search_map(d), torch.rand_like(d)
+    maps = screen_features(p, d, 2, SCREEN_FEATURES, peak, full, 0.0, 1)
+    names = dict(zip(SCREEN_FEATURES, maps[0], strict=True))
+    torch.testing.assert_close(names["logit"], torch.logit(p[0, 0]).float())
+    near = torch.isinf(screen_p_out(p, d, 2))[0, 0]
+    assert torch.equal(names["near_edge"].bool(), near)
+    beaten = torch.isinf(screen_p_out(p, d, 0, full_search_margin=full, min_full_search_margin=0.0))[0, 0]
+    assert torch.equal(names["beaten"].bool(), beaten)
+    reached = torch.isinf(screen_p_out(p, d, 0, None, 0.0, full, 0.0, 1))[0, 0]
+    assert torch.equal(names["beaten_reach"].bool(), reached & ~beaten)
+    assert torch.equal(names["peak_margin"], peak[0, 0]) and names["full_search_margin"].min() == -0.2
+    torch.testing.assert_close(names["logit*near_edge"], names["logit"] * names["near_edge"])
+
+
+def test_screen_features_clamp_the_logit_and_name_bad_input():
+    d = torch.zeros(1, 1, 4, 6)
+    assert screen_features(torch.zeros_like(d), d, 0, ("logit",)).min() == -12.0  # finite where p_out is 0
+    assert screen_features(torch.ones_like(d), d, 0, ("logit",)).max() == 12.0
+    with pytest.raises(ValueError, match="unknown screen features"):
+        screen_features(d, d, 0, ("logit", "texture"))
+    with pytest.raises(ValueError, match="need the check"):
+        screen_features(d, d, 0, ("logit", "beaten"))
+    with pytest.raises(ValueError, match="needs the peak_margin map"):
+        screen_features(d, d, 0, ("peak_margin",))
+    with pytest.raises(ValueError, match="must have p_out's shape"):
+        screen_features(d, d[..., :2], 0, ("logit",))
+
+
+def test_a_calibrated_selection_is_one_probability_and_its_map_is_p_out_below_the_threshold():
+    d, p = step(8, 20), torch.rand(1, 1, 8, 20)
+    full = full_search_map(d)
+    selection = Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration())
+    folded = selection.screen(p, d, 7, full_search_margin=full)
+    assert torch.isfinite(folded).all() and ((folded > 0) & (folded < 1)).all()
+    features = screen_features(p, d, 2, calibration().features, None, full, 0.0, 1)
+    weights = torch.tensor(calibration().weights).view(1, -1, 1, 1)
+    torch.testing.assert_close(folded, torch.sigmoid((features * weights).sum(1, keepdim=True) - 0.5))
+    for t in (0.01, 0.05, 0.2):  # the map is p_out <= t, whatever t
+        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=calibration())
+        assert torch.equal(chosen.validated(p, d, 7, full_search_margin=full), folded <= t)
+
+
+def test_a_calibration_refuses_other_screen_settings_and_the_peak_screen():
+    cal = calibration()
+    with pytest.raises(ValueError, match="fitted with"):
+        Selection(discontinuity_margin=0, full_search_reach=1, screen_calibration=cal).check(7)
+    with pytest.raises(ValueError, match="fitted with"):
+        Selection(discontinuity_margin=2, screen_calibration=cal).check(7)  # reach 3 for a window of 7
+    Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=cal).check(7)
+    with pytest.raises(ValueError, match="hard screen"):
+        Selection(min_peak_margin=0.2, screen_calibration=cal)
+    with pytest.raises(ValueError, match="calibration must be"):
+        Selection(screen_calibration="shipped")
+    with pytest.raises(ValueError, match="'logit' among them"):
+        ScreenCalibration(("near_edge",), (1.0,), 0.0, 3, 0.0, 3)
+    with pytest.raises(ValueError, match="2 weights for 1 features"):
+        ScreenCalibration(("logit",), (1.0, 2.0), 0.0, 3, 0.0, 3)
+    with pytest.raises(ValueError, match="need min_full_search_margin"):
+        ScreenCalibration(("logit", "beaten"), (1.0, 2.0), 0.0, 3, None, 0)
+
+
+def test_a_calibration_round_trips_through_the_settings_as_json():
+    import json
+
+    selection = Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration())
+    settings = json.loads(json.dumps(selection.settings(7)))
+    again = Selection(**settings)
+    assert again == selection and again.calibrated
+    assert "calibrated with the screens as evidence (near_edge, beaten, beaten_reach" in again.describe(7)
+    stored = settings["screen_calibration"]
+    assert Selection().with_stored_calibration(stored) == Selection(screen_calibration=calibration())
+    assert Selection(screen_calibration=None).with_stored_calibration(stored).screen_calibration is None

@@ -1,0 +1,151 @@
+"""Fold the selection's screens into a calibrated p_out, fitted and judged on the validation matrix.
+
+    python docs/real_calibration.py --real-root ../shared/real/labelled \
+        --output docs/results/real_calibration_validation
+    python docs/real_calibration.py --real-root ../shared/real/labelled --split test --count 10 \
+        --calibrations docs/results/real_calibration_validation/calibrations.json --output ...
+
+The rule was fixed before any figure of it was seen (``docs/results/real_calibration.md``):
+fit candidates A, B and C (:data:`CANDIDATES`) by weighted maximum likelihood on the validation
+matrix's evaluable pixels (real validation scenes and renders, half the weight each), judge each
+map ``p_out <= 0.05`` beside the current hard screens on the same matrix, and choose by
+:func:`choose`. ``--ship`` writes the chosen calibration into the shipped weights' meta.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+CANDIDATES = {
+    "A": ("logit", "near_edge", "beaten", "beaten_reach"),
+    "B": ("logit", "near_edge", "beaten", "beaten_reach", "peak_margin", "full_search_margin"),
+    "C": (
+        "logit", "near_edge", "beaten", "beaten_reach", "peak_margin", "full_search_margin",
+        "logit*near_edge", "logit*beaten", "logit*beaten_reach",
+    ),
+}
+CURRENT = "hard screens"
+RENDER_PROFILES = ("active", "sparse", "ambient", "passive", "lowlight", "randomised")
+GROSS_CAP = 0.010
+TIE = 0.005
+
+
+def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
+    """The rule on a validation matrix ``rows[dataset][candidate]``: the chosen candidate (or
+    :data:`CURRENT`) and a line per candidate saying why it was kept or refused."""
+    renders = [d for d in rows if d != "real"]
+    current = rows["real"][CURRENT]
+    notes, admissible = [], {}
+    for name in CANDIDATES:
+        real = rows["real"][name]
+        caps = {d: max(GROSS_CAP, rows[d][CURRENT]["gross1_validated"]) for d in renders}
+        over = [d for d in renders if rows[d][name]["gross1_validated"] > caps[d]]
+        ok = real["gross1_validated"] <= GROSS_CAP and not over and real["ece"] <= current["ece"]
+        why = f"real density {real['density']:.3f}, > 1 px {real['gross1_validated']:.4f}, ECE {real['ece']:.4f}"
+        why += f" (hard screens: ECE {current['ece']:.4f}); renders over their cap: {', '.join(over) or 'none'}"
+        notes.append(f"- {name}: {'admissible' if ok else 'refused'} ({why})")
+        if ok:
+            admissible[name] = real["density"]
+    if not admissible:
+        return CURRENT, notes + ["- none admissible: the hard screens stay"]
+    best = max(admissible.values())
+    tied = [n for n, d in admissible.items() if d >= best - TIE]
+    return min(tied, key=lambda n: len(CANDIDATES[n])), notes
+
+
+def validation_pairs(real_root: str, count: int) -> dict[str, list[dict]]:
+    """The validation matrix's pairs by group: ``real`` and ``renders``."""
+    from kstereo.evaluation.datasets import real_pairs, real_split, rendered_pairs
+
+    names = [p.name for p in Path(real_root).iterdir() if (p / "meta.json").is_file()]
+    renders = [pair for profile in RENDER_PROFILES for pair in rendered_pairs(count, 480, 640, profile, "validation")]
+    return {"real": list(real_pairs(real_root, real_split(names)["validation"])), "renders": renders}
+
+
+def fit_candidates(real_root: str, count: int) -> dict[str, dict]:
+    """Each candidate's calibration (as a dict), fitted on the validation matrix."""
+    from tqdm import tqdm
+
+    from kstereo.inference import Selection, StereoPipeline
+    from kstereo.inference.selection import SCREEN_FEATURES
+    from kstereo.training.screen_calibration import ScreenEvidence, fit_screen_calibration, screen_evidence
+
+    pipe = StereoPipeline.from_pretrained(160, Selection(screen_calibration=None))
+    evidence: dict[str, list[ScreenEvidence]] = {}
+    for group, pairs in validation_pairs(real_root, count).items():
+        evidence[group] = [
+            screen_evidence(pipe, pair, SCREEN_FEATURES, seed=i) for i, pair in enumerate(tqdm(pairs, desc=group))
+        ]
+    fitted = {}
+    for name, features in CANDIDATES.items():
+        columns = [SCREEN_FEATURES.index(f) for f in features]
+        picked = {g: [e._replace(features=e.features[:, columns]) for e in ev] for g, ev in evidence.items()}
+        fitted[name] = asdict(fit_screen_calibration(picked, features, pipe))
+        print(name, fitted[name])
+    return fitted
+
+
+def ship(calibration: dict, name: str) -> None:
+    """Write ``calibration`` into the shipped weights' meta (the state dict is unchanged)."""
+    from kstereo.inference.weights import load_weights, save_weights, shipped_weights
+
+    path = shipped_weights()
+    config, _ = load_weights(path)
+    meta = {k: v for k, v in config.items() if k != "model"}
+    meta["screen_calibration"] = calibration
+    meta["screen_calibration_fit"] = (
+        f"candidate {name} of docs/results/real_calibration.md: fitted on the validation matrix "
+        "(11 real validation scenes + 4 validation scenes of 6 render profiles, half the weight each)"
+    )
+    save_weights(path, path, meta=meta)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--real-root", required=True)
+    parser.add_argument("--output", default="docs/results/real_calibration_validation")
+    parser.add_argument("--count", type=int, default=4, help="scenes per render profile")
+    parser.add_argument("--split", default="validation", choices=("validation", "test"))
+    parser.add_argument("--calibrations", default=None, help="calibrations.json of a validation run (test: required)")
+    parser.add_argument("--only", nargs="*", default=None, help="test: these candidates only")
+    parser.add_argument("--ship", default=None, help="write this candidate into the shipped weights")
+    args = parser.parse_args()
+
+    from kstereo.core.memory import reuse_freed_memory
+    from kstereo.evaluation.domains import domain_matrix
+    from kstereo.inference import Selection, StereoPipeline
+
+    reuse_freed_memory()
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    if args.calibrations:
+        fitted = json.loads(Path(args.calibrations).read_text())
+    elif args.split == "test":
+        raise SystemExit("--split test needs --calibrations from the validation run")
+    else:
+        fitted = fit_candidates(args.real_root, args.count)
+        (output / "calibrations.json").write_text(json.dumps(fitted, indent=2))
+    if args.ship:
+        ship(fitted[args.ship], args.ship)
+        print(f"wrote candidate {args.ship} into the shipped weights' meta")
+        return
+    names = [CURRENT, *fitted] if args.only is None else args.only
+    selections = {n: Selection(screen_calibration=c) for n, c in fitted.items()}
+    selections[CURRENT] = Selection(screen_calibration=None)
+    base = StereoPipeline.from_pretrained(160, selections[CURRENT])
+    shape = {"window": base.matcher.window, "levels": base.matcher.levels}  # one refiner: refined once per pair
+    pipelines = {n: StereoPipeline(base.refiner, 160, selections[n], **shape) for n in names}
+    domain_matrix(pipelines, output, args.count, split=args.split, real_root=args.real_root)
+    if args.split == "validation":
+        rows = json.loads((output / "domains.json").read_text())
+        winner, notes = choose(rows)
+        lines = ["# The rule's decision", "", *notes, "", f"Chosen: {winner}", ""]
+        (output / "decision.md").write_text("\n".join(lines))
+        print("\n".join(notes), f"\nchosen: {winner}", sep="\n")
+
+
+if __name__ == "__main__":
+    main()
