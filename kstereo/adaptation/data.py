@@ -150,18 +150,28 @@ def prepare_record(pipeline: StereoPipeline, left: torch.Tensor, right: torch.Te
     """
     refiner = pipeline.refiner
     stage = pipeline.match(left, right, all_maps=True)
-    disparity, p_out = pipeline.predict(stage)
-    result = pipeline.select(stage, disparity, p_out)
     match = stage.match
     dtype = refiner.stem[0].weight.dtype
     inputs = [t.to(dtype) for t in match]
     cues = stage.cues.to(dtype) if refiner.cue_channels else None
     was_training = refiner.training
-    refiner.eval()
-    shared = refiner.shared(refiner.context(refiner.stem(refiner.features(*inputs, cues))))
+    refiner.eval()  # the single pass, layer by layer (the pipeline's fused pass computes the same)
+    context = refiner.context(refiner.stem(refiner.features(*inputs, cues)))
+    shared = refiner.shared(context)
+    delta = refiner.regression(shared)
+    if refiner.outlier is not None:
+        logit = refiner.head.logits(refiner.outlier(torch.cat([context, shared], 1)))
+        p_out = refiner.p_out_from_logit(logit, delta, cues)
+    else:
+        p_out = torch.zeros_like(delta)
     refiner.train(was_training)
-    mirrored = pipeline.match(_flip(right), _flip(left))
-    d_right = _flip(mirrored.match.disparity)
+    result = pipeline.select(stage, match.disparity + delta, p_out)
+    if pipeline.grey and left.shape[1] == 3:  # as pipeline.match matches them
+        from kornia.color import rgb_to_grayscale
+
+        left, right = rgb_to_grayscale(left), rgb_to_grayscale(right)
+    mirrored = pipeline.matcher(_flip(right), _flip(left))  # the right view's raw map, mirrored
+    d_right = _flip(mirrored.disparity)
     difference, inside = left_right_difference(match.disparity, d_right)
     difference = torch.where(inside, difference, torch.full_like(difference, float("inf")))
     return {
@@ -171,7 +181,7 @@ def prepare_record(pipeline: StereoPipeline, left: torch.Tensor, right: torch.Te
         "right": right[0],
         "d_raw": match.disparity[0],
         "shared": shared[0],
-        "delta": (disparity - match.disparity)[0],
+        "delta": delta[0],
         "p_out": p_out[0],
         "validated": result.validated[0],
         "lr_difference": difference[0],

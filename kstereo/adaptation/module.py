@@ -77,8 +77,8 @@ class AdaptationModule(L.LightningModule):
         lr: float = 2e-3,
         max_p_out: float = 0.5,
         window: int = 7,
-        symmetric: bool = True,
-        interpolation: str = "cubic",
+        symmetric: bool = False,
+        interpolation: str = "lanczos",
         pull_weight: float = 1e-3,
         pull_scale: float = 0.1,
     ) -> None:

@@ -3,9 +3,11 @@
 - :func:`photometric_zncc_loss`: the right view sampled at the refined sub-pixel disparity
   against the left, compared by windowed ZNCC (gain- and offset-free, as real pairs need),
   with the pixels the right camera cannot see (occlusions, the frame's edge) left out.
-  ``symmetric=True`` samples *both* views half a fraction apart, so both are interpolated by
-  the same amount: sampling the right view alone smooths it at fractional disparities only,
-  which pulls the optimum toward integers (pixel locking).
+  Interpolation biases the optimum: on band-limited textures (``tests/losses``) Keys' cubic
+  and linear sampling pull it toward half-integers by up to 0.025-0.05 px, Lanczos-3 by at
+  most 0.005-0.01 px, hence the default ``interpolation="lanczos"``. ``symmetric=True``
+  samples both views by the same fraction instead of the right one alone; measured, it does
+  not reduce that bias (it doubles it for cubic), so it is off by default.
 - :func:`left_right_difference` / :func:`left_right_consistency_loss`: the left disparity
   against the right view's, sampled where the left one points.
 - :func:`outlier_self_labels` / :func:`self_label_bce`: labels for ``p_out`` from what needs no
@@ -19,6 +21,7 @@ Conventions as everywhere in kstereo: a left pixel at column ``x`` matches the r
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import torch
@@ -43,7 +46,7 @@ __all__ = [
     "self_label_bce",
 ]
 
-_INTERPOLATIONS = ("cubic", "linear")
+_INTERPOLATIONS = ("lanczos", "cubic", "linear")
 _REDUCTIONS = ("mean", "sum", "none")
 
 
@@ -77,17 +80,18 @@ def _columns(like: torch.Tensor) -> torch.Tensor:
     return torch.arange(like.shape[-1], device=like.device, dtype=like.dtype).view(1, 1, 1, -1)
 
 
-def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str = "cubic") -> torch.Tensor:
+def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str = "lanczos") -> torch.Tensor:
     r"""``image`` sampled along its rows at sub-pixel ``columns`` (differentiable in both).
 
-    Cubic is Keys' cubic convolution (:math:`a = -1/2`), linear the two-tap interpolation;
-    columns beyond the image take its edge values (see :func:`photometric_zncc_cost` for the
-    mask that leaves them out).
+    Lanczos is the 6-tap Lanczos-3 kernel (its weights normalised to sum to 1), cubic Keys'
+    cubic convolution (:math:`a = -1/2`), linear the two-tap interpolation; columns beyond
+    the image take its edge values (see :func:`photometric_zncc_cost` for the mask that
+    leaves them out).
 
     Args:
         image: the image to sample, :math:`(B, C, H, W_{in})`.
         columns: where to sample each output pixel's row, :math:`(B, 1, H, W)`.
-        interpolation: ``"cubic"`` or ``"linear"``.
+        interpolation: ``"lanczos"``, ``"cubic"`` or ``"linear"``.
 
     Shape:
         - image: :math:`(B, C, H, W_{in})`; columns: :math:`(B, 1, H, W)`
@@ -95,7 +99,7 @@ def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str =
 
     Example:
         >>> row = torch.arange(6.0).view(1, 1, 1, 6)
-        >>> sample_rows(row, torch.tensor([[[[1.5, 2.25]]]])).tolist()
+        >>> sample_rows(row, torch.tensor([[[[1.5, 2.25]]]]), "cubic").tolist()
         [[[[1.5, 2.25]]]]
     """
     check_shape(image, "image", ["B", "C", "H", "W"])
@@ -103,7 +107,7 @@ def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str =
     check_shape(columns, "columns", ["B", "1", "H", "W"])
     check_float_tensor(columns, "columns")
     if interpolation not in _INTERPOLATIONS:
-        raise ValueError(f"interpolation must be 'cubic' or 'linear', got {interpolation!r}")
+        raise ValueError(f"interpolation must be 'lanczos', 'cubic' or 'linear', got {interpolation!r}")
     if columns.shape[0] != image.shape[0] or columns.shape[2] != image.shape[2]:
         raise ValueError(f"columns {tuple(columns.shape)} must share B and H with image {tuple(image.shape)}")
     if columns.dtype != image.dtype:
@@ -113,6 +117,17 @@ def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str =
     base = base.long()
     if interpolation == "linear":
         offsets, weights = (0, 1), (1 - t, t)
+    elif interpolation == "lanczos":
+        offsets = (-2, -1, 0, 1, 2, 3)
+        raw = []
+        for k in offsets:
+            x = t - k
+            small = x.abs() < 1e-6
+            safe = torch.where(small, torch.ones_like(x), x)
+            w = 3 * torch.sin(math.pi * safe) * torch.sin(math.pi * safe / 3) / (math.pi**2 * safe * safe)
+            raw.append(torch.where(small, torch.ones_like(x), w))
+        total = sum(raw)
+        weights = tuple(w / total for w in raw)
     else:
         t2, t3 = t * t, t * t * t
         offsets = (-1, 0, 1, 2)
@@ -127,16 +142,16 @@ def sample_rows(image: torch.Tensor, columns: torch.Tensor, interpolation: str =
     return out
 
 
-def occlusion_mask(disparity: torch.Tensor, tolerance: float = 0.5) -> torch.Tensor:
-    r"""The left pixels the right camera sees: no pixel to their right lands left of their match.
+def occlusion_mask(disparity: torch.Tensor, tolerance: float = 0.0) -> torch.Tensor:
+    r"""The left pixels the right camera sees: every pixel to their right lands right of their match.
 
-    A left pixel at :math:`x` whose match :math:`x - d(x)` lies more than ``tolerance`` px to
-    the right of the match of some pixel :math:`x' > x` is hidden in the right view behind the
-    nearer surface at :math:`x'` (the ordering constraint).
+    A left pixel at :math:`x` whose match :math:`x - d(x)` is not left of the match of some
+    pixel :math:`x' > x` (by more than ``-tolerance``) is hidden in the right view behind the
+    nearer surface at :math:`x'` (the ordering constraint); a tie goes to the nearer surface.
 
     Args:
         disparity: the left view's disparity.
-        tolerance: the ordering violation (px) still counted as visible.
+        tolerance: an ordering violation (px) below it still counts as visible (0: none does).
 
     Shape:
         - Input: :math:`(B, 1, H, W)`
@@ -153,7 +168,7 @@ def occlusion_mask(disparity: torch.Tensor, tolerance: float = 0.5) -> torch.Ten
     # the smallest target of the pixels strictly to the right (inf for the last column)
     right_min = torch.flip(torch.cummin(torch.flip(target, [-1]), -1).values, [-1])
     right_min = torch.cat([right_min[..., 1:], torch.full_like(right_min[..., :1], float("inf"))], -1)
-    return right_min >= target - tolerance
+    return right_min > target - tolerance
 
 
 def _window_zncc(a: torch.Tensor, b: torch.Tensor, window: int, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -169,7 +184,8 @@ def _window_zncc(a: torch.Tensor, b: torch.Tensor, window: int, eps: float) -> t
     var_b = (mean(b * b) - mu_b * mu_b).clamp_min(0)
     cov = mean(a * b) - mu_a * mu_b
     textured = (var_a > eps) & (var_b > eps)
-    zncc = cov / torch.sqrt(var_a * var_b + eps * eps)
+    # the floor only guards flat windows, which do not count (their gradient stays finite)
+    zncc = cov / torch.sqrt((var_a * var_b).clamp_min(eps * eps))
     return zncc.clamp(-1, 1), textured
 
 
@@ -186,9 +202,9 @@ def photometric_zncc_cost(
     disparity: torch.Tensor,
     window: int = 7,
     mask: torch.Tensor | None = None,
-    symmetric: bool = True,
+    symmetric: bool = False,
     occlusion: bool = True,
-    interpolation: str = "cubic",
+    interpolation: str = "lanczos",
     eps: float = 1e-4,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     r"""Per-pixel photometric cost :math:`(1 - \mathrm{ZNCC}) / 2` of a disparity map, and where it counts.
@@ -200,8 +216,7 @@ def photometric_zncc_cost(
     cost follows slanted surfaces (ActiveStereoNet's reconstruction loss, with ZNCC in place of
     local contrast normalisation). With ``symmetric`` the left view is sampled at
     :math:`x + a` and the right at :math:`x + a - d`, :math:`a = (d - \mathrm{round}(d)) / 2`:
-    both are then interpolated by the same fraction, so interpolation's smoothing does not
-    favour integer disparities.
+    both are then interpolated by the same fraction (measured: no less biased, see the module).
 
     Args:
         left, right: the pair.
@@ -210,7 +225,7 @@ def photometric_zncc_cost(
         mask: pixels that may count (``None``: all).
         symmetric: sample both views (see above); ``False`` samples the right view only.
         occlusion: leave out pixels the right camera cannot see (:func:`occlusion_mask`).
-        interpolation: ``"cubic"`` or ``"linear"`` (:func:`sample_rows`).
+        interpolation: ``"lanczos"``, ``"cubic"`` or ``"linear"`` (:func:`sample_rows`).
         eps: variance floor: windows flatter than it do not count.
 
     Returns:
@@ -266,9 +281,9 @@ def photometric_zncc_loss(
     disparity: torch.Tensor,
     window: int = 7,
     mask: torch.Tensor | None = None,
-    symmetric: bool = True,
+    symmetric: bool = False,
     occlusion: bool = True,
-    interpolation: str = "cubic",
+    interpolation: str = "lanczos",
     eps: float = 1e-4,
     reduction: str = "mean",
 ) -> torch.Tensor:
@@ -317,9 +332,9 @@ class PhotometricZNCCLoss(nn.Module):
     def __init__(
         self,
         window: int = 7,
-        symmetric: bool = True,
+        symmetric: bool = False,
         occlusion: bool = True,
-        interpolation: str = "cubic",
+        interpolation: str = "lanczos",
         eps: float = 1e-4,
         reduction: str = "mean",
     ) -> None:
@@ -327,7 +342,7 @@ class PhotometricZNCCLoss(nn.Module):
         check_odd(window, "window")
         _check_reduction(reduction)
         if interpolation not in _INTERPOLATIONS:
-            raise ValueError(f"interpolation must be 'cubic' or 'linear', got {interpolation!r}")
+            raise ValueError(f"interpolation must be 'lanczos', 'cubic' or 'linear', got {interpolation!r}")
         self.window, self.symmetric, self.occlusion = window, symmetric, occlusion
         self.interpolation, self.eps, self.reduction = interpolation, eps, reduction
 

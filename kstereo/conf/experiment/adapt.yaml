@@ -10,8 +10,8 @@ adapt:
   lr: 2.0e-3
   max_p_out: 0.5         # the photometric term counts pixels with p_out (before adapting) at most this
   window: 7              # the photometric ZNCC window
-  symmetric: true        # sample both views by the same fraction (no pull toward integer disparities)
-  interpolation: cubic
+  symmetric: false       # sample the right view alone (both views by the same fraction: measured no better)
+  interpolation: lanczos # Lanczos-3: the least biased sub-pixel optimum on band-limited textures (tests/losses)
   pull_weight: 1.0e-3    # L2-SP toward the starting weights: weight ...
   pull_scale: 0.1        # ... and scale s (a Gaussian prior N(w0, s^2) on every adapted weight)
 data:
