@@ -38,10 +38,7 @@ def bench_pipeline(
     from kstereo.core.memory import freed_memory_reused, reuse_freed_memory
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.inference import Selection, StereoPipeline
-    from kstereo.matching.cues import cue_channels
-    from kstereo.matching.propagation import propagate_match
-    from kstereo.matching.verification import full_search_margin, verification_range
-    from kstereo.models import FusedRefiner
+    from kstereo.matching.verification import verification_range
 
     set_threads(threads)
     scene = render_scene(
@@ -50,31 +47,9 @@ def bench_pipeline(
     left, right = scene["left"][None], scene["right"][None]
     pipe = StereoPipeline.from_pretrained(max_disparity)
     unchecked = StereoPipeline.from_pretrained(max_disparity, Selection(min_full_search_margin=None))
-    matcher, refiner = pipe.matcher, pipe.refiner
-    pixels = height * width
     checked = verification_range(max_disparity, width)  # the pipeline's check searches past the range
     with torch.no_grad():
-        match, extras = matcher.match_with_statistics(left, right)
-        cues = cue_channels(*extras, match.disparity, matcher.radius, matcher.levels)
-        inputs = (*match, cues) if refiner.cue_channels else tuple(match)
-        fused = FusedRefiner(refiner)
-        ms = {
-            "matcher (coarse-to-fine search, V^t, chi, window moments)": median_ms(
-                lambda: matcher.match_with_statistics(left, right), repeats
-            ),
-            f"confidence cues (6 channels; the refiner reads {refiner.cue_channels})": median_ms(
-                lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
-            ),
-            "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
-            "full-search verification (every disparity at full resolution)": median_ms(
-                lambda: full_search_margin(left, right, match.disparity, checked, matcher.window), repeats
-            ),
-            "hypothesis propagation, 3 rounds (opt-in, not in the pipeline's default)": median_ms(
-                lambda: propagate_match(matcher, left, right, match, cues), repeats
-            ),
-            "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
-            "StereoPipeline without the full-search check": median_ms(lambda: unchecked(left, right), repeats),
-        }
+        ms = _stage_ms(pipe, unchecked, left, right, checked, repeats)
         # glibc then keeps the blocks a frame frees for the next one (the CLIs do this); the rows
         # above had glibc's defaults unless this process had already asked for it
         if not freed_memory_reused() and reuse_freed_memory():
@@ -89,12 +64,51 @@ def bench_pipeline(
             "StereoPipeline.stream": _stream_fps(pipe, pairs, True),
         }
     peak = cpu_peak(threads)
+    bounds = _bounds(pipe.matcher, pipe.refiner, checked, height * width, peak)
+    return {"ms": ms, "bounds": bounds, "peak": peak, "fps": fps, "frames": frames}
+
+
+def _stage_ms(pipe, unchecked, left, right, checked: int, repeats: int) -> dict[str, float]:
+    """Median ms of each stage of ``pipe`` on one pair (the full-search check over ``checked``
+    disparities), of the opt-in propagation, and of ``pipe`` and ``unchecked`` end to end."""
+    from kstereo.matching.cues import cue_channels
+    from kstereo.matching.propagation import propagate_match
+    from kstereo.matching.verification import full_search_margin
+    from kstereo.models import FusedRefiner
+
+    matcher, refiner = pipe.matcher, pipe.refiner
+    match, extras = matcher.match_with_statistics(left, right)
+    cues = cue_channels(*extras, match.disparity, matcher.radius, matcher.levels)
+    inputs = (*match, cues) if refiner.cue_channels else tuple(match)
+    fused = FusedRefiner(refiner)
+    return {
+        "matcher (coarse-to-fine search, V^t, chi, window moments)": median_ms(
+            lambda: matcher.match_with_statistics(left, right), repeats
+        ),
+        f"confidence cues (6 channels; the refiner reads {refiner.cue_channels})": median_ms(
+            lambda: cue_channels(*extras, match.disparity, matcher.radius, matcher.levels), repeats
+        ),
+        "refiner (FusedRefiner)": median_ms(lambda: fused(*inputs), repeats),
+        "full-search verification (every disparity at full resolution)": median_ms(
+            lambda: full_search_margin(left, right, match.disparity, checked, matcher.window), repeats
+        ),
+        "hypothesis propagation, 3 rounds (opt-in, not in the pipeline's default)": median_ms(
+            lambda: propagate_match(matcher, left, right, match, cues), repeats
+        ),
+        "StereoPipeline, end to end": median_ms(lambda: pipe(left, right), repeats),
+        "StereoPipeline without the full-search check": median_ms(lambda: unchecked(left, right), repeats),
+    }
+
+
+def _bounds(matcher, refiner, checked: int, pixels: int, peak: dict) -> dict[str, tuple[str, float]]:
+    """Each stage's arithmetic (ops or MACs a pixel) and the time it takes at ``peak`` (ms) for
+    ``pixels`` pixels: the matcher, the refiner and the full-search check over ``checked``
+    disparities."""
     matcher_ops = matcher_ops_per_pixel(matcher)
     full_ops = full_search_ops_per_pixel(checked, matcher.window)
     refiner_macs = refiner_macs_per_pixel(refiner)
-    bounds = {
+    return {
         "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / peak["float64_macs_per_s"]),
         "refiner": (f"{refiner_macs:.0f} float32 MACs/px", 1000 * refiner_macs * pixels / peak["float32_macs_per_s"]),
         "full-search": (f"{full_ops:.0f} float32 ops/px", 1000 * full_ops * pixels / peak["float32_macs_per_s"]),
     }
-    return {"ms": ms, "bounds": bounds, "peak": peak, "fps": fps, "frames": frames}

@@ -9,6 +9,26 @@ from kstereo.benchmarks.timing import median_ms, opencv_rows, peak_rss_mb, set_t
 __all__ = ["bench_refiner"]
 
 
+def _onnx_rows(model, inputs: tuple, threads: int, repeats: int) -> dict[str, float]:
+    """The refiner exported to ONNX and run by ONNX Runtime on ``threads`` threads (median ms);
+    empty where onnx or onnxruntime is not installed."""
+    import tempfile
+
+    try:
+        import onnxruntime as ort
+
+        from kstereo.inference.onnx import export_onnx
+
+        path = export_onnx(model, Path(tempfile.mkdtemp()) / "refiner.onnx")
+    except ImportError:
+        return {}
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    feed = {"d_raw": inputs[0].numpy(), "cost_volume": inputs[1].numpy(), "support": inputs[2].numpy()}
+    return {"refiner (ONNX Runtime)": median_ms(lambda: session.run(None, feed), repeats)}
+
+
 def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = False) -> dict:
     """Refiner alone and matcher + refiner at 640x480 (single pass, no gradient)."""
     import torch
@@ -49,21 +69,7 @@ def bench_refiner(repeats: int = 5, threads: int = 2, compile_model: bool = Fals
                 rows["refiner (torch.compile, inductor)"] = median_ms(lambda: compiled(*inputs), repeats)
             except Exception as err:  # noqa: BLE001 - report, do not fail the benchmark
                 rows[f"refiner (torch.compile failed: {type(err).__name__})"] = float("nan")
-        try:
-            import tempfile
-
-            import onnxruntime as ort
-
-            from kstereo.inference.onnx import export_onnx
-
-            path = export_onnx(model, Path(tempfile.mkdtemp()) / "refiner.onnx")
-            options = ort.SessionOptions()
-            options.intra_op_num_threads = threads
-            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-            feed = {"d_raw": inputs[0].numpy(), "cost_volume": inputs[1].numpy(), "support": inputs[2].numpy()}
-            rows["refiner (ONNX Runtime)"] = median_ms(lambda: session.run(None, feed), repeats)
-        except ImportError:
-            pass
+        rows.update(_onnx_rows(model, inputs, threads, repeats))
     memory = {
         "one 640x480 frame, layer by layer": peak_rss_mb("with torch.no_grad(): m(d, v, s)"),
         "one 640x480 frame, fused": peak_rss_mb("FusedRefiner(m)(d, v, s)"),

@@ -28,6 +28,23 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("KSTEREO_CACHE", Path.home() / ".cache" / "kstereo"))
 
 
+def _check_settings(profile: str, crop: int, jitter: str, **counts: int) -> None:
+    """Fail early, naming the ``data.`` setting, on an unknown profile, a crop under 16 px, a
+    count under 1 or a jitter mode that is unknown or has no jittered variants."""
+    from kstereo.data.render import get_profile
+
+    get_profile(profile)  # an unknown name fails here, naming the known ones
+    if crop < 16:
+        raise ValueError(f"data.crop must be at least 16 px, got {crop}")
+    for name, value in counts.items():
+        if value < 1:
+            raise ValueError(f"data.{name} must be at least 1, got {value}")
+    if jitter not in ("cached", "online"):
+        raise ValueError(f"data.jitter must be 'cached' or 'online', got {jitter!r}")
+    if jitter == "online" and counts["variants"] < 2:
+        raise ValueError("data.jitter=online jitters (variants - 1) / variants of the crops: set data.variants >= 2")
+
+
 class StereoDataModule(L.LightningDataModule):
     """Training data for the refiner.
 
@@ -99,26 +116,10 @@ class StereoDataModule(L.LightningDataModule):
         jitter: str = "cached",
     ) -> None:
         super().__init__()
-        from kstereo.data.render import get_profile
-
-        get_profile(profile)  # an unknown name fails here, naming the known ones
-        if crop < 16:
-            raise ValueError(f"data.crop must be at least 16 px, got {crop}")
-        for name, value in (
-            ("batch_size", batch_size),
-            ("samples_per_epoch", samples_per_epoch),
-            ("train_scenes", train_scenes),
-            ("val_scenes", val_scenes),
-            ("variants", variants),
-        ):
-            if value < 1:
-                raise ValueError(f"data.{name} must be at least 1, got {value}")
-        if jitter not in ("cached", "online"):
-            raise ValueError(f"data.jitter must be 'cached' or 'online', got {jitter!r}")
-        if jitter == "online" and variants < 2:
-            raise ValueError(
-                "data.jitter=online jitters (variants - 1) / variants of the crops: set data.variants >= 2"
-            )
+        _check_settings(
+            profile, crop, jitter, batch_size=batch_size, samples_per_epoch=samples_per_epoch,
+            train_scenes=train_scenes, val_scenes=val_scenes, variants=variants,
+        )  # fmt: skip
         self.root = Path(root).expanduser() if root else None
         if self.root is not None and not self.root.is_dir():
             raise DataError(

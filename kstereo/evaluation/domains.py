@@ -112,13 +112,39 @@ def domain_matrix(
 
     output = Path(output)
     first = next(iter(pipelines.values()))
-    max_disparity = first.max_disparity
-    rows: dict[str, dict[str, dict]] = {}
-    budgets: dict[str, dict[str, dict]] = {}
-    in_range: dict[str, dict[str, dict]] = {}
-    beyond: dict[str, float] = {}
-    ranges = (max_disparity, motorcycle_max_disparity)
+    ranges = (first.max_disparity, motorcycle_max_disparity)
     datasets = _datasets(split, count, (height, width), profiles, ranges, real_root)
+    rows, in_range, budgets, beyond = _run_datasets(datasets, pipelines, output, split, progress)
+    (output / "domains.json").write_text(json.dumps(rows, indent=2))
+    (output / "domains_in_range.json").write_text(json.dumps({"beyond_range_share": beyond, **in_range}, indent=2))
+    if split == "test":
+        motorcycle = (
+            f"; Motorcycle: scikit-image's quarter-resolution Middlebury 2014 scene, max disparity "
+            f"{motorcycle_max_disparity}, MAE at full resolution (x4)"
+        )
+    else:
+        motorcycle = " (randomised: the training mixture)"
+    real = f"; real: the {split} part of {real_root}, each scene searched to its ndisp" if real_root else ""
+    intro = (
+        f"Rendered profiles: {count} {split} scenes each at {width}x{height}, max disparity "
+        f"{first.max_disparity}{motorcycle}{real}. Gross shares, the sub-pixel gain and the "
+        "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
+        "not occluded (rendered), the whole search range inside the frame. Validated (the pipeline's "
+        f"selection): {first.selection.describe(first.matcher.window)}."
+    )
+    path = output / "domains.md"
+    path.write_text("\n".join(_matrix_lines(intro, rows, in_range, budgets, beyond)).rstrip() + "\n")
+    return path
+
+
+def _run_datasets(datasets, pipelines: dict[str, StereoPipeline], output: Path, split: str, progress: bool):
+    """Every pipeline on every ``(name, pairs, max disparity)`` dataset, its full report written to
+    ``output/<name>/``; returns the matrix's rows, the rows within the search range, the error
+    budgets (each ``[dataset][refiner]``) and each dataset's share of pixels beyond the range."""
+    rows: dict[str, dict[str, dict]] = {}
+    in_range: dict[str, dict[str, dict]] = {}
+    budgets: dict[str, dict[str, dict]] = {}
+    beyond: dict[str, float] = {}
     for name, pairs, d_max in datasets:
         run = evaluate_pairs(pairs, pipelines, d_max, progress=progress)
         scenes = len(run.results["per_image"][next(iter(pipelines))])
@@ -127,23 +153,15 @@ def domain_matrix(
         budgets[name] = run.results["error_budget"]
         in_range[name] = run.results["generalisation_in_range"]
         beyond[name] = run.results["beyond_range_share"]
-    (output / "domains.json").write_text(json.dumps(rows, indent=2))
-    (output / "domains_in_range.json").write_text(json.dumps({"beyond_range_share": beyond, **in_range}, indent=2))
-    lines = [
+    return rows, in_range, budgets, beyond
+
+
+def _matrix_lines(intro: str, rows: dict, in_range: dict, budgets: dict, beyond: dict[str, float]) -> list[str]:
+    """``domains.md``'s lines: the matrix, the matrix within the search range, the error budgets."""
+    return [
         "# Domain matrix",
         "",
-        f"Rendered profiles: {count} {split} scenes each at {width}x{height}, max disparity {max_disparity}"
-        + (
-            f"; Motorcycle: scikit-image's quarter-resolution Middlebury 2014 scene, max disparity "
-            f"{motorcycle_max_disparity}, MAE at full resolution (x4)"
-            if split == "test"
-            else " (randomised: the training mixture)"
-        )
-        + (f"; real: the {split} part of {real_root}, each scene searched to its ndisp" if real_root else "")
-        + ". Gross shares, the sub-pixel gain and the "
-        "ECE (outlier := |error| > 1 px) at the input's resolution. Evaluable pixels: finite ground truth, "
-        "not occluded (rendered), the whole search range inside the frame. Validated (the pipeline's "
-        f"selection): {first.selection.describe(first.matcher.window)}.",
+        intro,
         "",
         *domain_table(rows),
         "## Ground truth within the search range",
@@ -162,6 +180,3 @@ def domain_matrix(
         "",
         *_budget_lines(budgets),
     ]
-    path = output / "domains.md"
-    path.write_text("\n".join(lines).rstrip() + "\n")
-    return path

@@ -18,6 +18,7 @@ import torch
 __all__ = [
     "SCENES",
     "TABLE5",
+    "file_name",
     "image_row",
     "method_row",
     "per_image_figures",
@@ -213,11 +214,19 @@ def table5_lines(rows: dict[str, dict]) -> list[str]:
     return lines
 
 
+def file_name(name: str) -> str:
+    """A method's name as a safe file-name part.
+
+    Example:
+        >>> file_name("refiner w/o outlier branch")
+        'refiner_wo_outlier_branch'
+    """
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("/", "")).strip("_")
+
+
 def per_image_figures(results: dict, output: Path) -> None:
     """``per_image_<refiner>.png`` (the paper's Fig. 9) and ``inlier_proportion_<refiner>.png``
     (its Fig. 10) for every refiner of ``results["per_image"]``; matplotlib must be importable."""
-    from kstereo.evaluation.report import file_name
-
     for ref, rows in results.get("per_image", {}).items():
         if rows:
             _mae_figure(ref, rows, results.get("per_image_methods", {}), output / f"per_image_{file_name(ref)}.png")

@@ -8,20 +8,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstereo.evaluation.per_image import per_image_figures, per_image_lines, table5_lines
+from kstereo.evaluation.per_image import file_name, per_image_figures, per_image_lines, table5_lines
 from kstereo.evaluation.runner import Evaluation
 
 __all__ = ["budget_table", "file_name", "markdown_tables", "write_report"]
-
-
-def file_name(name: str) -> str:
-    """A method's name as a safe file-name part.
-
-    Example:
-        >>> file_name("refiner w/o outlier branch")
-        'refiner_wo_outlier_branch'
-    """
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name.replace("/", "")).strip("_")
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:

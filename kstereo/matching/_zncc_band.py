@@ -6,11 +6,11 @@ whose windows hold that column: the run is contiguous in memory, so the products
 every column is shared by the ``2 * half + 1`` pixels whose windows hold it. A pixel's window
 sum is then ``2 * half + 1`` additions. A row whose pixels search the same bands as the row
 before (a finer level's pairs of rows share their centres; every row of the coarsest full
-search does) slides those products down, two per column instead of ``2 * half + 1`` (2.6 ms less
-at 640x480x160, 4.6 ms on Motorcycle's full resolution). Its ZNCC is the float64 formula of
+search does) slides those products down, two per column instead of ``2 * half + 1``. Its ZNCC is
+the float64 formula of
 :func:`~kstereo.matching._zncc_kernel._zncc_pixel`'s fast path with the inverse window standard
 deviations precomputed (a product per score instead of a square root and a division; equal to
-float64 rounding, 3 ms less at 640x480x160).
+float64 rounding).
 
 Candidates outside that fast path (windows that leave either image, a neighbour's centre too
 far away for the shared run) take :func:`_zncc_direct`, one at a time. Each product is rounded
@@ -18,9 +18,8 @@ to float32 and summed in float64, as in the reference. Windows that only partly 
 images (the frame's border, or a right window past the right image's left edge: about 9% of a
 640x480 frame's pixels at 160 disparities) add up per-row column sums of each image and column
 products cached for the row, instead of summing every window on its own: the same formula, its
-sums in another order (float64 rounding apart). With the slow path inlined, that took a
-rendered 640x480 frame at 160 disparities from 39 to 35 ms at full resolution and from 7.5 to
-4.3 ms at the coarsest level (2 threads).
+sums in another order (float64 rounding apart), with the slow path inlined. What each of these
+saved: ``docs/results/implementation_timings.md``.
 """
 
 from __future__ import annotations
@@ -254,6 +253,19 @@ def _row_support(best, radius, d_max, support, y):
             row[x] = np.float32(1.0) if (d >= 0) & (d <= d_max) else np.float32(0.0)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _row_bands(center, y, reach, d_max, half, inner_row, lo, top):
+    """Row ``y``'s bands: ``lo[x]``, the lowest disparity of pixel ``x``'s band, and ``top[x]``,
+    the highest of its fast lanes, whose window lies inside both images (-1 where the window
+    does not: those pixels are computed one by one)."""
+    width = lo.shape[0]
+    for x in range(width):
+        c = center[y, x]
+        lo[x] = min(max(c - reach, 0), d_max)
+        inner = inner_row and half <= x < width - half
+        top[x] = min(c + reach, d_max, x - half) if inner else -1
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def band_search(
     left, right, center, radius, d_max, half, eps, mean_l, var_l, mean_r, var_r, truncate, with_margin, n_chunks
@@ -299,13 +311,7 @@ def band_search(
             _row_columns(left, right, y, half, columns)  # every row has partial windows
             _inverse_std(var_l[y], inv_std[0])  # a product per score, not a square root and a division
             _inverse_std(var_r[y], inv_std[1])
-            inner_row = half <= y < height - half
-            for x in range(width):
-                c = center[y, x]
-                lo[x] = min(max(c - reach, 0), d_max)
-                # fast lanes: the window inside both images (others are computed one by one)
-                inner = inner_row and half <= x < width - half
-                top[x] = min(c + reach, d_max, x - half) if inner else -1
+            _row_bands(center, y, reach, d_max, half, half <= y < height - half, lo, top)
             # the row before searched the same bands (a finer level's pairs of rows share their
             # centres): slide its column products down instead of summing the window's rows
             slide = y > chunk * height // n_chunks and (lo == prev_lo).all() and (top == prev_top).all()

@@ -45,11 +45,10 @@ from kstereo.data.render.profiles import (
     SPLIT_SEEDS,
     DomainRanges,
     get_profile,
-    profile_pairs,
     profile_seed,
     scaled_config,
 )
-from kstereo.data.render.renderer import render_scene
+from kstereo.data.render.renderer import profile_pairs, render_scene
 from kstereo.data.render.scene import Scene, sample_scene
 from kstereo.data.render.split import main, split_digest, write_split
 

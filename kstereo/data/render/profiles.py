@@ -28,7 +28,6 @@ training from 0, validation from 1,000,000, test from 2,000,000, profile ``k`` (
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -43,7 +42,6 @@ __all__ = [
     "SPLIT_SEEDS",
     "DomainRanges",
     "get_profile",
-    "profile_pairs",
     "profile_seed",
     "scaled_config",
 ]
@@ -306,35 +304,3 @@ def scaled_config(height: int = 480, width: int = 640, **changes) -> RenderConfi
         height=height, width=width, focal=base.focal * scale, min_disparity=base.min_disparity * scale,
         max_disparity=base.max_disparity * scale, **changes,
     )  # fmt: skip
-
-
-def profile_pairs(
-    profile: str, count: int, height: int = 480, width: int = 640, split: str = "test", first: int = 0
-) -> Iterator[dict]:
-    """Rendered pairs of a profile's ``split`` (test by default: seeds training never uses):
-    scenes ``first`` to ``first + count - 1`` of it.
-
-    Smaller frames scale the focal length and the disparity range with the width
-    (:func:`scaled_config`), so the scenes look the same at any size. Each pair is a dict of
-    ``name`` (``<profile>_<seed>``), ``left``, ``right`` (1, H, W), ``disparity`` (1, H, W),
-    ``occlusion`` and ``shadow`` masks, ``mask`` (``None``: score every pixel) and ``scale`` (1).
-
-    Example:
-        >>> pair = next(profile_pairs("passive", 1, height=24, width=32))
-        >>> pair["name"], tuple(pair["left"].shape)
-        ('passive_2300000', (1, 24, 32))
-        >>> next(profile_pairs("passive", 1, height=24, width=32, split="validation", first=8))["name"]
-        'passive_1300008'
-    """
-    from kstereo.data.render.renderer import render_scene
-
-    base = scaled_config(height, width)
-    for i in range(first, first + count):
-        seed = profile_seed(profile, split, i)
-        out = render_scene(seed, base, profile=profile)
-        yield {
-            "name": f"{profile}_{seed}",
-            **{k: out[k] for k in ("left", "right", "disparity", "occlusion", "shadow")},
-            "mask": None,
-            "scale": 1.0,
-        }

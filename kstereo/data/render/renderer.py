@@ -1,19 +1,21 @@
-"""Both views of a scene, active and passive, with exact ground truth from the geometry."""
+"""Both views of a scene, active and passive, with exact ground truth from the geometry, and a
+profile's rendered test pairs (:func:`profile_pairs`)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import replace
 
 import torch
 
 from kstereo.data.render.config import RenderConfig
-from kstereo.data.render.profiles import DomainRanges, get_profile
+from kstereo.data.render.profiles import DomainRanges, get_profile, profile_seed, scaled_config
 from kstereo.data.render.raytrace import camera_rays, intersect
 from kstereo.data.render.scene import Scene, as_dtype, sample_scene
 from kstereo.data.render.sensor import auto_gain, finish
 from kstereo.data.render.shading import shade
 
-__all__ = ["render_scene"]
+__all__ = ["profile_pairs", "render_scene"]
 
 
 def _pixel_offsets(s: int, g: torch.Generator) -> torch.Tensor:
@@ -102,3 +104,33 @@ def render_scene(
 
 
 _KEYS = ("left", "left_rgb", "disparity", "occlusion", "shadow", "right", "right_rgb", "disparity_right")
+
+
+def profile_pairs(
+    profile: str, count: int, height: int = 480, width: int = 640, split: str = "test", first: int = 0
+) -> Iterator[dict]:
+    """Rendered pairs of a profile's ``split`` (test by default: seeds training never uses):
+    scenes ``first`` to ``first + count - 1`` of it.
+
+    Smaller frames scale the focal length and the disparity range with the width
+    (:func:`scaled_config`), so the scenes look the same at any size. Each pair is a dict of
+    ``name`` (``<profile>_<seed>``), ``left``, ``right`` (1, H, W), ``disparity`` (1, H, W),
+    ``occlusion`` and ``shadow`` masks, ``mask`` (``None``: score every pixel) and ``scale`` (1).
+
+    Example:
+        >>> pair = next(profile_pairs("passive", 1, height=24, width=32))
+        >>> pair["name"], tuple(pair["left"].shape)
+        ('passive_2300000', (1, 24, 32))
+        >>> next(profile_pairs("passive", 1, height=24, width=32, split="validation", first=8))["name"]
+        'passive_1300008'
+    """
+    base = scaled_config(height, width)
+    for i in range(first, first + count):
+        seed = profile_seed(profile, split, i)
+        out = render_scene(seed, base, profile=profile)
+        yield {
+            "name": f"{profile}_{seed}",
+            **{k: out[k] for k in ("left", "right", "disparity", "occlusion", "shadow")},
+            "mask": None,
+            "scale": 1.0,
+        }
