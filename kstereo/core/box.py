@@ -1,10 +1,9 @@
 """Window sums by shifted slices: ``2 (w - 1)`` additions a pixel, on any device.
 
 On a CPU, ``F.avg_pool2d`` with a stride of 1 loops over every tap of every window, and its
-separable ``(w, 1)`` / ``(1, w)`` form does not vectorise across a row: 640x480 at w = 7 takes
-4.6 ms on one channel and 172 ms on 32 (2 threads), against 0.44 and 52 ms here. Each pass
-adds whole shifted slices, so the work vectorises and autograd and ``torch.compile`` see plain
-additions.
+separable ``(w, 1)`` / ``(1, w)`` form does not vectorise across a row (the two compared:
+``docs/results/implementation_timings.md``). Each pass adds whole shifted slices, so the work
+vectorises and autograd and ``torch.compile`` see plain additions.
 """
 
 from __future__ import annotations

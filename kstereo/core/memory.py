@@ -1,11 +1,11 @@
 """Reuse of freed memory between frames (glibc's allocator).
 
-A 640x480 frame allocates about 57 MB of large buffers (the matcher's volumes, the cues, the
+A frame allocates tens of MB of large buffers (the matcher's volumes, the cues, the
 refiner's bands) and frees them at its end. glibc serves each block over its mmap threshold
 (128 KB to 32 MB, adapting) with its own mapping and gives it back to the system when freed,
-so the next frame faults every page in again and the kernel zeroes it: about 14,000 minor page
-faults and 9 ms a frame at 640x480x160 on this project's 2-core CPU (232.7 against 242.3 ms a
-pipeline frame). :func:`reuse_freed_memory` asks glibc to keep such blocks in its heaps
+so the next frame faults every page in again and the kernel zeroes it: thousands of minor page
+faults a frame (what that costs: ``docs/results/implementation_timings.md``).
+:func:`reuse_freed_memory` asks glibc to keep such blocks in its heaps
 instead; the process then holds on to its peak working set, as a caching allocator does.
 
 It changes the whole process, so the library never calls it on its own: the command lines

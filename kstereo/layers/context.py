@@ -72,10 +72,9 @@ def upsample_level_into(pooled: torch.Tensor, window: int, top: int, out: torch.
     position modulo ``window``) is one ``lerp`` of two shifted slices of the source with its
     edges replicated: vertically on the coarse width, then horizontally straight into ``out``,
     which may be a strided view (a channel slice of a larger channels-last buffer). For
-    inference: ``lerp`` into ``out`` has no gradient. Measured on a 64-row band of 8 channels at
-    640 columns (2 CPU threads), against ``F.interpolate`` and the copy into the buffer: 316
-    against 606 us at a factor of 2, 366 against 622 at 4, 503 against 673 at 8, but 856 against
-    762 at 16, where the per-phase calls cost more than they save.
+    inference: ``lerp`` into ``out`` has no gradient. It saves ``F.interpolate``'s full output and
+    the copy into the buffer at the refiner's factors (2 to 8); at 16 the per-phase calls cost
+    more than they save (``docs/results/implementation_timings.md``).
 
     Args:
         pooled: the level's rows, channels last.

@@ -106,7 +106,8 @@ class SeparableOutlierHead(nn.Module):
 
 def _line_filter(x: torch.Tensor, taps: torch.Tensor, dim: int) -> torch.Tensor:
     """One-channel 1-D correlation along ``dim`` with zero padding, as shifted multiply-adds:
-    the same result as the 1x5 / 5x1 convolution, ~40x faster on a CPU for one channel."""
+    the same result as the 1x5 / 5x1 convolution, without a convolution's per-call overhead,
+    which rules a CPU's time for one channel."""
     pad = taps.numel() // 2
     size = x.shape[dim]
     padded = F.pad(x, (pad, pad, 0, 0) if dim == -1 else (0, 0, pad, pad))

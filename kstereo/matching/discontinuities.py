@@ -77,7 +77,7 @@ def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) 
 
 def dilate_mask(mask: torch.Tensor, margin: int) -> torch.Tensor:
     """``mask`` grown by ``margin`` px in Chebyshev distance: a ``2 margin + 1`` square max,
-    done as two 1D passes of ORs on bytes (50x faster than a float max pooling on a CPU)."""
+    done as two 1D passes of ORs on bytes, far cheaper on a CPU than a float max pooling."""
     out = mask
     for dim, pad in ((-1, (margin, margin, 0, 0)), (-2, (0, 0, margin, margin))):
         size = out.shape[dim]

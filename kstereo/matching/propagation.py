@@ -13,7 +13,8 @@ It does not help where a whole surface of repetitive texture is matched at a wro
 neighbour holds a better hypothesis there. Measured on the test scenes of every render profile
 and on Motorcycle with the shipped refiner (``docs/results/domains.md``): ECE 0.019-0.026 on
 every profile but ``passive``, 0.048 on Motorcycle (0.070 without), ``ambient`` 0.172 px
-instead of 0.201 px; 376 ms a 640x480 frame on 2 cores, so it is opt-in.
+instead of 0.201 px. It costs more than the rest of the matching
+(``docs/results/implementation_timings.md``), so it is opt-in.
 """
 
 from __future__ import annotations

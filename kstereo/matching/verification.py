@@ -179,7 +179,8 @@ def full_search_margin(
 
 def full_search_margin_unchecked(left, right, disparity, max_disparity: int, window: int = 7, eps: float = DEFAULT_EPS):
     """:func:`full_search_margin` without its input checks, for callers whose pair and raw
-    disparity are the matcher's own, already checked (the pipeline: 1.3 ms a 640x480 frame)."""
+    disparity are the matcher's own, already checked (the pipeline), so that a frame is not
+    scanned twice for non-finite values."""
     left, right = center_images(left), center_images(right)
     with torch.no_grad():
         if compiled_kernels_apply(left, right, disparity):

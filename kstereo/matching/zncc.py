@@ -30,7 +30,7 @@ def check_stereo_pair(left: torch.Tensor, right: torch.Tensor) -> None:
     """Validate a rectified pair: same ``(B, C, H, W)`` shape, floating point, finite."""
     _check_pair_layout(left, right)
     with torch.no_grad():  # a check, not part of any graph
-        # the extremes carry any NaN or inf: one reduction an image, 30x faster than isfinite().all()
+        # the extremes carry any NaN or inf: one reduction an image, no full boolean map of each
         finite = bool(torch.stack([*torch.aminmax(left), *torch.aminmax(right)]).isfinite().all())
     if not finite:
         raise ValueError("left and right must hold finite values; found NaN or inf pixels")

@@ -63,8 +63,7 @@ def _padded(steps: list[_Step]) -> list[_Step]:
     """Every product but the sequence's last widened with zero output channels to a multiple of
     :data:`_LANES`, and the next one with zero input columns to match. Zeros stay zeros through
     the activations (each maps 0 to 0), so the result is the same; MKL's small products are
-    faster at these widths (80 -> 32 outputs in 165 us against 219 us for 80 -> 25, 32 -> 32 in
-    78 against 95 us for 32 -> 28, on 4096 pixels at 2 threads).
+    faster at such widths (``docs/results/implementation_timings.md``).
     """
     linear = [i for i, (kind, _) in enumerate(steps) if kind == "linear"]
     out, extra = list(steps), 0
@@ -113,7 +112,7 @@ def run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tenso
     for kind, arg in steps:
         if kind == "linear":
             weight, bias = arg
-            # one product with the bias (F.linear): 5-10% faster than mm then add_ at these sizes
+            # one product with the bias (F.linear): one pass over x, not mm then add_
             x, owned = F.linear(x, weight, bias), True
             continue
         if not owned:

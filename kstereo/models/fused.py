@@ -13,9 +13,8 @@ is walked in bands of rows twice:
    pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
    per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction.
 
-Measured at 640x480 on 2 CPU threads (``python -m kstereo.benchmark refiner``): 137-273 ms
-across runs against 0.97-1.25 s layer by layer, and 50-86 MB of peak memory (by band size) against
-405-548 MB.
+``python -m kstereo.benchmark refiner`` times it against the layer-by-layer forward
+(``docs/results/benchmark_refiner.md``).
 
 The head's 1x5 and 5x1 filters then run on the one-channel logit map. The result equals
 :meth:`BayesianRefiner.predict` to float rounding; peak memory is the stem output plus one
@@ -83,12 +82,8 @@ class FusedRefiner(nn.Module):
         refiner: the model to run.
         band_rows: rows per band; a positive multiple of the largest pool window. Memory of
             the per-band work grows with it: fewer bands upsample fewer halo rows of each level.
-            At 640x480 on 2 threads, with freed memory reused
-            (:func:`~kstereo.core.memory.reuse_freed_memory`), 256 rows with 16384 pixels a
-            product took 154-156 ms against 159-162 ms for 128 rows with 8192 (in the pipeline:
-            230.5-231.3 against 234.5-235.2 ms), for 86 MB of peak memory against 65 MB.
-            Before that, 128 rows with 8192 had taken 176-181 ms against 188-191 ms for 64 rows
-            with 4096, for 60-64 MB against 50-55 MB.
+            The default trades a little memory for speed (the runs that chose it:
+            ``docs/results/implementation_timings.md``).
         chunk_pixels: pixels per matrix product.
 
     Shape:

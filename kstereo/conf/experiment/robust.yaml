@@ -10,8 +10,8 @@
 #   (texture, normalised intensity for image edges, full-search peak margin, uniqueness, and
 #   the share of look-alike neighbours behind / ahead, for window fattening at depth edges).
 # The trainer default (trainer/default.yaml) gives 40 epochs.
-# Its scenes are rendered and matched at 320x240, a quarter of the cost of 640x480 (the whole
-# run, rendering included, takes about 25 minutes on 2 cores). The refiner reads disparity
+# Its scenes are rendered and matched at 320x240, a quarter of the pixels of 640x480 (its
+# duration: docs/results/implementation_timings.md). The refiner reads disparity
 # differences, never absolute values, and trains on 96x96 crops, so the smaller camera (focal
 # length and range scaled with the width, disparities 10-70 px) teaches the same task.
 # Evaluation stays at 640x480.
