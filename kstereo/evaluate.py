@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from kstereo.core.memory import reuse_freed_memory
 from kstereo.core.screen_arguments import add_screen_arguments
@@ -128,8 +129,6 @@ def _pairs(args, parser):
 
 def _real_pairs(args, parser):
     """The real scenes of ``--root``, all or one part of :func:`~kstereo.evaluation.datasets.real_split`."""
-    from pathlib import Path
-
     from kstereo.evaluation.datasets import real_pairs, real_split
 
     if args.split not in (None, "validation", "test"):
@@ -192,7 +191,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kstereo.evaluate: {err}", file=sys.stderr)
         return 2
     print(path.read_text())
+    _print_written(path)
     return 0
+
+
+def _print_written(report: Path) -> None:
+    """The closing lines: the report, its data and figures (or the matrix and its datasets' folders)."""
+    from kstereo.core.report_lines import print_written
+
+    folder = report.parent
+    if report.name == "domains.md":
+        datasets = sorted(p for p in folder.iterdir() if (p / "results.md").is_file())
+        files = {"matrix": [report.name, "domains.json", "domains_in_range.json"], "per dataset": datasets}
+    else:
+        files = {"report": [report.name, "results.json"], "figures": sorted(folder.glob("*.png"))}
+    print_written("kstereo.evaluate", folder, files)
 
 
 if __name__ == "__main__":

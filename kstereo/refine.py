@@ -129,6 +129,7 @@ def _run_batch(args, pairs, output: Path, calibration) -> int:
     )  # fmt: skip
     if report is None:  # another process of the run (rank 0 reports), or ddp_spawn's launcher
         return 2 if (output / FAILURES).is_file() and _is_launcher() else 0
+    _print_batch_written(output)
     return 2 if report.failed else 0
 
 
@@ -179,9 +180,37 @@ def main(argv: list[str] | None = None) -> int:
         info = refine_pair(pipeline, args.left, args.right, Path(args.output), calibration)
     except (ValueError, TypeError, OSError) as err:
         return fail(str(err))
-    points = f", {info['points']} points in points.ply" if "points" in info else ""
-    print(f"wrote {info['output']} (validated density {100 * info['density']:.1f}%{points})")
+    _print_pair_written(info)
     return 0
+
+
+def _print_pair_written(info: dict) -> None:
+    """The closing lines of one refined pair: its files, the validated density and the point count."""
+    from kstereo.core.report_lines import print_written
+
+    folder = Path(info["output"])
+    files = {
+        "refined disparity": ["disparity.pfm", "disparity.png"],
+        "p_out": ["p_out.pfm", "p_out.png"],
+        "semi-dense map": ["disparity_semidense.pfm", "disparity_semidense.png"],
+        "raw disparity": "raw_disparity.pfm",
+        "point cloud": "points.ply",
+    }
+    notes = {"validated density": f"{100 * info['density']:.1f}% of the pixels (+inf elsewhere in the map)"}
+    if "points" in info:
+        notes["points"] = f"{info['points']} points in points.ply"
+    print_written("kstereo.refine", folder, files, notes)
+
+
+def _print_batch_written(output: Path) -> None:
+    """The closing lines of a batch: the summary, the failures and the pair folders."""
+    from kstereo.core.report_lines import print_written
+    from kstereo.inference.batch import FAILURES, SUMMARY
+
+    pairs = sorted(p.name for p in output.iterdir() if p.is_dir() and (p / "disparity.pfm").is_file())
+    shown = ", ".join(pairs[:5]) + (f" and {len(pairs) - 5} more" if len(pairs) > 5 else "")
+    notes = {"pair folders": f"{len(pairs)} complete ({shown}), each with one pair's files"} if pairs else {}
+    print_written("kstereo.refine", output, {"summary": SUMMARY, "failures": FAILURES}, notes)
 
 
 if __name__ == "__main__":

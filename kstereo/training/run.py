@@ -79,21 +79,35 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
 
 def _fit(cfg: DictConfig) -> dict[str, float]:
+    from kstereo.benchmarks.roofline import refiner_macs_per_pixel
     from kstereo.training.checkpoint import check_checkpoint
+    from kstereo.training.outcome import finish_run
 
     datamodule, module, trainer = build(cfg)
     counts = module.model.parameter_counts()
+    # in place of Lightning's model summary (off in trainer/default.yaml), whose FLOPs read 0
+    # without an example input, and would hold for one input size only
     log.info(
-        "refiner parameters: %d point + %d variational extra = %d",
+        "refiner parameters: %d point + %d variational extra = %d; %.0f multiply-adds a pixel",
         counts["point"],
         counts["variational_extra"],
         sum(counts.values()),
+        refiner_macs_per_pixel(module.model),
     )
     ckpt = cfg.get("ckpt_path")
     if ckpt:
         check_checkpoint(ckpt, module)
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt)
+    finish_run(trainer, cfg, _command_line())
     return {k: float(v) for k, v in trainer.callback_metrics.items()}
+
+
+def _command_line() -> str:
+    """The command that started this process, as a user would type it (``python -m kstereo.train ...``)."""
+    from kstereo.core.report_lines import shell_command
+
+    program = "python -m kstereo.train" if Path(sys.argv[0]).name in ("train.py", "__main__.py") else sys.argv[0]
+    return " ".join([program, *(shell_command(word) for word in sys.argv[1:])])
 
 
 def _one_line(err: BaseException) -> str | None:

@@ -124,8 +124,25 @@ def test_cli_quick_run_reports_itself_off_a_terminal(tmp_path, quick_cache, run_
     assert not epoch_line.search(out.stdout) and "Epoch 1/1" not in out.stdout  # neither copied nor a bar frame
     assert (run / CURVES_FILE).read_bytes()[:8] == PNG_MAGIC
     output = out.stdout + out.stderr
-    for noise in ("Tip:", "litlogger", "litmodels", "deprecated", "Traceback"):
+    for noise in ("Tip:", "litlogger", "litmodels", "deprecated", "Traceback", "FLOPs"):
         assert noise not in output, noise
+    # it ends by naming what it wrote and the command that uses the exported weights
+    block = out.stdout[out.stdout.rindex("kstereo.train: wrote ") :].splitlines()
+    assert block[0] == f"kstereo.train: wrote {run.resolve()}"
+    named = {line.split("  ")[1].strip(): line.rsplit("  ", 1)[1] for line in block[1 : block.index("next:")]}
+    assert {"best checkpoint", "last checkpoint", "refiner weights", "best validation", "last validation"} <= set(named)
+    for label in ("best checkpoint", "last checkpoint", "refiner weights"):
+        assert (run / named[label]).is_file(), label
+    weights = (run / named["refiner weights"]).resolve()
+    assert named["refiner weights"] == "refiner.pt" and "MAE" in named["best validation"]
+    assert block[block.index("next:") + 1].split() == [
+        "python", "-m", "kstereo.refine", "LEFT", "RIGHT", "--max-disparity", "48",
+        "--checkpoint", str(weights), "--output", "result",
+    ]  # fmt: skip
+    from kstereo.inference import StereoPipeline
+
+    pipe = StereoPipeline.from_checkpoint(weights, 48)  # what --checkpoint loads
+    assert (pipe.matcher.window, pipe.matcher.levels) == (7, 3)
 
 
 def test_cli_bad_input_is_one_line(tmp_path, run_cli):
