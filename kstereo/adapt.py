@@ -112,14 +112,35 @@ def main(argv: list[str] | None = None) -> int:
             print(f"kstereo.adapt: configuration error: {str(err).splitlines()[0]}", file=sys.stderr)
             return 2
         raise
+    from kstereo.core.report_lines import print_written, shell_command
+
     before, after = summary["before"], summary["after"]
-    print(
-        f"adapted on {summary['pairs']} pairs in {summary['seconds']:.0f} s: photometric cost of the validated "
-        f"pixels {before['photometric']:.4f} -> {after['photometric']:.4f}, density {before['density']:.3f} -> "
-        f"{after['density']:.3f}"
-    )
-    for name, path in summary["written"].items():
-        print(f"wrote {name}: {path}")
+    output = Path(args.output)
+    files = {"refiner weights": "refiner.pt", "report": "report.md", "learning curves": "learning_curves.png",
+             "figures (json)": "summary.json", "last checkpoint": "checkpoints/last.ckpt"}  # fmt: skip
+    notes = {
+        "pairs": f"{summary['pairs']} in {summary['seconds']:.0f} s, {summary['epochs']} epochs",
+        "photometric": f"{before['photometric']:.4f} -> {after['photometric']:.4f} (validated pixels, lower: better)",
+        "density": f"{before['density']:.3f} -> {after['density']:.3f}",
+    }
+    weights = (output / "refiner.pt").resolve()
+    commands = [
+        shell_command("python", "-m", "kstereo.refine", "LEFT", "RIGHT", "--checkpoint", weights, "--output", "result"),
+        shell_command(
+            "python",
+            "-m",
+            "kstereo.evaluate",
+            "--dataset",
+            "real",
+            "--root",
+            "SCENES",
+            "--checkpoint",
+            f"adapted={weights}",
+            "--output",
+            "eval",
+        ),  # fmt: skip
+    ]
+    print_written("kstereo.adapt", output, files, notes, commands)
     return 0
 
 

@@ -177,7 +177,9 @@ def _window_zncc(a: torch.Tensor, b: torch.Tensor, window: int, eps: float) -> t
     half = window // 2
 
     def mean(x: torch.Tensor) -> torch.Tensor:
-        return F.avg_pool2d(F.pad(x, (half,) * 4, mode="replicate"), window, stride=1).mean(1, keepdim=True)
+        # the channel mean first, then a separable box: the same window mean, far fewer operations
+        x = F.pad(x.mean(1, keepdim=True), (half,) * 4, mode="replicate")
+        return F.avg_pool2d(F.avg_pool2d(x, (1, window), stride=1), (window, 1), stride=1)
 
     mu_a, mu_b = mean(a), mean(b)
     var_a = (mean(a * a) - mu_a * mu_a).clamp_min(0)
