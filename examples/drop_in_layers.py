@@ -1,8 +1,12 @@
-"""Use kstereo's layers inside a small network of your own, on learned features.
+"""kstereo's layers inside a small network of your own, on learned features
+========================================================================
 
-A two-layer feature extractor feeds ZNCCCostVolume; the argmax and CostVolumeTruncate give
-d_raw, V^t and chi; FastContextAggregation and SeparableOutlierHead refine and score. It
-trains for a few steps on rendered data with the mixture-sigma NLL.
+A two-layer feature extractor feeds ``ZNCCCostVolume``; the argmax and ``CostVolumeTruncate``
+give ``d_raw``, ``V^t`` and ``chi``; ``FastContextAggregation`` and ``SeparableOutlierHead``
+refine and score. It trains for a few steps on a rendered scene with the mixture-sigma NLL and
+draws the loss, the ground truth, the network's disparity and its ``p_out``.
+
+.. code-block:: bash
 
     python examples/drop_in_layers.py --steps 20
 """
@@ -41,7 +45,9 @@ class TinyStereoNet(nn.Module):
 
 
 def main(argv: list[str] | None = None) -> float:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description="kstereo's layers inside a small network of your own, on learned features"
+    )
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--size", type=int, nargs=2, default=(64, 96), metavar=("H", "W"))
     args = parser.parse_args(argv)
@@ -52,15 +58,38 @@ def main(argv: list[str] | None = None) -> float:
     net = TinyStereoNet(max_disparity=24)
     loss_fn = MixtureSigmaNLL(sigma_in=0.5, sigma_out=6.0)
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
     for step in range(args.steps):
         disparity, p_out = net(left, right)
         loss = loss_fn(disparity, p_out, gt)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        losses.append(loss.item())
         if step % 5 == 0 or step == args.steps - 1:
             print(f"step {step:3d}  loss {loss.item():.3f}  mean p_out {p_out.mean().item():.3f}")
+    draw(losses, gt, disparity.detach(), p_out.detach())
     return float(loss)
+
+
+def draw(losses: list[float], gt: torch.Tensor, disparity: torch.Tensor, p_out: torch.Tensor):
+    """The loss per step, then the ground truth, the last step's disparity and its ``p_out``."""
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 4, figsize=(13, 2.8))
+    axes[0].plot(losses)
+    axes[0].set(xlabel="step", ylabel="mixture-sigma NLL", title="training loss")
+    top = float(gt[torch.isfinite(gt)].max())
+    for ax, values, title, cmap, hi in (
+        (axes[1], gt, "ground truth", "turbo", top),
+        (axes[2], disparity, "disparity", "turbo", top),
+        (axes[3], p_out, "p_out", "viridis", 1.0),
+    ):
+        ax.imshow(values[0, 0].numpy(), cmap=cmap, vmin=0, vmax=hi)
+        ax.set_title(title)
+        ax.set_axis_off()
+    figure.tight_layout()
+    return figure
 
 
 if __name__ == "__main__":

@@ -1,6 +1,16 @@
-"""The pipeline API on the Middlebury Motorcycle scene that ships with scikit-image.
+"""Refine a pair: Motorcycle, match -> refine -> select
+====================================================
 
-python examples/refine_pair.py --output motorcycle_out
+The pipeline API on the Middlebury 2014 Motorcycle scene that ships with scikit-image (quarter
+size, 80 disparities): :class:`~kstereo.inference.pipeline.StereoPipeline` matches the pair,
+refines the disparity to sub-pixel accuracy with the shipped weights, predicts ``p_out`` (the
+probability that a pixel is off by more than 1 px) and keeps the pixels it trusts: the
+semi-dense map. The example scores that map against the ground truth, writes the pictures into
+``--output`` and draws the four maps.
+
+.. code-block:: bash
+
+    python examples/refine_pair.py --output motorcycle_out
 """
 
 from __future__ import annotations
@@ -13,11 +23,11 @@ import torch
 from skimage import data
 
 from kstereo import StereoPipeline
-from kstereo.core.visualize import colorize, save_png
+from kstereo.core.visualize import colorize, draw_result, save_png
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description="Refine a pair: Motorcycle, match -> refine -> select")
     parser.add_argument("--output", default="motorcycle_out")
     parser.add_argument(
         "--crop", type=int, default=0, help="use only the top-left crop of this height (for a quick run)"
@@ -41,8 +51,21 @@ def main(argv: list[str] | None = None) -> dict:
     save_png(folder / "disparity.png", colorize(out.disparity[0, 0], 0, hi))
     save_png(folder / "p_out.png", colorize(out.p_out[0, 0], 0, 1, cmap="viridis"))
     save_png(folder / "semidense.png", colorize(torch.where(out.validated, out.disparity, torch.inf)[0, 0], 0, hi))
+    figure = draw(left_t, out, hi, f"Motorcycle: validated MAE {mae:.2f} px at {100 * density:.0f}% density")
+    figure.savefig(folder / "figure.png", dpi=80)
     print(f"validated MAE {mae:.3f} px (full-resolution scale) at density {100 * density:.1f}%; pictures in {folder}")
-    return {"mae_validated": mae, "density": density}
+    return {"mae_validated": mae, "density": density, "figure": figure}
+
+
+def draw(left: torch.Tensor, result, vmax: float, title: str):
+    """The left image, the refined disparity, ``p_out`` and the semi-dense map, side by side."""
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 4, figsize=(13, 3.2))
+    draw_result(axes, left, result, vmax=vmax)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""kstereo's layers in a StereoNet-like network, trained in a plain PyTorch loop.
+"""kstereo's layers in a StereoNet-like network, trained in a plain PyTorch loop
+=============================================================================
 
 The architecture is StereoNet's (Khamis et al., 2018) at a toy size, with GwcNet's group-wise
 correlation as its cost volume:
@@ -12,7 +13,10 @@ correlation as its cost volume:
 - ``AdaptiveMixtureLoss(from_logits=True, residual_tail="linear")``: the mixture-sigma NLL with
   its sigma schedule and inlier reward, driven by a fractional epoch (``step / steps``).
 
-Data: scenes from kstereo's active-stereo renderer.
+Data: scenes from kstereo's active-stereo renderer. The figure shows the end-point error and
+the mean ``p_out`` per step, then the first scene's truth, prediction and ``p_out``.
+
+.. code-block:: bash
 
     python examples/stereonet_gwc.py --steps 200
 """
@@ -114,7 +118,9 @@ def train(
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description="kstereo's layers in a StereoNet-like network, trained in a plain PyTorch loop"
+    )
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--size", type=int, nargs=2, default=(64, 96), metavar=("H", "W"))
     parser.add_argument("--scenes", type=int, default=2)
@@ -130,7 +136,33 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     start = time.perf_counter()
     history = train(net, objective, batch, args.steps)
     print(f"{args.steps} steps in {time.perf_counter() - start:.1f} s")
+    with torch.no_grad():
+        disparity, logits, _ = net(batch["left"][:1], batch["right"][:1])
+    draw(history, batch["disparity"][0, 0], disparity[0, 0], torch.sigmoid(logits)[0, 0])
     return {"first_epe": history[0]["epe"], **history[-1]}
+
+
+def draw(history: list[dict[str, float]], truth: torch.Tensor, disparity: torch.Tensor, p_out: torch.Tensor):
+    """EPE and mean ``p_out`` against the step, then the truth, the prediction and ``p_out``."""
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 4, figsize=(13, 2.8))
+    steps = [h["step"] for h in history]
+    axes[0].plot(steps, [h["epe"] for h in history], label="EPE [px]")
+    axes[0].plot(steps, [h["p_out"] for h in history], label="mean p_out")
+    axes[0].set(xlabel="step", title="training")
+    axes[0].legend()
+    top = float(truth[torch.isfinite(truth)].max())
+    for ax, values, title, cmap, hi in (
+        (axes[1], truth, "ground truth", "turbo", top),
+        (axes[2], disparity, "disparity", "turbo", top),
+        (axes[3], p_out, "p_out", "viridis", 1.0),
+    ):
+        ax.imshow(values.numpy(), cmap=cmap, vmin=0, vmax=hi)
+        ax.set_title(title)
+        ax.set_axis_off()
+    figure.tight_layout()
+    return figure
 
 
 if __name__ == "__main__":
