@@ -65,6 +65,7 @@ def test_point_cloud(tmp_path):
     assert out["median_relative_depth_error"] < 0.02  # measured 0.48% at this size, 0.11% at 640x480
 
 
+@pytest.mark.slow  # a training loop
 def test_stereonet_gwc(_figures):
     example = load("stereonet_gwc")
     net = example.StereoNetGwc(max_disparity=24, channels=16, groups=4)

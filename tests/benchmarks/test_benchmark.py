@@ -8,6 +8,7 @@ from kstereo.benchmark import main
 from kstereo.benchmarks import bench_matching
 
 
+@pytest.mark.slow  # the matching benchmark: every matcher path beside SGBM
 def test_matching_benchmark_small():
     out = bench_matching(repeats=1, height=96, width=128, max_disparity=40)
     assert out["ms"]["kstereo HierarchicalZNCCMatcher (numba)"] > 0
@@ -30,6 +31,7 @@ def test_refiner_benchmark_prints_every_row(capsys):
     assert all(math.isfinite(float(v)) and float(v) > 0 for v in rows.values()), rows
 
 
+@pytest.mark.slow  # the whole pipeline benchmark: every stage, SGBM, streams
 def test_pipeline_benchmark_small():
     from kstereo.benchmarks import bench_pipeline, cpu_peak
     from kstereo.core.memory import freed_memory_reused, reuse_freed_memory

@@ -125,6 +125,7 @@ def test_pairs_take_each_scene_ndisp_unless_overridden(root_2014, tmp_path):
         MiddleburyDataset(tmp_path, "Q")
 
 
+@pytest.mark.slow  # an evaluation run in a subprocess
 def test_evaluate_cli_per_scene_ndisp_and_table5(root_2014, tmp_path):
     from kstereo.models import BayesianRefiner
 

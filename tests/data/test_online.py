@@ -74,6 +74,7 @@ def test_exceptions(scenes):
         StereoDataModule(jitter="online")
 
 
+@pytest.mark.slow  # a training run
 def test_the_data_module_trains_on_online_crops(tmp_path):
     dm = StereoDataModule(
         cache_dir=tmp_path, train_scenes=2, val_scenes=1, height=48, width=96, max_disparity=24, levels=2,

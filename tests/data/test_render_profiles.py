@@ -106,6 +106,7 @@ def _mean(frames: list[dict], fn) -> float:
     return sum(fn(f) for f in frames) / len(frames)
 
 
+@pytest.mark.slow  # renders scenes with and without the projector
 def test_passive_has_no_dot_pattern():
     seed = profile_seed("passive", "test", 0)
     cfg = PROFILES["passive"].sample(seed, SMALL)
@@ -117,6 +118,7 @@ def test_passive_has_no_dot_pattern():
     assert float((lit - plain).abs().mean()) > 0.02
 
 
+@pytest.mark.slow  # renders six scenes
 def test_sparse_lights_fewer_pixels():
     def lit_share(frames):  # no ambient light, no noise: what the dots light
         return _mean(frames, lambda f: float((f["left"] > 0.3 * f["left"].max()).float().mean()))
@@ -134,6 +136,7 @@ def _relative_noise(profile: str) -> tuple[float, float]:
     return mean, noise / mean
 
 
+@pytest.mark.slow  # renders eight scenes
 def test_lowlight_is_darker_and_noisier():
     mean_active, noise_active = _relative_noise("active")
     mean_low, noise_low = _relative_noise("lowlight")
@@ -141,6 +144,7 @@ def test_lowlight_is_darker_and_noisier():
     assert noise_low > 2 * noise_active, (noise_low, noise_active)
 
 
+@pytest.mark.slow  # renders eight scenes
 def test_ambient_washes_out_the_dots():
     def modulation(profile):  # the projector's share of the frame
         on = _stats(profile, range(2), shot_noise=0.0, read_noise=0.0)

@@ -8,6 +8,7 @@ from kstereo.matching.subpixel import image_interpolation
 SMALL = RenderConfig(height=120, width=160, focal=145.0, min_disparity=8, max_disparity=40, supersample=2)
 
 
+@pytest.mark.slow  # renders the default frame twice
 def test_outputs_and_determinism():
     a, b = render_scene(3, SMALL), render_scene(3, SMALL)
     for key in ("left", "right", "left_rgb", "disparity", "disparity_right", "occlusion", "shadow"):

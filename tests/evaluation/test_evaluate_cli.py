@@ -21,6 +21,7 @@ def weights(tmp_path):
     return path
 
 
+@pytest.mark.slow  # an evaluation run in a subprocess
 def test_evaluate_cli_on_a_tiny_rendered_split(tmp_path, weights):
     out = evaluate(
         "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,
@@ -61,6 +62,7 @@ def test_evaluate_cli_checkpoint_that_is_random_bytes(tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "e").exists()
 
 
+@pytest.mark.slow  # every profile and Motorcycle, in a subprocess
 def test_evaluate_cli_domain_matrix(tmp_path, weights):
     out = evaluate(
         "--dataset", "domains", "--count", 1, "--height", 64, "--width", 96, "--max-disparity", 24,
@@ -79,6 +81,7 @@ def test_evaluate_cli_domain_matrix(tmp_path, weights):
     assert "| motorcycle | " in budget and "MAE within 1 px" in budget
 
 
+@pytest.mark.slow  # every validation profile
 def test_domain_matrix_on_the_validation_split(tmp_path, weights):
     """The matrix to choose on: every profile's validation scenes and the training mixture's, no
     Motorcycle (a test scene); other split names are refused."""
@@ -96,6 +99,7 @@ def test_domain_matrix_on_the_validation_split(tmp_path, weights):
         domain_matrix(refiners, tmp_path / "t", profiles=("passive",), split="training", **size)
 
 
+@pytest.mark.slow  # an evaluation run in a subprocess
 def test_evaluate_cli_with_propagation(tmp_path, weights):
     out = evaluate(
         "--dataset", "rendered", "--count", 1, "--height", 96, "--width", 128, "--max-disparity", 40,

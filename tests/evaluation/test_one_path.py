@@ -45,6 +45,7 @@ def _shipped(max_disparity: int, **options) -> dict[str, StereoPipeline]:
     return {"refiner": StereoPipeline.from_pretrained(max_disparity, **options)}
 
 
+@pytest.mark.slow  # evaluations of rendered pairs
 def test_evaluation_validates_what_the_pipeline_validates_on_renders():
     pairs = [render_scene(seed, TINY) for seed in (1, 2)]
     for pair in pairs:
@@ -52,6 +53,7 @@ def test_evaluation_validates_what_the_pipeline_validates_on_renders():
     _assert_evaluated_as_the_pipeline_maps(pairs, _shipped(20, levels=2))
 
 
+@pytest.mark.slow  # five pipelines on rendered pairs
 def test_tiled_layer_by_layer_and_other_selections_evaluate_as_they_run():
     pairs = [render_scene(seed, TINY) for seed in (3, 4)]
     pipelines = {
@@ -62,6 +64,7 @@ def test_tiled_layer_by_layer_and_other_selections_evaluate_as_they_run():
     _assert_evaluated_as_the_pipeline_maps(pairs, pipelines)
 
 
+@pytest.mark.slow  # evaluations in every module mode
 def test_the_refiner_is_run_in_its_single_pass_whatever_its_mode():
     """After ``.train()`` (or inside ``mc_mode``) the module samples; the pipeline must not."""
     from kstereo.models.sampling import mc_mode

@@ -101,6 +101,7 @@ def test_report_lists_the_images_and_writes_the_per_image_figures(run, tmp_path)
         assert (tmp_path / f"inlier_proportion_{name}.png").stat().st_size > 1000
 
 
+@pytest.mark.slow  # two evaluations
 def test_the_discontinuity_margin_narrows_the_validated_pixels_not_the_calibration():
     from kstereo.data.render import RenderConfig, render_scene
     from kstereo.evaluation import evaluate_pairs
@@ -121,6 +122,7 @@ def test_the_discontinuity_margin_narrows_the_validated_pixels_not_the_calibrati
     )
 
 
+@pytest.mark.slow  # evaluations of rendered pairs
 def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
     torch.manual_seed(0)
     pairs = _pairs(None)

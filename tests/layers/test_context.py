@@ -30,6 +30,7 @@ class TestMinMaxAvgPool:
         with pytest.raises(TypeError, match="window must be an integer"):
             min_max_avg_pool(torch.rand(1, 1, 4, 4), 2.0)
 
+    @pytest.mark.slow  # float64 gradcheck through every level
     def test_gradcheck(self, device):
         x = torch.rand(1, 2, 5, 7, device=device, dtype=torch.float64, requires_grad=True)
         assert torch.autograd.gradcheck(lambda t: min_max_avg_pool(t, 3), (x,))

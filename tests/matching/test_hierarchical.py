@@ -76,6 +76,7 @@ class TestHierarchicalZNCCMatcher:
         torch.testing.assert_close(a.cost_volume[same], b.cost_volume[same], atol=1e-4, rtol=0)
         assert torch.equal(a.support, b.support)
 
+    @pytest.mark.slow  # batches of frames on both backends
     @pytest.mark.parametrize("backend", ["numba", "torch"])
     def test_frames_of_a_batch_are_independent(self, backend):
         left, right = two_plane_pair()

@@ -369,6 +369,7 @@ def saved_bytes(fn):
 
 
 class TestMemory:
+    @pytest.mark.slow  # large volumes
     def test_saved_tensors_stay_within_four_volumes(self):
         # the case: C = 32 features at 68x120, D = 48
         left = torch.rand(1, 32, 68, 120, requires_grad=True)

@@ -138,6 +138,7 @@ class TestBayesianRefiner:
         dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
         assert not dead
 
+    @pytest.mark.slow  # float64 gradcheck through the whole model
     def test_gradcheck_small(self, device):
         model = BayesianRefiner(radius=1, **SMALL).to(device).double().eval()
         d = torch.rand(1, 1, 4, 5, device=device, dtype=torch.float64) * 5

@@ -62,6 +62,7 @@ def test_truncate(h, w, radius, dtype):
     finite_forward_backward(lambda v: CostVolumeTruncate(radius)(v, d_raw), volume)
 
 
+@pytest.mark.slow  # hypothesis: many examples
 @settings(max_examples=20, deadline=None)
 @given(h=SIZES, w=SIZES, dtype=FLOATS, kind=LAYOUT)
 def test_context_variational_head_activation(h, w, dtype, kind):
@@ -76,6 +77,7 @@ def test_context_variational_head_activation(h, w, dtype, kind):
         finite_forward_backward(layer.to(dtype), x)
 
 
+@pytest.mark.slow  # hypothesis: many examples through the model
 @settings(max_examples=15, deadline=None)
 @given(h=SIZES, w=SIZES, kind=LAYOUT)
 def test_refiner(h, w, kind):

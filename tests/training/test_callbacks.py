@@ -106,6 +106,7 @@ def quick_run(tmp_path_factory, make_quick_cfg):
     return run_dir, err.getvalue()
 
 
+@pytest.mark.slow  # a training run
 def test_quick_run_reports_every_epoch_in_run_log_and_stderr(quick_run):
     run_dir, stderr = quick_run
     for text in ((run_dir / LOG_FILE).read_text(), stderr):
