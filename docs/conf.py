@@ -44,6 +44,7 @@ sphinx_gallery_conf = {
     "show_memory": False,
     "show_signature": False,
     "min_reported_time": 1,
+    "write_computation_times": False,  # its page would load scripts from CDNs
 }
 nitpicky = False
 suppress_warnings = ["autodoc.import_object"]
