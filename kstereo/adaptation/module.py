@@ -140,6 +140,17 @@ class AdaptationModule(L.LightningModule):
         self.log("val/photometric", total / max(count, 1.0), prog_bar=True)
         self.log("val/shift", float(shifts.median()), prog_bar=False)
 
+    @torch.no_grad()
+    def watched(self, records: Sequence[Mapping[str, torch.Tensor]]) -> float:
+        """The validation's figure (photometric cost of the pixels validated before adapting, whose
+        raw maps agree left-right) of the refiner as it is now, over prepared records."""
+        self.on_validation_epoch_start()
+        for record in records:
+            keys = ("left", "right", "d_raw", "shared", "p_out", "lr_ok", "validated", "delta")
+            self.validation_step({key: record[key][None] for key in keys}, 0)
+        total, count, _ = self._val.tolist()
+        return total / max(count, 1.0)
+
     def configure_optimizers(self):
         params = [p for p in self.refiner.parameters() if p.requires_grad]
         return torch.optim.Adam(params, lr=self.hparams.lr)
@@ -203,11 +214,14 @@ class AdaptationReport(L.Callback):
         )
 
 
-def plot_adaptation_curves(history: Sequence[Mapping[str, float]], before: float, path: str | Path) -> Path | None:
+def plot_adaptation_curves(
+    history: Sequence[Mapping[str, float]], before: float | None, path: str | Path
+) -> Path | None:
     """Training loss and the watched frames' photometric cost against the epoch (PNG, atomic).
 
-    ``before`` is the watched cost before adapting (drawn at epoch 0). ``None`` when there is
-    nothing to plot or matplotlib is missing.
+    ``before`` is the watched cost before adapting (:meth:`AdaptationModule.watched`, drawn at
+    epoch 0; ``None``: not drawn). Returns ``None`` when there is nothing to plot or matplotlib
+    is missing.
 
     Example:
         >>> import tempfile
@@ -229,7 +243,9 @@ def plot_adaptation_curves(history: Sequence[Mapping[str, float]], before: float
     axes = figure.subplots(1, 3)
     axes[0].plot(epochs, [row["train_loss"] for row in history], marker="o")
     axes[0].set(title="training loss", xlabel="epoch")
-    axes[1].plot([0, *epochs], [before, *[row["val_photometric"] for row in history]], marker="o")
+    watched = [row["val_photometric"] for row in history]
+    axes[1].plot(([0] if before is not None else []) + epochs, ([before] if before is not None else []) + watched,
+                 marker="o")  # fmt: skip
     axes[1].set(title="photometric cost, validated pixels", xlabel="epoch")
     axes[2].plot([0, *epochs], [0.0, *[row["val_shift"] for row in history]], marker="o")
     axes[2].set(title="median change of delta (px)", xlabel="epoch")

@@ -75,6 +75,7 @@ def adapt(
     before = self_supervised_figures(records, pipeline, None, a.window)
     module = AdaptationModule(pipeline.refiner, list(a.train), a.lr, a.max_p_out, a.window, a.symmetric,
                               a.interpolation, a.pull_weight, a.pull_scale)  # fmt: skip
+    watched_before = module.watched(records)
     bar = bool(cfg.trainer.get("enable_progress_bar", True)) and sys.stdout.isatty() and sys.stderr.isatty()
     report = AdaptationReport(output, echo=not bar)
     checkpoints = output / "checkpoints"
@@ -104,8 +105,7 @@ def adapt(
         "window": pipeline.matcher.window,
     }
     written = {"refiner.pt": save_weights(source, output / "refiner.pt", meta, state_changes=module.adapted_state())}
-    watched = pooled(before)["photometric"]
-    curves = plot_adaptation_curves(report.history, watched, output / "learning_curves.png")
+    curves = plot_adaptation_curves(report.history, watched_before, output / "learning_curves.png")
     if curves is not None:
         written["learning_curves.png"] = curves
     seconds = time.perf_counter() - start
@@ -118,6 +118,7 @@ def adapt(
         "epochs": len(report.history),
         "before": pooled(before),
         "after": pooled(after),
+        "watched_before": watched_before,
         "per_pair": {"before": before, "after": after},
         "history": report.history,
     }
