@@ -12,10 +12,10 @@ OUTPUTS = Path(__file__).resolve().parent / "_build" / "gallery_outputs"
 
 #: Per example (file stem): its arguments, ``{out}`` standing for its output folder.
 ARGUMENTS = {
-    "drop_in_layers": ["--steps", "12", "--size", "48", "64"],
-    "point_cloud": ["--output", "{out}", "--size", "240", "320"],
+    "drop_in_layers": ["--steps", "8", "--size", "48", "64"],
+    "point_cloud": ["--output", "{out}", "--size", "180", "240"],
     "refine_pair": ["--output", "{out}"],
-    "stereonet_gwc": ["--steps", "40", "--size", "48", "64", "--scenes", "2"],
+    "stereonet_gwc": ["--steps", "30", "--size", "48", "64", "--scenes", "2"],
     "train_custom_data": ["--root", "{out}", "--scenes", "2"],
 }
 
