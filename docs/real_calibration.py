@@ -56,6 +56,119 @@ def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
     return min(tied, key=lambda n: len(CANDIDATES[n])), notes
 
 
+THRESHOLDS = (0.01, 0.02, 0.03, 0.05)
+ACTIVE_GOAL = {"mae_validated": 0.10, "density": 0.48, "gross1_validated": 0.001}  # issue 29's renders goal
+
+
+def thresholded(name: str, t: float) -> str:
+    return f"{name} t={t:g}"
+
+
+def choose_thresholded(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
+    """The second rule (``docs/results/real_calibration.md``) on a validation matrix of the
+    :data:`CANDIDATES` at every :data:`THRESHOLDS` beside :data:`CURRENT`."""
+    renders = [d for d in rows if d != "real"]
+    current = rows["real"][CURRENT]
+    notes, admissible = [], {}
+    for name, t in ((n, t) for n in CANDIDATES for t in THRESHOLDS):
+        key = thresholded(name, t)
+        real, active = rows["real"][key], rows["active"][key]
+        caps = {d: max(GROSS_CAP, rows[d][CURRENT]["gross1_validated"]) for d in renders}
+        over = [d for d in renders if rows[d][key]["gross1_validated"] > caps[d]]
+        active_ok = (
+            active["mae_validated"] <= ACTIVE_GOAL["mae_validated"]
+            and active["density"] >= ACTIVE_GOAL["density"]
+            and active["gross1_validated"] <= ACTIVE_GOAL["gross1_validated"]
+        )
+        ok = real["gross1_validated"] <= GROSS_CAP and not over and real["ece"] <= current["ece"] and active_ok
+        why = f"real density {real['density']:.3f}, > 1 px {real['gross1_validated']:.4f}, ECE {real['ece']:.4f}"
+        why += f"; active {active['mae_validated']:.3f} px, {active['density']:.3f}, {active['gross1_validated']:.4f}"
+        why += f"; renders over their cap: {', '.join(over) or 'none'}"
+        notes.append(f"- {key}: {'admissible' if ok else 'refused'} ({why})")
+        if ok:
+            admissible[(name, t)] = real["density"]
+    if not admissible:
+        return CURRENT, notes + ["- none admissible: the hard screens stay"]
+    best = max(admissible.values())
+    tied = [k for k, d in admissible.items() if d >= best - TIE]
+    name, t = min(tied, key=lambda k: (len(CANDIDATES[k[0]]), -k[1]))
+    return thresholded(name, t), notes
+
+
+def sweep(real_root: str, count: int, fitted: dict[str, dict], output: Path) -> dict[str, dict[str, dict]]:
+    """The second rule's matrix ``rows[dataset][candidate]`` in one pass: every candidate shares
+    the pair's match and refinement, and only its selection differs, so each pair is matched and
+    refined once and each candidate's map is thresholded from the same maps. The figures are
+    those of :func:`~kstereo.evaluation.evaluate_pairs` (the ``hard screens`` row and the t = 0.05
+    rows reproduce the first rule's matrix): validated MAE (x scale), density over evaluable
+    pixels, share of validated pixels off by > 1 px at the input's resolution, ECE of ``p_out``."""
+    import torch
+    from tqdm import tqdm
+
+    from kstereo.evaluation.metrics import calibration
+    from kstereo.inference import Selection, StereoPipeline
+    from kstereo.inference.selection import ScreenCalibration
+
+    base = StereoPipeline.from_pretrained(160, Selection(screen_calibration=None))
+    cals = {n: ScreenCalibration(**c) for n, c in fitted.items()}
+    rows: dict[str, dict[str, dict]] = {}
+    for dataset, pairs in _validation_datasets(real_root, count):
+        pooled: dict[str, list] = {"err": [], "scale": [], "p": {n: [] for n in (CURRENT, *cals)}, "hard": []}
+        for pair in tqdm(pairs, desc=dataset, disable=None):
+            d_max = int(pair.get("max_disparity") or 160)
+            pipe = base.with_range(d_max)
+            stage = pipe.match(pair["left"][None], pair["right"][None], all_maps=True)
+            result = pipe.refine(stage)
+            gt = pair["disparity"][None]
+            columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
+            known = torch.isfinite(gt) & (gt > 0) & (columns >= d_max)
+            if pair.get("mask") is not None:
+                known &= pair["mask"][None].bool()
+            pooled["err"].append((result.disparity - gt).abs()[known])
+            pooled["scale"].append(torch.full((int(known.sum()),), float(pair.get("scale", 1.0))))
+            pooled["hard"].append(result.screened[known])
+            pooled["p"][CURRENT].append(result.p_out[known])
+            for name, cal in cals.items():
+                folded = cal(result.p_out, result.raw_disparity, stage.peak_margin, stage.full_search_margin)
+                pooled["p"][name].append(folded[known])
+        err, scale = torch.cat(pooled["err"]), torch.cat(pooled["scale"])
+        outlier = err > 1
+        rows[dataset] = {CURRENT: _figures(err, scale, torch.cat(pooled["hard"]) <= 0.05, pooled["p"][CURRENT])}
+        for name in cals:
+            p = torch.cat(pooled["p"][name])
+            ece = calibration(p, outlier)["ece"]
+            for t in THRESHOLDS:
+                rows[dataset][thresholded(name, t)] = {**_figures(err, scale, p <= t, None), "ece": ece}
+        print(dataset, {k: {m: round(v, 4) for m, v in r.items()} for k, r in rows[dataset].items()}, flush=True)
+    (output / "sweep.json").write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+def _figures(err, scale, validated, p_out) -> dict[str, float]:
+    from kstereo.evaluation.metrics import calibration
+
+    share = max(int(validated.sum()), 1)
+    out = {
+        "mae_validated": float((err * scale)[validated].mean()) if validated.any() else float("nan"),
+        "density": float(validated.float().mean()),
+        "gross1_validated": float(((err > 1) & validated).sum() / share),
+    }
+    if p_out is not None:
+        import torch
+
+        out["ece"] = calibration(torch.cat(p_out), err > 1)["ece"]
+    return out
+
+
+def _validation_datasets(real_root: str, count: int):
+    from kstereo.evaluation.datasets import real_pairs, real_split, rendered_pairs
+
+    for profile in RENDER_PROFILES:
+        yield profile, rendered_pairs(count, 480, 640, profile, "validation")
+    names = [p.name for p in Path(real_root).iterdir() if (p / "meta.json").is_file()]
+    yield "real", real_pairs(real_root, real_split(names)["validation"])
+
+
 def validation_pairs(real_root: str, count: int) -> dict[str, list[dict]]:
     """The validation matrix's pairs by group: ``real`` and ``renders``."""
     from kstereo.evaluation.datasets import real_pairs, real_split, rendered_pairs
@@ -112,6 +225,7 @@ def main() -> None:
     parser.add_argument("--calibrations", default=None, help="calibrations.json of a validation run (test: required)")
     parser.add_argument("--only", nargs="*", default=None, help="test: these candidates only")
     parser.add_argument("--ship", default=None, help="write this candidate into the shipped weights")
+    parser.add_argument("--thresholds", action="store_true", help="the second rule: every candidate at each threshold")
     args = parser.parse_args()
 
     from kstereo.core.memory import reuse_freed_memory
@@ -132,16 +246,27 @@ def main() -> None:
         ship(fitted[args.ship], args.ship)
         print(f"wrote candidate {args.ship} into the shipped weights' meta")
         return
-    names = [CURRENT, *fitted] if args.only is None else args.only
-    selections = {n: Selection(screen_calibration=c) for n, c in fitted.items()}
+    if args.thresholds and args.split == "validation":  # the second rule, in one pass
+        winner, notes = choose_thresholded(sweep(args.real_root, args.count, fitted, output))
+        lines = ["# The second rule's decision", "", *notes, "", f"Chosen: {winner}", ""]
+        (output / "decision.md").write_text("\n".join(lines))
+        print("\n".join(notes), f"\nchosen: {winner}", sep="\n")
+        return
+    thresholds = THRESHOLDS if args.thresholds else (0.05,)
+    selections = {
+        (thresholded(n, t) if args.thresholds else n): Selection(t, screen_calibration=c)
+        for n, c in fitted.items()
+        for t in thresholds
+    }
     selections[CURRENT] = Selection(screen_calibration=None)
+    names = [CURRENT, *(k for k in selections if k != CURRENT)] if args.only is None else args.only
     base = StereoPipeline.from_pretrained(160, selections[CURRENT])
     shape = {"window": base.matcher.window, "levels": base.matcher.levels}  # one refiner: refined once per pair
     pipelines = {n: StereoPipeline(base.refiner, 160, selections[n], **shape) for n in names}
     domain_matrix(pipelines, output, args.count, split=args.split, real_root=args.real_root)
     if args.split == "validation":
         rows = json.loads((output / "domains.json").read_text())
-        winner, notes = choose(rows)
+        winner, notes = (choose_thresholded if args.thresholds else choose)(rows)
         lines = ["# The rule's decision", "", *notes, "", f"Chosen: {winner}", ""]
         (output / "decision.md").write_text("\n".join(lines))
         print("\n".join(notes), f"\nchosen: {winner}", sep="\n")

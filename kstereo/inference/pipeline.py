@@ -46,7 +46,7 @@ class PipelineResult(NamedTuple):
     what the map thresholds (``validated`` is ``screened <= threshold``) and ``stage`` the
     :class:`MatchStage` it was refined from.
 
-    With a calibrated selection (the shipped weights' default) ``p_out`` is the probability
+    With a calibrated selection (weights that store a screen calibration) ``p_out`` is the probability
     that the refined disparity is off by more than a pixel, the screens' evidence included, and
     ``screened`` is ``p_out``: the map is ``p_out <= threshold``. With hard screens ``p_out``
     is the refiner's and ``screened`` holds ``inf`` where a screen refused the pixel."""
@@ -78,8 +78,8 @@ class StereoPipeline(nn.Module):
         max_disparity: matcher range (inclusive); below the image width.
         selection: the semi-dense map's settings; ``None``: the defaults of
             :class:`~kstereo.inference.selection.Selection` (built here from a bare refiner,
-            they are hard screens: the folded calibration comes with weights files,
-            :meth:`from_checkpoint`).
+            they are hard screens: a folded calibration comes with weights files that store
+            one, :meth:`from_checkpoint`).
         window, levels: matcher settings (the refiner's radius sets the matcher's).
         tile: refine in tiles of this size (bounded memory, same result); ``None``: whole frame.
         fused: run the refiner through :class:`~kstereo.models.FusedRefiner` (same result,
@@ -219,10 +219,9 @@ class StereoPipeline(nn.Module):
         them (``screen_calibration`` in their meta), hard screens where they have none.
 
         Example:
-            >>> StereoPipeline.from_pretrained(64).selection.calibrated
-            True
-            >>> StereoPipeline.from_pretrained(64, Selection(screen_calibration=None)).selection.calibrated
-            False
+            >>> pipe = StereoPipeline.from_pretrained(64)  # the shipped weights store none: hard screens
+            >>> pipe.selection.calibrated, pipe.selection.screen_calibration
+            (False, None)
         """
         refiner, config = load_refiner(path)
         for key in ("window", "levels"):

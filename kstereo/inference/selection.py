@@ -18,11 +18,14 @@ see by itself, each named by one setting:
   best match of the whole range at full resolution, and their neighbours
   (:mod:`kstereo.matching.verification`).
 
-With a :class:`ScreenCalibration` (the shipped weights carry one) the screens are no longer
-hard: they become evidence of a calibration fitted on renders and real validation scenes
-(``docs/results/real_calibration.md``), :meth:`Selection.screen` gives one probability that the
-refined disparity is off by more than a pixel, and the map is exactly ``p_out <= threshold``:
-a user who thresholds at 1%, 5% or 20% gets what the number says.
+With a :class:`ScreenCalibration` the screens are no longer hard: they become evidence of a
+calibration fitted on validation data (:mod:`kstereo.training.screen_calibration`),
+:meth:`Selection.screen` gives one probability that the refined disparity is off by more than a
+pixel, and the map is exactly ``p_out <= threshold``: a user who thresholds at 1%, 5% or 20%
+gets what the number says. Weights files may store one (``from_checkpoint`` then uses it). The
+shipped weights do not: fitted on renders + real validation scenes, the folded map was denser
+but let more gross errors and a higher MAE through on renders than the rule allowed
+(``docs/results/real_calibration.md``), so their default stays the hard screens.
 
 One object holds these settings for the pipeline, the command lines, the evaluation and the
 training's validation, so the map a user gets and the figures we report are selected alike.
