@@ -386,7 +386,7 @@ def selection_from_args(args: Any) -> Selection:
     defaults = Selection()
     chosen = {f.name: getattr(args, f.name, getattr(defaults, f.name)) for f in fields(Selection)}
     if getattr(args, "hard_screens", False):
-        chosen["calibration"] = None
+        chosen["screen_calibration"] = None
     return Selection(**chosen)
 
 

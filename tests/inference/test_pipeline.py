@@ -333,3 +333,22 @@ def test_weights_with_a_screen_calibration_give_one_probability_whose_threshold_
     for t in (0.01, 0.2):  # a user's threshold is the map too
         chosen = StereoPipeline.from_checkpoint(path, max_disparity=24, selection=Selection(t))(left, right)
         assert torch.equal(chosen.validated, out.p_out <= t)
+
+
+def test_hard_screens_from_the_command_line_override_a_stored_calibration(weights, tmp_path):
+    from argparse import Namespace
+
+    from kstereo.core.screen_arguments import add_screen_arguments
+    from kstereo.inference.pipeline import pipeline_from_args
+
+    path, _ = calibrated_weights(weights, tmp_path)
+    parser = __import__("argparse").ArgumentParser()
+    add_screen_arguments(parser)
+    assert parser.parse_args([]).hard_screens is False and parser.parse_args(["--hard-screens"]).hard_screens
+    args = Namespace(checkpoint=str(path), threshold=0.05, device="cpu", tile=None, propagation=0)
+    assert pipeline_from_args(args, 24).selection.calibrated
+    args.hard_screens = True
+    assert not pipeline_from_args(args, 24).selection.calibrated
+    args.hard_screens, args.discontinuity_margin = False, 1
+    with pytest.raises(ValueError, match="fitted with"):
+        pipeline_from_args(args, 24)  # another margin needs --hard-screens: said, not ignored
