@@ -23,9 +23,7 @@ ROOT = Path(kstereo.__file__).resolve().parent
 MAX_LINES = 60
 
 #: ``module:function`` allowed to be longer, with the reason; each entry is a debt to pay.
-LONG_FUNCTIONS_ALLOWED: dict[str, str] = {
-    "kstereo.adaptation.run:adapt": "new in the adaptation work of the same session; to be split by its owner",
-}
+LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}
 
 
 def _docstring_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:

@@ -53,12 +53,9 @@ def adapt(
     summary (also ``summary.json``).
     """
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 
     from kstereo.inference.pipeline import StereoPipeline
     from kstereo.inference.weights import save_weights, shipped_weights
-    from kstereo.training.checkpoint import AtomicCheckpointIO
-    from kstereo.training.quiet import quiet_lightning
 
     start = time.perf_counter()
     output = Path(output)
@@ -76,6 +73,38 @@ def adapt(
     module = AdaptationModule(pipeline.refiner, list(a.train), a.lr, a.max_p_out, a.window, a.symmetric,
                               a.interpolation, a.pull_weight, a.pull_scale)  # fmt: skip
     watched_before = module.watched(records)
+    history = _fit(cfg, module, data, output, fresh)
+    after = self_supervised_figures(records, pipeline, module.refiner, a.window)
+    meta = {
+        "adapted_from": str(source),
+        "adapted_on": [spec.name for spec in pairs],
+        "command": command,
+        "settings": OmegaConf.to_container(cfg, resolve=True),
+        "levels": pipeline.matcher.levels,
+        "window": pipeline.matcher.window,
+    }
+    written = {"refiner.pt": save_weights(source, output / "refiner.pt", meta, state_changes=module.adapted_state())}
+    summary = {
+        "pairs": len(pairs),
+        "epochs": len(history),
+        "before": pooled(before),
+        "after": pooled(after),
+        "watched_before": watched_before,
+        "per_pair": {"before": before, "after": after},
+        "history": history,
+    }
+    return _write_outputs(cfg, output, summary, written, command, start)
+
+
+def _fit(cfg: DictConfig, module: AdaptationModule, data: AdaptationData, output: Path, fresh: bool) -> list:
+    """Lightning's fit of ``module`` on ``data``, resumed from ``output/checkpoints/last.ckpt``
+    unless ``fresh``; returns the per-epoch history of the report callback."""
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
+
+    from kstereo.training.checkpoint import AtomicCheckpointIO
+    from kstereo.training.quiet import quiet_lightning
+
     bar = bool(cfg.trainer.get("enable_progress_bar", True)) and sys.stdout.isatty() and sys.stderr.isatty()
     report = AdaptationReport(output, echo=not bar)
     checkpoints = output / "checkpoints"
@@ -94,36 +123,23 @@ def adapt(
         _say(f"resuming from {last}")
     with quiet_lightning():
         trainer.fit(module, datamodule=data, ckpt_path=resume)
-    adapted = module.refiner
-    after = self_supervised_figures(records, pipeline, adapted, a.window)
-    meta = {
-        "adapted_from": str(source),
-        "adapted_on": [spec.name for spec in pairs],
-        "command": command,
-        "settings": OmegaConf.to_container(cfg, resolve=True),
-        "levels": pipeline.matcher.levels,
-        "window": pipeline.matcher.window,
-    }
-    written = {"refiner.pt": save_weights(source, output / "refiner.pt", meta, state_changes=module.adapted_state())}
-    curves = plot_adaptation_curves(report.history, watched_before, output / "learning_curves.png")
+    return report.history
+
+
+def _write_outputs(cfg: DictConfig, output: Path, summary: dict, written: dict, command: str, start: float) -> dict:
+    """The learning curves, ``report.md`` and ``summary.json`` (each atomically) beside ``written``;
+    returns ``summary`` with its ``seconds`` and what was ``written``."""
+    from kstereo.core.files import atomic_write
+
+    curves = plot_adaptation_curves(summary["history"], summary["watched_before"], output / "learning_curves.png")
     if curves is not None:
         written["learning_curves.png"] = curves
     seconds = time.perf_counter() - start
-    settings = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items()}
+    settings = dict(OmegaConf.to_container(cfg, resolve=True))
+    before, after = summary["per_pair"]["before"], summary["per_pair"]["after"]
     written["report.md"] = write_report(output / "report.md", before, after, settings,
                                         curves.name if curves else None, command, seconds)  # fmt: skip
-    summary = {
-        "pairs": len(pairs),
-        "seconds": seconds,
-        "epochs": len(report.history),
-        "before": pooled(before),
-        "after": pooled(after),
-        "watched_before": watched_before,
-        "per_pair": {"before": before, "after": after},
-        "history": report.history,
-    }
-    from kstereo.core.files import atomic_write
-
+    summary = {"pairs": summary["pairs"], "seconds": seconds, **{k: v for k, v in summary.items() if k != "pairs"}}
     with atomic_write(output / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1))
     written["summary.json"] = output / "summary.json"

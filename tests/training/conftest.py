@@ -12,7 +12,10 @@ from omegaconf import OmegaConf
 from kstereo.training.run import CONFIG_DIR
 
 # every experiment there is: a new one is covered without editing the tests
-EXPERIMENTS = sorted(p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml"))
+# (the training experiments: ``adapt`` belongs to conf/adapt.yaml, python -m kstereo.adapt's config)
+EXPERIMENTS = sorted(
+    p.stem for p in (Path(CONFIG_DIR) / "experiment").glob("*.yaml") if "adapt" not in OmegaConf.load(p)
+)
 
 # the quick experiment's data, to run the other experiments' recipes in seconds
 QUICK_DATA = [f"data.{k}={v}" for k, v in OmegaConf.load(Path(CONFIG_DIR) / "experiment" / "quick.yaml").data.items()]
