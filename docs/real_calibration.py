@@ -33,27 +33,39 @@ GROSS_CAP = 0.010
 TIE = 0.005
 
 
-def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
-    """The rule on a validation matrix ``rows[dataset][candidate]``: the chosen candidate (or
-    :data:`CURRENT`) and a line per candidate saying why it was kept or refused."""
+def _judged(rows: dict[str, dict[str, dict]], key: str) -> tuple[bool, str, dict, list[str]]:
+    """Both rules' common test of candidate ``key``: the real part's gross share under the cap,
+    no render profile's over its cap, the real ECE no higher than the hard screens'; returns
+    ``(passed, why, the real row)``."""
     renders = [d for d in rows if d != "real"]
-    current = rows["real"][CURRENT]
-    notes, admissible = [], {}
-    for name in CANDIDATES:
-        real = rows["real"][name]
-        caps = {d: max(GROSS_CAP, rows[d][CURRENT]["gross1_validated"]) for d in renders}
-        over = [d for d in renders if rows[d][name]["gross1_validated"] > caps[d]]
-        ok = real["gross1_validated"] <= GROSS_CAP and not over and real["ece"] <= current["ece"]
-        why = f"real density {real['density']:.3f}, > 1 px {real['gross1_validated']:.4f}, ECE {real['ece']:.4f}"
-        why += f" (hard screens: ECE {current['ece']:.4f}); renders over their cap: {', '.join(over) or 'none'}"
-        notes.append(f"- {name}: {'admissible' if ok else 'refused'} ({why})")
-        if ok:
-            admissible[name] = real["density"]
+    current, real = rows["real"][CURRENT], rows["real"][key]
+    caps = {d: max(GROSS_CAP, rows[d][CURRENT]["gross1_validated"]) for d in renders}
+    over = [d for d in renders if rows[d][key]["gross1_validated"] > caps[d]]
+    ok = real["gross1_validated"] <= GROSS_CAP and not over and real["ece"] <= current["ece"]
+    why = f"real density {real['density']:.3f}, > 1 px {real['gross1_validated']:.4f}, ECE {real['ece']:.4f}"
+    return ok, why, real, over
+
+
+def _decide(notes: list[str], admissible: dict, tie_key) -> tuple[str | tuple, list[str]]:
+    """The admissible candidate with the highest real density, ties (within :data:`TIE`) broken by ``tie_key``."""
     if not admissible:
         return CURRENT, notes + ["- none admissible: the hard screens stay"]
     best = max(admissible.values())
-    tied = [n for n, d in admissible.items() if d >= best - TIE]
-    return min(tied, key=lambda n: len(CANDIDATES[n])), notes
+    return min([k for k, d in admissible.items() if d >= best - TIE], key=tie_key), notes
+
+
+def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
+    """The rule on a validation matrix ``rows[dataset][candidate]``: the chosen candidate (or
+    :data:`CURRENT`) and a line per candidate saying why it was kept or refused."""
+    notes, admissible = [], {}
+    for name in CANDIDATES:
+        ok, why, real, over = _judged(rows, name)
+        why += f" (hard screens: ECE {rows['real'][CURRENT]['ece']:.4f})"
+        why += f"; renders over their cap: {', '.join(over) or 'none'}"
+        notes.append(f"- {name}: {'admissible' if ok else 'refused'} ({why})")
+        if ok:
+            admissible[name] = real["density"]
+    return _decide(notes, admissible, lambda n: len(CANDIDATES[n]))
 
 
 THRESHOLDS = (0.01, 0.02, 0.03, 0.05)
@@ -67,32 +79,23 @@ def thresholded(name: str, t: float) -> str:
 def choose_thresholded(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
     """The second rule (``docs/results/real_calibration.md``) on a validation matrix of the
     :data:`CANDIDATES` at every :data:`THRESHOLDS` beside :data:`CURRENT`."""
-    renders = [d for d in rows if d != "real"]
-    current = rows["real"][CURRENT]
     notes, admissible = [], {}
     for name, t in ((n, t) for n in CANDIDATES for t in THRESHOLDS):
         key = thresholded(name, t)
-        real, active = rows["real"][key], rows["active"][key]
-        caps = {d: max(GROSS_CAP, rows[d][CURRENT]["gross1_validated"]) for d in renders}
-        over = [d for d in renders if rows[d][key]["gross1_validated"] > caps[d]]
-        active_ok = (
+        ok, why, real, over = _judged(rows, key)
+        active = rows["active"][key]
+        ok = ok and (
             active["mae_validated"] <= ACTIVE_GOAL["mae_validated"]
             and active["density"] >= ACTIVE_GOAL["density"]
             and active["gross1_validated"] <= ACTIVE_GOAL["gross1_validated"]
         )
-        ok = real["gross1_validated"] <= GROSS_CAP and not over and real["ece"] <= current["ece"] and active_ok
-        why = f"real density {real['density']:.3f}, > 1 px {real['gross1_validated']:.4f}, ECE {real['ece']:.4f}"
         why += f"; active {active['mae_validated']:.3f} px, {active['density']:.3f}, {active['gross1_validated']:.4f}"
         why += f"; renders over their cap: {', '.join(over) or 'none'}"
         notes.append(f"- {key}: {'admissible' if ok else 'refused'} ({why})")
         if ok:
             admissible[(name, t)] = real["density"]
-    if not admissible:
-        return CURRENT, notes + ["- none admissible: the hard screens stay"]
-    best = max(admissible.values())
-    tied = [k for k, d in admissible.items() if d >= best - TIE]
-    name, t = min(tied, key=lambda k: (len(CANDIDATES[k[0]]), -k[1]))
-    return thresholded(name, t), notes
+    chosen, notes = _decide(notes, admissible, lambda k: (len(CANDIDATES[k[0]]), -k[1]))
+    return (chosen if chosen == CURRENT else thresholded(*chosen)), notes
 
 
 def sweep(real_root: str, count: int, fitted: dict[str, dict], output: Path) -> dict[str, dict[str, dict]]:
@@ -106,6 +109,7 @@ def sweep(real_root: str, count: int, fitted: dict[str, dict], output: Path) -> 
     from tqdm import tqdm
 
     from kstereo.evaluation.metrics import calibration
+    from kstereo.evaluation.runner import evaluable_ground_truth
     from kstereo.inference import Selection, StereoPipeline
     from kstereo.inference.selection import ScreenCalibration
 
@@ -119,11 +123,7 @@ def sweep(real_root: str, count: int, fitted: dict[str, dict], output: Path) -> 
             pipe = base.with_range(d_max)
             stage = pipe.match(pair["left"][None], pair["right"][None], all_maps=True)
             result = pipe.refine(stage)
-            gt = pair["disparity"][None]
-            columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
-            known = torch.isfinite(gt) & (gt > 0) & (columns >= d_max)
-            if pair.get("mask") is not None:
-                known &= pair["mask"][None].bool()
+            gt, known = evaluable_ground_truth(pair, pair.get("name", "?"), d_max)
             pooled["err"].append((result.disparity - gt).abs()[known])
             pooled["scale"].append(torch.full((int(known.sum()),), float(pair.get("scale", 1.0))))
             pooled["hard"].append(result.screened[known])

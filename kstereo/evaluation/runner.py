@@ -25,7 +25,7 @@ from kstereo.evaluation.metrics import (
 from kstereo.evaluation.per_image import image_row, method_row
 from kstereo.inference.pipeline import PipelineResult, StereoPipeline
 
-__all__ = ["Evaluation", "evaluate_pairs"]
+__all__ = ["Evaluation", "evaluable_ground_truth", "evaluate_pairs"]
 
 PARABOLA = "cost interp. (parabola)"
 MAPS_KEPT = 2  # pairs whose full maps are kept for the figures
@@ -120,11 +120,25 @@ class _Pooled:
         )
 
 
-def _ground_truth(pair: dict, index: int, max_disparity: int) -> tuple[torch.Tensor, torch.Tensor]:
+def evaluable_ground_truth(pair: dict, index: int | str, max_disparity: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(gt, evaluable)`` of one pair, :math:`(1, 1, H, W)`; pixels not evaluated hold ``inf``.
 
     Evaluable: finite positive ground truth, inside the pair's ``mask`` (non-occluded where
-    known) and with the whole search range inside the frame (``x >= max_disparity``).
+    known) and with the whole search range inside the frame (``x >= max_disparity``). The one
+    definition of the pixels every figure counts (evaluation, calibration fits).
+
+    Raises:
+        ValueError: the pair lacks ``left``, ``right`` or ``disparity`` (named by ``index``).
+
+    Example:
+        >>> pair = {"left": None, "right": None, "disparity": torch.tensor([[[0.0, 2.0, 3.0, 4.0]]])}
+        >>> gt, known = evaluable_ground_truth(pair, 0, max_disparity=2)
+        >>> known.flatten().tolist(), gt.flatten().tolist()
+        ([False, False, True, True], [inf, inf, 3.0, 4.0])
+        >>> evaluable_ground_truth({"left": None}, "scene_a", 2)
+        Traceback (most recent call last):
+        ...
+        ValueError: pair scene_a lacks right, disparity
     """
     missing = [k for k in ("left", "right", "disparity") if k not in pair]
     if missing:
@@ -334,7 +348,7 @@ def evaluate_pairs(
         pairs = tqdm(list(pairs), desc="evaluating", unit="pair", disable=None)  # off when not on a terminal
     for index, pair in enumerate(pairs):
         d_max = int(pair.get("max_disparity") or default_range)
-        gt, known = _ground_truth(pair, index, d_max)
+        gt, known = evaluable_ground_truth(pair, index, d_max)
         name, scale = pair.get("name", str(index)), float(pair.get("scale", 1.0))
         ranged, sgbm = ranges(d_max)
         left, right = pair["left"][None].to(device), pair["right"][None].to(device)

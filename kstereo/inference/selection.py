@@ -181,6 +181,14 @@ SCREEN_FEATURES = (
     "logit*beaten",
     "logit*beaten_reach",
 )
+_FULL_SEARCH_FEATURES = ("beaten", "beaten_reach", "full_search_margin")
+
+
+def _reads(names: tuple[str, ...], wanted: tuple[str, ...]) -> bool:
+    """Whether any feature of ``names`` (a product's factors included) is one of ``wanted``."""
+    return any(part in wanted for name in names for part in name.split("*"))
+
+
 _LOGIT_LIMIT = 12.0  # logit(p) of p within [6e-6, 1 - 6e-6]: beyond, the network's p_out says no more
 
 
@@ -229,8 +237,10 @@ def screen_features(
     maps: dict[str, torch.Tensor] = {}
     logit = torch.logit(p_out.clamp(0.0, 1.0), eps=1e-6).clamp(-_LOGIT_LIMIT, _LOGIT_LIMIT)
     maps["logit"] = logit
-    maps["near_edge"] = (near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin)).to(p_out.dtype)
-    if any("beaten" in n or n == "full_search_margin" for n in names):
+    if _reads(names, ("near_edge",)):
+        near = near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin)
+        maps["near_edge"] = near.to(p_out.dtype)
+    if _reads(names, _FULL_SEARCH_FEATURES):
         beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
         maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
         maps["full_search_margin"] = full_search_margin.to(p_out.dtype).clamp(-1.0, 1.0)
@@ -286,7 +296,7 @@ class ScreenCalibration:
             check_finite_number(w, "a calibration weight")
         check_finite_number(self.discontinuity_margin, "discontinuity_margin", minimum=0, integer=True)
         check_screens(0.0, self.min_full_search_margin, self.full_search_reach)
-        if self.min_full_search_margin is None and any("beaten" in n or "full" in n for n in self.features):
+        if self.min_full_search_margin is None and _reads(self.features, _FULL_SEARCH_FEATURES):
             raise ValueError("the full-search features need min_full_search_margin (the check)")
 
     @property

@@ -60,12 +60,12 @@ def screen_evidence(
         ValueError: the pair lacks an image or its ground truth, or the pipeline's selection
             is calibrated already (its ``p_out`` holds the screens).
     """
+    from kstereo.evaluation.runner import evaluable_ground_truth
+
     if pipeline.selection.calibrated:
         raise ValueError("calibrate a pipeline with hard screens: this one folds its screens into p_out already")
-    missing = [k for k in ("left", "right", "disparity") if k not in pair]
-    if missing:
-        raise ValueError(f"pair {pair.get('name', '?')!r} lacks {', '.join(missing)}")
     d_max = int(pair.get("max_disparity") or pipeline.max_disparity)
+    gt, known = evaluable_ground_truth(pair, repr(pair.get("name", "?")), d_max)  # the pixels evaluation counts
     pipe = pipeline.with_range(d_max)
     device = next(pipe.refiner.parameters()).device
     stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
@@ -81,12 +81,7 @@ def screen_evidence(
         selection.min_full_search_margin,
         selection.reach(window),
     ).cpu()
-    gt = pair["disparity"][None].double()
-    columns = torch.arange(gt.shape[-1]).view(1, 1, 1, -1)
-    known = torch.isfinite(gt) & (gt > 0) & (columns >= d_max)
-    if pair.get("mask") is not None:
-        known &= pair["mask"][None].bool()
-    outlier = (disparity.cpu().double() - gt).abs() > outlier_px
+    outlier = (disparity.cpu().double() - gt.double()).abs() > outlier_px
     index = known.flatten().nonzero().squeeze(1)
     if max_pixels is not None and len(index) > max_pixels:
         draw = torch.randperm(len(index), generator=torch.Generator().manual_seed(seed))[:max_pixels]
