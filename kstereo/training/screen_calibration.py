@@ -59,6 +59,16 @@ def screen_evidence(
     Raises:
         ValueError: the pair lacks an image or its ground truth, or the pipeline's selection
             is calibrated already (its ``p_out`` holds the screens).
+
+    Example:
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> from kstereo.inference import Selection
+        >>> from kstereo.models import BayesianRefiner
+        >>> pair = render_scene(3, RenderConfig(height=40, width=64, min_disparity=2, max_disparity=10, supersample=1))
+        >>> pipe = StereoPipeline(BayesianRefiner(radius=2), 14, Selection(screen_calibration=None), levels=2)
+        >>> evidence = screen_evidence(pipe, pair, ("logit", "near_edge"), max_pixels=100)
+        >>> tuple(evidence.features.shape), evidence.outlier.dtype
+        ((100, 2), torch.bool)
     """
     from kstereo.evaluation.runner import evaluable_ground_truth
 
