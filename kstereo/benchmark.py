@@ -15,7 +15,7 @@ import sys
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=("matching", "refiner", "pipeline"))
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile on a CPU)")
     args = parser.parse_args(argv)
@@ -52,18 +52,23 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _print_pipeline(repeats: int, threads: int) -> None:
-    from kstereo.benchmarks.pipeline import bench_pipeline
+    from kstereo.benchmarks.pipeline import REFINER_CANDIDATES, bench_pipeline
 
     out = bench_pipeline(repeats, threads)
     peer = out["ms"].get("OpenCV StereoSGBM 3-way")
-    bounds = out["bounds"]
+    bounds, shares = out["bounds"], out["shares"]
+    print(f"CPU: {out['cpu']}")
+    print(f"peak it assumes: {out['peak']['how']} = {out['peak']['float32_macs_per_s'] / 1e9:.1f} GMAC/s float32\n")
     print(f"| stage (640x480, 160 disparities, threads: {threads}) | median ms | ratio to SGBM-3way | bound ms |")
     print("|---|---|---|---|")
     for name, value in out["ms"].items():
         key = next((k for k in bounds if name.startswith(k)), None)
-        bound = f"{bounds[key][1]:.1f} ({bounds[key][0]})" if key else ""
+        bound = f"{bounds[key][1]:.1f} ({bounds[key][0]}, x{value / bounds[key][1]:.2f})" if key else ""
         print(f"| {name} | {value:.1f} | {f'{value / peer:.2f}' if peer else 'n/a'} | {bound} |")
-    print(f"\npeak: {out['peak']['how']} = {out['peak']['float32_macs_per_s'] / 1e9:.1f} GMAC/s float32")
+    print(
+        f"\n{REFINER_CANDIDATES}: {100 * shares['candidates']:.1f}% of the pixels are candidates, "
+        f"{100 * shares['computed']:.1f}% computed (with the outlier head's reach)"
+    )
     for name, fps in out["fps"].items():
         print(f"{name}: {fps:.2f} frames/s over {out['frames']} frames")
 

@@ -54,6 +54,12 @@ def _parser() -> argparse.ArgumentParser:
         "--propagation", type=int, default=0, help="rounds of hypothesis propagation after matching (slow; 0: none)"
     )
     parser.add_argument("--grey", action="store_true", help="match colour pairs as grey images")
+    parser.add_argument(
+        "--refine-everywhere",
+        action="store_true",
+        help="refine every pixel, so that p_out holds the network's estimate where a screen refuses the pixel "
+        "too (slower); default: the pixels no screen refuses alone, p_out 1 and the raw disparity elsewhere",
+    )
     add_screen_arguments(parser)  # --discontinuity-margin, --min-peak-margin, --min-full-search-margin, ...
     parser.add_argument(
         "--calib", default=None, help="'focal,baseline,cx,cy[,doffs]' or a Middlebury calib.txt: also write points.ply"

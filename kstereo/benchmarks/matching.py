@@ -1,8 +1,8 @@
-"""The matcher at 640x480, 160 disparities, beside OpenCV SGBM-3way and BM in the same run."""
+"""The matcher at 640x480, 160 disparities, beside OpenCV SGBM-3way and BM timed in the same rounds."""
 
 from __future__ import annotations
 
-from kstereo.benchmarks.timing import median_ms, opencv_rows, set_threads
+from kstereo.benchmarks.timing import interleaved_ms, opencv_calls, set_threads
 
 __all__ = ["bench_matching"]
 
@@ -22,8 +22,8 @@ def bench_matching(
     )
     left, right = scene["left"][None], scene["right"][None]
     matcher = HierarchicalZNCCMatcher(max_disparity, window=7, levels=3, radius=3)
-    rows = {"kstereo HierarchicalZNCCMatcher (numba)": median_ms(lambda: matcher(left, right), repeats)}
-    rows.update(opencv_rows(left, right, threads, repeats, max_disparity))
+    calls = {"kstereo HierarchicalZNCCMatcher (numba)": lambda: matcher(left, right)}
+    rows = interleaved_ms({**calls, **opencv_calls(left, right, threads, max_disparity)}, repeats)
     result = matcher(left, right)
     full = zncc_cost_volume(left, right, max_disparity, 7).argmax(1, keepdim=True).float()
     known = torch.isfinite(scene["disparity"][None]) & (torch.arange(width).view(1, 1, 1, -1) >= max_disparity)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import statistics
 import time
 
-__all__ = ["median_ms", "opencv_rows", "peak_rss_mb", "set_threads"]
+__all__ = ["interleaved_ms", "median_ms", "opencv_calls", "opencv_rows", "peak_rss_mb", "set_threads"]
 
 
 def set_threads(threads: int) -> None:
@@ -31,11 +31,31 @@ def median_ms(fn, repeats: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def opencv_rows(left, right, threads: int, repeats: int, max_disparity: int = 160) -> dict[str, float]:
-    """OpenCV StereoSGBM (3-way) and StereoBM times on the same pair: the peers (empty without OpenCV)."""
+def interleaved_ms(calls: dict, repeats: int) -> dict[str, float]:
+    """Median ms of each call, timed in turn, round after round (``repeats`` rounds after one
+    warm-up round): a spell of a slower machine (a shared VM's neighbours, the clock) then
+    falls on every call alike, and their ratios hold where separate medians would drift.
+
+    Example:
+        >>> sorted(interleaved_ms({"a": lambda: None, "b": lambda: sum(range(100))}, 3))
+        ['a', 'b']
+    """
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for round_ in range(repeats + 1):
+        for name, fn in calls.items():
+            start = time.perf_counter()
+            fn()
+            if round_:  # the first round warms up (numba compilation, caches)
+                times[name].append(time.perf_counter() - start)
+    return {name: 1000 * statistics.median(t) for name, t in times.items()}
+
+
+def opencv_calls(left, right, threads: int, max_disparity: int = 160) -> dict:
+    """OpenCV StereoSGBM (3-way) and StereoBM on the same pair, as calls to time: the peers
+    (empty without OpenCV). SGBM is the peer whose accuracy the evaluation reports."""
     from kstereo.evaluation.baselines import opencv_sgbm, to_uint8
 
-    sgbm = opencv_sgbm(max_disparity)  # the same peer whose accuracy the evaluation reports
+    sgbm = opencv_sgbm(max_disparity)
     if sgbm is None:
         return {}
     import cv2
@@ -43,10 +63,12 @@ def opencv_rows(left, right, threads: int, repeats: int, max_disparity: int = 16
     cv2.setNumThreads(threads)
     l8, r8 = to_uint8(left), to_uint8(right)
     bm = cv2.StereoBM_create(sgbm.getNumDisparities(), 7)
-    return {
-        "OpenCV StereoSGBM 3-way": median_ms(lambda: sgbm.compute(l8, r8), repeats),
-        "OpenCV StereoBM": median_ms(lambda: bm.compute(l8, r8), repeats),
-    }
+    return {"OpenCV StereoSGBM 3-way": lambda: sgbm.compute(l8, r8), "OpenCV StereoBM": lambda: bm.compute(l8, r8)}
+
+
+def opencv_rows(left, right, threads: int, repeats: int, max_disparity: int = 160) -> dict[str, float]:
+    """Median ms of :func:`opencv_calls` (empty without OpenCV)."""
+    return {name: median_ms(fn, repeats) for name, fn in opencv_calls(left, right, threads, max_disparity).items()}
 
 
 def peak_rss_mb(code: str) -> float:

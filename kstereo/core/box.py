@@ -13,7 +13,7 @@ import torch.nn.functional as F
 
 from kstereo.core.checks import check_finite_number, check_float_tensor
 
-__all__ = ["box_mean", "box_sum", "replicate_interior"]
+__all__ = ["box_mean", "box_sum", "dilate_mask", "replicate_interior"]
 
 
 def box_sum(x: torch.Tensor, window: int) -> torch.Tensor:
@@ -89,3 +89,28 @@ def replicate_interior(t: torch.Tensor, half: int) -> torch.Tensor:
     if t.shape[-1] == 0 or t.shape[-2] == 0:  # no full window fits: one value for the frame
         return t.new_zeros(t.shape[0], 1, t.shape[-2] + 2 * half, t.shape[-1] + 2 * half)
     return F.pad(t, (half, half, half, half), mode="replicate")
+
+
+def dilate_mask(mask: torch.Tensor, margin: int) -> torch.Tensor:
+    """``mask`` grown by ``margin`` px in Chebyshev distance: a ``2 margin + 1`` square max,
+    done as two 1D passes of ORs on bytes, far cheaper on a CPU than a float max pooling.
+
+    Shape:
+        - Input: :math:`(*, H, W)` bool
+        - Output: :math:`(*, H, W)` bool
+
+    Example:
+        >>> mask = torch.zeros(1, 1, 5, 5, dtype=torch.bool)
+        >>> mask[..., 2, 2] = True
+        >>> dilate_mask(mask, 1).sum().item()
+        9
+    """
+    out = mask
+    for dim, pad in ((-1, (margin, margin, 0, 0)), (-2, (0, 0, margin, margin))):
+        size = out.shape[dim]
+        padded = F.pad(out.to(torch.uint8), pad)
+        grown = padded.narrow(dim, 0, size).clone()
+        for shift in range(1, 2 * margin + 1):
+            grown |= padded.narrow(dim, shift, size)
+        out = grown.bool()
+    return out

@@ -46,7 +46,6 @@ def pixels_setting(text: str) -> int:
     return value
 
 
-
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     """``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin``,
     ``--hard-screens`` and ``--full-search-reach``, with the library's defaults.

@@ -270,7 +270,9 @@ def _run_pipelines(pipelines: dict[str, StereoPipeline], left: torch.Tensor, rig
             stages[key] = pipe.match(left, right, all_maps=True)
         refined = (key, pipe.refining_key)
         if refined not in predictions:
-            predictions[refined] = pipe.predict(stages[key])
+            # every pixel: the figures rate the network's p_out and disparity wherever the
+            # ground truth is known, not only where the map could validate them
+            predictions[refined] = pipe.predict(stages[key], everywhere=True)
         results[name] = pipe.select(stages[key], *predictions[refined])
     return results
 

@@ -93,6 +93,12 @@ class StereoPipeline(nn.Module):
             refiner was trained without it.
         grey: match colour pairs as grey images (Kornia's luma) instead of one window vector
             over the channels; grey pairs are unchanged.
+        candidates_only: refine only the pixels the map can validate, those no hard screen
+            refuses whatever the refiner predicts (:meth:`~kstereo.inference.selection.Selection.candidates`);
+            every other pixel gets the raw disparity and ``p_out = 1``, and the map is the same.
+            The fused refiner then runs its per-pixel layers on those pixels alone (faster); a
+            calibrated selection refines every pixel, as any may count. ``False``: refine
+            every pixel (the network's ``p_out`` everywhere, e.g. to study or calibrate it).
 
     Shape:
         - Input: left, right :math:`(B, C, H, W)` float in [0, 1], grey or colour (colour is
@@ -121,6 +127,7 @@ class StereoPipeline(nn.Module):
         backend: str = "auto",
         propagation: int = 0,
         grey: bool = False,
+        candidates_only: bool = True,
     ) -> None:
         super().__init__()
         if selection is None:
@@ -136,11 +143,18 @@ class StereoPipeline(nn.Module):
         if tile is not None:
             tile_halo(refiner, tile)  # reject a bad tile now, not at the first frame
         self.tile, self.fused, self.propagation = tile, fused, propagation
-        if not isinstance(grey, bool):
-            raise TypeError(f"grey must be True or False, got {grey!r}")
-        self.grey = grey
+        for name, flag in (("grey", grey), ("candidates_only", candidates_only)):
+            if not isinstance(flag, bool):
+                raise TypeError(f"{name} must be True or False, got {flag!r}")
+        self.grey, self.candidates_only = grey, candidates_only
         self._options = {
-            "window": window, "levels": levels, "tile": tile, "fused": fused, "backend": backend, "grey": grey
+            "window": window,
+            "levels": levels,
+            "tile": tile,
+            "fused": fused,
+            "backend": backend,
+            "grey": grey,
+            "candidates_only": candidates_only,
         }
 
     @property
@@ -194,8 +208,9 @@ class StereoPipeline(nn.Module):
 
     @property
     def refining_key(self) -> tuple:
-        """What :meth:`predict` depends on beside the stage: pipelines with equal keys (and an
-        equal :attr:`matching_key`) refine alike and differ in their selection alone."""
+        """What ``predict(stage, everywhere=True)`` depends on beside the stage: pipelines with
+        equal keys (and an equal :attr:`matching_key`) refine alike and differ in their selection
+        alone (which also decides the candidates of a plain :meth:`predict`)."""
         return (id(self.refiner), self.tile, self.fused)
 
     @property
@@ -277,8 +292,21 @@ class StereoPipeline(nn.Module):
         return self.select(stage, *self.predict(stage))
 
     @torch.no_grad()
-    def predict(self, stage: MatchStage) -> tuple[torch.Tensor, torch.Tensor]:
-        """The refiner's single-pass ``(disparity, p_out)`` of a stage, whatever the module's mode."""
+    def predict(self, stage: MatchStage, everywhere: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """The refiner's single-pass ``(disparity, p_out)`` of a stage, whatever the module's mode:
+        of the selection's candidates alone with :attr:`candidates_only` (the raw disparity and
+        ``p_out = 1`` elsewhere), unless ``everywhere``."""
+        mask = None if everywhere or not self.candidates_only else self.candidates(stage)
+        return self._refined(stage, mask)
+
+    def candidates(self, stage: MatchStage) -> torch.Tensor | None:
+        """The pixels of a stage that the map can validate (bool :math:`(B, 1, H, W)`), ``None``
+        where any may (:meth:`~kstereo.inference.selection.Selection.candidates`)."""
+        return self.selection.candidates(
+            stage.match.disparity, self.matcher.window, stage.peak_margin, stage.full_search_margin
+        )
+
+    def _refined(self, stage: MatchStage, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         match = stage.match
         dtype = self.refiner.stem[0].weight.dtype  # images of another float type still work
         inputs = tuple(t.to(dtype) for t in match)
@@ -287,9 +315,14 @@ class StereoPipeline(nn.Module):
             raise ValueError("the stage holds no cues, which this pipeline's refiner reads: match with this pipeline")
         fused = inputs[0].device.type == "cpu" if self.fused is None else self.fused
         if self.tile is not None:
-            return refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues)
-        out = FusedRefiner(self.refiner)(*inputs, cues) if fused else self.refiner.predict(*inputs, cues)
-        return out.disparity, out.p_out
+            return refine_tiled(self.refiner, *inputs, self.tile, fused=fused, cues=cues, mask=mask)
+        if fused:
+            out = FusedRefiner(self.refiner)(*inputs, cues, mask)
+            return out.disparity, out.p_out
+        out = self.refiner.predict(*inputs, cues)
+        if mask is None:
+            return out.disparity, out.p_out
+        return torch.where(mask, out.disparity, inputs[0]), out.p_out.masked_fill(~mask, 1.0)
 
     def select(self, stage: MatchStage, disparity: torch.Tensor, p_out: torch.Tensor) -> PipelineResult:
         """The selection stage: the validated map of refined ``disparity`` and ``p_out``."""
@@ -392,8 +425,8 @@ def selection_from_args(args: Any) -> Selection:
 
 def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | None = None) -> StereoPipeline:
     """The pipeline the command lines ask for: ``--checkpoint`` (default: the shipped weights;
-    ``checkpoint`` overrides it), ``--device``, ``--tile``, ``--propagation``, ``--grey`` and the
-    selection's options (:func:`selection_from_args`).
+    ``checkpoint`` overrides it), ``--device``, ``--tile``, ``--propagation``, ``--grey``,
+    ``--refine-everywhere`` and the selection's options (:func:`selection_from_args`).
 
     Example:
         >>> from argparse import Namespace
@@ -407,6 +440,7 @@ def pipeline_from_args(args: Any, max_disparity: int | None, checkpoint: str | N
         "tile": getattr(args, "tile", None),
         "propagation": getattr(args, "propagation", 0),
         "grey": bool(getattr(args, "grey", False)),
+        "candidates_only": not getattr(args, "refine_everywhere", False),
     }
     selection = selection_from_args(args)
     device = getattr(args, "device", None)

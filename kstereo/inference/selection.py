@@ -65,9 +65,7 @@ MIN_PEAK_MARGIN = 0.0
 FULL_SEARCH_REACH = None
 
 
-def check_screens(
-    min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int | None
-) -> None:
+def check_screens(min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int | None) -> None:
     """Check the settings of :func:`screen_p_out`'s screens: a peak margin of at least 0, a
     full-search margin in [-2, 2] (ZNCC differences) or ``None`` (no check), and a whole reach
     of at least 0 px that needs the check (``None``: :class:`Selection`'s default).
@@ -462,6 +460,26 @@ class Selection:
             self.min_full_search_margin,
             self.reach(window),
         )
+
+    def candidates(
+        self,
+        raw_disparity: torch.Tensor,
+        window: int,
+        peak_margin: torch.Tensor | None = None,
+        full_search_margin: torch.Tensor | None = None,
+    ) -> torch.Tensor | None:
+        """The pixels no hard screen refuses, whatever ``p_out``: the only ones the map can
+        validate. ``None`` with a calibration, where the screens are evidence and any pixel may count.
+
+        Example:
+            >>> d = torch.tensor([5.0, 5, 5, 5, 5, 9, 9, 9, 9, 9]).repeat(1, 1, 3, 1)
+            >>> Selection(discontinuity_margin=1, min_full_search_margin=None).candidates(d, 7)[0, 0, 1].tolist()
+            [False, True, True, False, False, False, False, True, True, False]
+        """
+        if self.calibrated:
+            return None
+        screened = self.screen(torch.zeros_like(raw_disparity), raw_disparity, window, peak_margin, full_search_margin)
+        return torch.isfinite(screened)
 
     def validated(self, p_out: torch.Tensor, raw_disparity: torch.Tensor, window: int, **maps) -> torch.Tensor:
         """The semi-dense map's mask: :meth:`screen` ``<= threshold``."""

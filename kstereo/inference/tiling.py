@@ -39,6 +39,7 @@ def refine_tiled(
     tile: int,
     fused: bool = True,
     cues: torch.Tensor | None = None,
+    mask: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Single-pass refinement in overlapping tiles; equal to the full-frame result.
 
@@ -47,11 +48,13 @@ def refine_tiled(
     block a kept pixel sees is the one the full frame has. Peak memory grows with the tile,
     not the frame. Each tile runs through :class:`~kstereo.models.FusedRefiner` when
     ``fused`` (the default), else through :meth:`~kstereo.models.BayesianRefiner.predict`. ``cues`` go with the
-    other inputs to a refiner that takes them.
+    other inputs to a refiner that takes them. With ``mask`` (bool, d_raw's shape) only its
+    pixels are refined (:meth:`~kstereo.models.FusedRefiner.forward`): the others get
+    ``d_raw`` and ``p_out = 1``.
 
     Shape:
         - Input: d_raw :math:`(B, 1, H, W)`; cost_volume, support :math:`(B, 2r+1, H, W)`;
-          cues :math:`(B, K, H, W)` or ``None``
+          cues :math:`(B, K, H, W)` or ``None``; mask :math:`(B, 1, H, W)` or ``None``
         - Output: ``(disparity, p_out)``, each :math:`(B, 1, H, W)`
 
     Example:
@@ -73,9 +76,15 @@ def refine_tiled(
                 ye, xe = min(height, y0 + tile + halo), min(width, x0 + tile + halo)
                 window = (..., slice(ys, ye), slice(xs, xe))
                 tile_cues = None if cues is None else cues[window]
-                out = run(d_raw[window], cost_volume[window], support[window], tile_cues)
+                if fused and mask is not None:
+                    out = run(d_raw[window], cost_volume[window], support[window], tile_cues, mask[window])
+                else:
+                    out = run(d_raw[window], cost_volume[window], support[window], tile_cues)
                 yk, xk = min(tile, height - y0), min(tile, width - x0)
                 kept = (..., slice(y0 - ys, y0 - ys + yk), slice(x0 - xs, x0 - xs + xk))  # in the window
                 place = (..., slice(y0, y0 + yk), slice(x0, x0 + xk))  # in the frame
                 disparity[place], p_out[place] = out.disparity[kept], out.p_out[kept]
+    if mask is not None and not fused:
+        disparity = torch.where(mask, d_raw, disparity)
+        p_out = p_out.masked_fill_(~mask, 1.0)
     return disparity, p_out

@@ -26,9 +26,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kstereo.core.box import dilate_mask
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_shape
 
 __all__ = ["NearDiscontinuity", "dilate_mask", "discontinuity_margin", "near_discontinuity", "near_frame_edge"]
+
 
 def discontinuity_margin(margin: int | None, window: int) -> int:
     """The margin to use: ``window // 2`` (how far a window's fattening reaches) for ``None``.
@@ -73,20 +75,6 @@ def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) 
         F.pad(steps_x, (1, 0)) | F.pad(steps_x, (0, 1)) | F.pad(steps_y, (0, 0, 1, 0)) | F.pad(steps_y, (0, 0, 0, 1))
     )
     return dilate_mask(on_step, margin) if margin else on_step
-
-
-def dilate_mask(mask: torch.Tensor, margin: int) -> torch.Tensor:
-    """``mask`` grown by ``margin`` px in Chebyshev distance: a ``2 margin + 1`` square max,
-    done as two 1D passes of ORs on bytes, far cheaper on a CPU than a float max pooling."""
-    out = mask
-    for dim, pad in ((-1, (margin, margin, 0, 0)), (-2, (0, 0, margin, margin))):
-        size = out.shape[dim]
-        padded = F.pad(out.to(torch.uint8), pad)
-        grown = padded.narrow(dim, 0, size).clone()
-        for shift in range(1, 2 * margin + 1):
-            grown |= padded.narrow(dim, shift, size)
-        out = grown.bool()
-    return out
 
 
 def near_frame_edge(like: torch.Tensor, margin: int) -> torch.Tensor:

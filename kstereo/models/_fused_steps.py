@@ -107,20 +107,41 @@ def pointwise_steps(layers: nn.Sequential, name: str) -> list[_Step]:
     return steps
 
 
-def run(steps: list[_Step], x: torch.Tensor, owned: bool = False) -> torch.Tensor:
-    """Apply prepared ``steps`` to pixel rows; activations work in place, on ``x`` itself only if ``owned``."""
-    for kind, arg in steps:
+class Workspace:
+    """Buffers of the per-pixel steps, kept from one chunk of pixels to the next: each product
+    writes into its own (``out=``), so a frame's chunks allocate nothing after the first one."""
+
+    def __init__(self) -> None:
+        self._buffers: dict = {}
+
+    def rows(self, key: object, rows: int, columns: int, like: torch.Tensor) -> torch.Tensor:
+        """A ``(rows, columns)`` buffer of ``like``'s dtype and device, the same one for a key."""
+        buffer = self._buffers.get(key)
+        if buffer is None or buffer.shape[0] < rows or buffer.shape[1] != columns:
+            buffer = self._buffers[key] = like.new_empty(max(rows, 0 if buffer is None else buffer.shape[0]), columns)
+        return buffer[:rows]
+
+
+def run(
+    steps: list[_Step], x: torch.Tensor, owned: bool = False, workspace: Workspace | None = None, key: object = None
+) -> torch.Tensor:
+    """Apply prepared ``steps`` to pixel rows; activations work in place, on ``x`` itself only if
+    ``owned``. With a ``workspace``, the outputs go to its buffers under ``(key, step)``."""
+    for i, (kind, arg) in enumerate(steps):
         if kind == "linear":
             weight, bias = arg
-            # one product with the bias (F.linear): one pass over x, not mm then add_
-            x, owned = F.linear(x, weight, bias), True
+            # one product with the bias: one pass over x, not mm then add_
+            out = None if workspace is None else workspace.rows((key, i), x.shape[0], weight.shape[0], x)
+            x, owned = torch.addmm(bias, x, weight.t(), out=out), True
             continue
         if not owned:
             x, owned = x.clone(), True
         if kind == "leaky_relu":
             x = F.leaky_relu_(x, arg)
         elif kind == "hardswish_scaled":  # 3 * leaky_hardswish(u / 3), see prepared
-            x = F.hardswish(x).add_(x, alpha=arg)
+            out = None if workspace is None else workspace.rows((key, i), *x.shape, x)
+            swished = F.hardswish(x) if out is None else torch.ops.aten.hardswish.out(x, out=out)
+            x = swished.add_(x, alpha=arg)
         else:  # x * clamp((x + 1) / 2, 0, 1) + slope * x = x * clamp(x / 2 + 1/2 + slope, slope, 1 + slope)
             x = x.mul_(x.mul(0.5).add_(0.5 + arg).clamp_(arg, 1.0 + arg))
     return x

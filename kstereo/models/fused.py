@@ -27,9 +27,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kstereo.core.box import dilate_mask
 from kstereo.core.checks import check_finite_number
 from kstereo.layers.context import upsample_level, upsample_level_into
-from kstereo.models._fused_steps import is_pointwise_conv, linear_weights, pointwise_steps, prepared, run
+from kstereo.models._fused_steps import Workspace, is_pointwise_conv, linear_weights, pointwise_steps, prepared, run
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
 __all__ = ["FusedRefiner"]
@@ -64,6 +65,15 @@ def _block_stats(
         F.avg_pool2d(total, step, ceil_mode=True, divisor_override=1),
         F.avg_pool2d(count, step, ceil_mode=True, divisor_override=1),
     )
+
+
+def _place(band: torch.Tensor, values: torch.Tensor, rows: torch.Tensor | None) -> None:
+    """Write pixel-row ``values`` into a band view :math:`(B, rows, W)`: all of it, or at ``rows``."""
+    if rows is None:
+        band.copy_(values.view(band.shape))
+    else:
+        flat = band.new_zeros(band.numel())
+        band.copy_(flat.index_copy_(0, rows, values).view(band.shape))
 
 
 def _nested(windows: tuple[int, ...]) -> bool:
@@ -199,6 +209,7 @@ class FusedRefiner(nn.Module):
         first, first_bias = linear_weights(self._shared[0][1])
         context_w, context_b = first, first_bias
         plan = {
+            "workspace": Workspace(),  # the products' outputs, reused from chunk to chunk
             "width": first.shape[0],
             "shared": prepared(self._shared[1:]),
             "regression": prepared(self._regression),
@@ -214,73 +225,125 @@ class FusedRefiner(nn.Module):
         plan["context_bias"] = context_b
         return plan
 
-    def _pixels(self, stem: torch.Tensor, levels: torch.Tensor, plan: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """delta and the head's pre-filter logit of pixel rows of stem and context-level features.
+    def _pixels(
+        self, stem: torch.Tensor, levels: torch.Tensor, plan: dict, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """delta and the head's pre-filter logit of pixel rows of stem and context-level
+        features: all of them, or those at the indices ``rows``, gathered a chunk at a time
+        (into the workspace, where the chunk's products then find them in cache).
 
         The context is never concatenated: the layers reading it take one product per part.
         """
-        n = stem.shape[0]
+        n = stem.shape[0] if rows is None else rows.shape[0]
         delta = stem.new_empty(n)
         logit = stem.new_empty(n) if self.refiner.outlier is not None else None
-        width = plan["width"]
+        width, workspace = plan["width"], plan["workspace"]
         for s in range(0, n, self.chunk_pixels):
-            e = s + self.chunk_pixels
-            both = torch.addmm(plan["context_bias"], stem[s:e], plan["from_stem"]).addmm_(
-                levels[s:e], plan["from_levels"]
-            )
-            shared = run(plan["shared"], both[:, :width], owned=True)
-            delta[s:e] = run(plan["regression"], shared)[:, 0]
+            e = min(n, s + self.chunk_pixels)
+            stem_rows, level_rows = stem[s:e], levels[s:e]
+            if rows is not None:
+                chunk = rows[s:e]
+                stem_rows = torch.index_select(stem, 0, chunk, out=workspace.rows("stem", e - s, stem.shape[1], stem))
+                level_rows = torch.index_select(
+                    levels, 0, chunk, out=workspace.rows("levels", e - s, levels.shape[1], levels)
+                )
+            both = workspace.rows("context", e - s, plan["context_bias"].shape[0], stem)
+            torch.addmm(plan["context_bias"], stem_rows, plan["from_stem"], out=both)
+            both.addmm_(level_rows, plan["from_levels"])
+            shared = run(plan["shared"], both[:, :width], True, workspace, "shared")
+            delta[s:e] = run(plan["regression"], shared, False, workspace, "regression")[:, 0]
             if logit is not None:
                 outlier = both[:, width:].addmm_(shared, plan["outlier_from_shared"])
-                logit[s:e] = run(plan["outlier"], outlier, owned=True)[:, 0]
+                logit[s:e] = run(plan["outlier"], outlier, True, workspace, "outlier")[:, 0]
         return delta, logit
 
     @torch.no_grad()
     def forward(
-        self, d_raw: torch.Tensor, cost_volume: torch.Tensor, support: torch.Tensor, cues: torch.Tensor | None = None
+        self,
+        d_raw: torch.Tensor,
+        cost_volume: torch.Tensor,
+        support: torch.Tensor,
+        cues: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
     ) -> RefinerOutput:
+        """The single-pass prediction; with ``mask`` (bool :math:`(B, 1, H, W)`), of its pixels alone.
+
+        The per-pixel layers then run on the masked pixels and the outlier head's reach around
+        them (its spatial filter reads that neighbourhood), gathered into rows; the stem and the
+        pooled context still cover the frame, since every pooled block reads it. The masked
+        pixels' outputs equal the whole frame's; every other pixel gets ``delta = 0`` (the raw
+        disparity) and ``p_out = 1``.
+        """
         refiner = self.refiner
         refiner._check_inputs(d_raw, cost_volume, support, cues)
+        computed = None if mask is None else self.computed(mask, d_raw)
         batch, _, height, width = d_raw.shape
         band_rows = min(self.band_rows, height)
-        parts = refiner.input_parts(d_raw, cost_volume, support, cues)
-        pad = refiner.stem[0].kernel_size[0] // 2
-        stem_channels = refiner.context.in_channels
-        in_channels = sum(p.shape[1] for p in parts)
-        band_input = d_raw.new_empty(batch, band_rows + 2 * pad, width + 2 * pad, in_channels)
-        stems = []  # per band, channels-last: pass 2 walks the same bands
-        coarse: list[list[torch.Tensor]] = [[] for _ in refiner.context.windows]
-        for y0 in range(0, height, band_rows):
-            y1 = min(height, y0 + band_rows)
-            band = self._stem_band(parts, y0, y1, band_input)
-            stems.append(band)
-            for store, level in zip(coarse, self._pooled_levels(band), strict=True):
-                store.append(level)
-        del parts, band_input
-        coarse = [torch.cat(store, 2) for store in coarse]
+        stems, coarse = self._context_pass(refiner.input_parts(d_raw, cost_volume, support, cues), band_rows)
 
-        delta = d_raw.new_empty(batch, 1, height, width)
-        logit = d_raw.new_empty(batch, 1, height, width) if refiner.outlier is not None else None
+        delta = d_raw.new_zeros(batch, 1, height, width)
+        logit = d_raw.new_zeros(batch, 1, height, width) if refiner.outlier is not None else None
+        stem_channels = refiner.context.in_channels
         level_channels = refiner.context.out_channels - stem_channels
         levels = d_raw.new_empty(batch, band_rows, width, level_channels)
         plan = self._plan(stem_channels)
         for y0, stem in zip(range(0, height, band_rows), stems, strict=True):
             y1 = min(height, y0 + band_rows)
-            rows = levels[:, : y1 - y0]
-            self._upsampled_band(coarse, y0, y1, width, rows)
-            band_delta, band_logit = self._pixels(
-                stem.permute(0, 2, 3, 1).reshape(-1, stem_channels), rows.reshape(-1, level_channels), plan
-            )
-            delta[:, 0, y0:y1] = band_delta.view(batch, y1 - y0, width)
+            rows = None if computed is None else computed[:, 0, y0:y1].reshape(-1).nonzero().squeeze(1)
+            if rows is not None and rows.numel() == 0:
+                continue
+            if rows is not None and rows.numel() == batch * (y1 - y0) * width:
+                rows = None  # every pixel of the band: no gathering
+            band_levels = levels[:, : y1 - y0]
+            self._upsampled_band(coarse, y0, y1, width, band_levels)
+            stem_px = stem.permute(0, 2, 3, 1).reshape(-1, stem_channels)
+            band_delta, band_logit = self._pixels(stem_px, band_levels.reshape(-1, level_channels), plan, rows)
+            _place(delta[:, 0, y0:y1], band_delta, rows)
             if logit is not None:
-                logit[:, 0, y0:y1] = band_logit.view(batch, y1 - y0, width)
+                _place(logit[:, 0, y0:y1], band_logit, rows)
 
         if logit is None:
             p_out = torch.zeros_like(delta)
         else:
             head = refiner.head
             p_out = refiner.p_out_from_logit(head.calibrate(head.spatial_filter(logit)), delta, cues)
+        if mask is not None:
+            p_out = p_out.masked_fill_(~mask, 1.0)
+            delta = delta.masked_fill_(~mask, 0.0)
         return RefinerOutput(d_raw + delta, p_out, delta)
+
+    def computed(self, mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """The pixels the per-pixel layers compute for ``mask`` (checked against ``like``, the
+        ``d_raw`` it goes with): ``mask`` grown by the outlier head's reach, whose spatial filter
+        reads the logits around each masked pixel."""
+        if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool:
+            raise TypeError(f"mask must be a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
+        if mask.shape != like.shape:
+            raise ValueError(f"mask {tuple(mask.shape)} must have d_raw's shape {tuple(like.shape)}")
+        if mask.device != like.device:
+            raise ValueError(f"mask is on {mask.device}, d_raw on {like.device}")
+        if self.refiner.outlier is None:
+            return mask
+        reach = max(self.refiner.head.horizontal.kernel_size[1], self.refiner.head.vertical.kernel_size[0]) // 2
+        return dilate_mask(mask, reach)
+
+    def _context_pass(
+        self, parts: tuple[torch.Tensor, ...], band_rows: int
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Pass 1: each band's stem output (channels-last, kept for pass 2) and every context
+        level's pooled grid over the whole frame."""
+        batch, _, height, width = parts[0].shape
+        pad = self.refiner.stem[0].kernel_size[0] // 2
+        in_channels = sum(p.shape[1] for p in parts)
+        band_input = parts[0].new_empty(batch, band_rows + 2 * pad, width + 2 * pad, in_channels)
+        stems = []
+        coarse: list[list[torch.Tensor]] = [[] for _ in self.refiner.context.windows]
+        for y0 in range(0, height, band_rows):
+            band = self._stem_band(parts, y0, min(height, y0 + band_rows), band_input)
+            stems.append(band)
+            for store, level in zip(coarse, self._pooled_levels(band), strict=True):
+                store.append(level)
+        return stems, [torch.cat(store, 2) for store in coarse]
 
     def extra_repr(self) -> str:
         return f"band_rows={self.band_rows}, chunk_pixels={self.chunk_pixels}"

@@ -79,7 +79,7 @@ def screen_evidence(
     pipe = pipeline.with_range(d_max)
     device = next(pipe.refiner.parameters()).device
     stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
-    disparity, p_out = pipe.predict(stage)
+    disparity, p_out = pipe.predict(stage, everywhere=True)  # the network's p_out at every pixel
     selection, window = pipe.selection, pipe.matcher.window
     features = screen_features(
         p_out.double(),

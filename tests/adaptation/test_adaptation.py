@@ -88,10 +88,10 @@ def test_scene_folders_give_their_range_and_no_ground_truth(tmp_path):
 
 def test_prepared_record_is_what_the_pipeline_gives(pipeline, record):
     left, right = textured_pair()
-    out = pipeline(left, right)
-    torch.testing.assert_close(record["d_raw"][None] + record["delta"][None], out.disparity, atol=1e-4, rtol=0)
-    torch.testing.assert_close(record["p_out"][None], out.p_out, atol=1e-5, rtol=0)
-    assert torch.equal(record["validated"][None], out.validated)
+    disparity, p_out = pipeline.predict(pipeline.match(left, right), everywhere=True)  # the record's is everywhere
+    torch.testing.assert_close(record["d_raw"][None] + record["delta"][None], disparity, atol=1e-4, rtol=0)
+    torch.testing.assert_close(record["p_out"][None], p_out, atol=1e-5, rtol=0)
+    assert torch.equal(record["validated"][None], pipeline(left, right).validated)  # the map refines candidates
     assert record["lr_ok"].float().mean() > 0.5  # a clean shifted pair: the views agree almost everywhere
 
 
@@ -102,7 +102,7 @@ def test_adapted_outputs_are_the_adapted_pipelines(pipeline, record):
         refiner.regression[0].weight.mul_(1.1)
     disparity, p_out = adapted_outputs(record, refiner)
     adapted = StereoPipeline(refiner, 16)
-    expected = adapted.predict(record["stage"])
+    expected = adapted.predict(record["stage"], everywhere=True)
     torch.testing.assert_close(disparity, expected[0], atol=1e-4, rtol=0)
     torch.testing.assert_close(p_out, expected[1], atol=1e-5, rtol=0)
     assert not torch.allclose(p_out, record["p_out"][None])  # the |delta| term of the calibration moved it

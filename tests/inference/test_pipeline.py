@@ -8,9 +8,21 @@ from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_ma
 from kstereo.models import BayesianRefiner
 
 
-def selecting(refiner, max_disparity, levels=2, **selection) -> StereoPipeline:
+def selecting(refiner, max_disparity, levels=2, candidates_only=True, **selection) -> StereoPipeline:
     """A pipeline of ``refiner`` whose selection takes ``selection``'s settings."""
-    return StereoPipeline(refiner, max_disparity, Selection(**selection), levels=levels)
+    options = {"levels": levels, "candidates_only": candidates_only}
+    return StereoPipeline(refiner, max_disparity, Selection(**selection), **options)
+
+
+def assert_refined_on_candidates(pipe, result, everywhere):
+    """``pipe``'s ``result`` holds ``everywhere``'s p_out and disparity on the pipeline's
+    candidates, and ``p_out = 1`` with the raw disparity elsewhere: a screen refuses, the
+    network's output where it can count stays the same."""
+    candidates = pipe.candidates(result.stage)
+    assert (~candidates).any()
+    torch.testing.assert_close(result.p_out, torch.where(candidates, everywhere.p_out, 1.0), atol=1e-6, rtol=0)
+    raw = torch.where(candidates, everywhere.disparity, result.raw_disparity)
+    torch.testing.assert_close(result.disparity, raw, atol=1e-6, rtol=0)
 
 
 def test_pipeline_from_checkpoint(weights, pair):
@@ -182,14 +194,15 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps_and_th
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
     others_off = {"min_peak_margin": 0, "min_full_search_margin": None}
     plain = selecting(refiner, 24, discontinuity_margin=0, **others_off)(left, right)
-    guarded = selecting(refiner, 24, **others_off)(left, right)  # window // 2 = 3
+    guarding = selecting(refiner, 24, **others_off)  # window // 2 = 3
+    guarded = guarding(left, right)
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
     edge = torch.ones_like(near)
     edge[..., 3:-3, 3:-3] = False  # a window within 3 px of the frame's edge hangs over it
     assert near.any() and torch.equal(guarded.validated, plain.validated & ~near & ~edge)
     assert guarded.validated[..., 3:-3, 3:-3].any()
-    assert torch.equal(guarded.p_out, plain.p_out) and torch.equal(guarded.disparity, plain.disparity)
+    assert_refined_on_candidates(guarding, guarded, plain)
     with pytest.raises(ValueError, match="discontinuity_margin"):
         Selection(discontinuity_margin=-1)
 
@@ -207,13 +220,14 @@ def _confident_refiner_and_pair(pair):
 def test_ambiguity_screen_refuses_pixels_with_a_small_coarse_peak_margin(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)  # no cues: the screen computes them
     options = {"discontinuity_margin": 0}
-    plain = selecting(refiner, 24, min_peak_margin=0, **options)(left, right)
-    screened = selecting(refiner, 24, min_peak_margin=0.3, **options)(left, right)
+    plain = selecting(refiner, 24, min_peak_margin=0, candidates_only=False, **options)(left, right)
+    screening = selecting(refiner, 24, min_peak_margin=0.3, **options)
+    screened = screening(left, right)
     peak = selecting(refiner, 24, **options).matcher.match_with_cues(left, right)[1][:, 2:3]
     ambiguous = peak < 0.3
     assert ambiguous.any() and (~ambiguous).any()
     assert torch.equal(screened.validated, plain.validated & ~ambiguous)
-    assert torch.equal(screened.p_out, plain.p_out) and torch.equal(screened.disparity, plain.disparity)
+    assert_refined_on_candidates(screening, screened, plain)
     assert StereoPipeline(refiner, 24).selection.min_peak_margin == MIN_PEAK_MARGIN == 0.0
     with pytest.raises(ValueError, match="min_peak_margin"):
         Selection(min_peak_margin=-0.1)
@@ -223,12 +237,13 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
     left, right, refiner = _confident_refiner_and_pair(pair)
     options = {"discontinuity_margin": 0, "min_peak_margin": 0, "full_search_reach": 0}
     plain = selecting(refiner, 24, min_full_search_margin=None, **options)(left, right)
-    checked = selecting(refiner, 24, **options)(left, right)  # the default: the range's best
+    checking = selecting(refiner, 24, **options)  # the default: the range's best
+    checked = checking(left, right)
     margin = full_search_margin(left, right, plain.raw_disparity, verification_range(24, left.shape[-1]))
     beaten = margin < 0
     assert beaten.any() and (~beaten).any()
     assert torch.equal(checked.validated, plain.validated & ~beaten)
-    assert torch.equal(checked.p_out, plain.p_out) and torch.equal(checked.disparity, plain.disparity)
+    assert_refined_on_candidates(checking, checked, plain)
     assert StereoPipeline(refiner, 24).selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN == 0.0
     with pytest.raises(ValueError, match="min_full_search_margin"):
         Selection(min_full_search_margin=float("inf"))
@@ -242,13 +257,14 @@ def test_full_search_check_refuses_pixels_another_disparity_matches_better(pair)
 def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
     left, right, refiner = _confident_refiner_and_pair(pair)
     options = {"discontinuity_margin": 0, "min_peak_margin": 0}
-    checked = selecting(refiner, 24, full_search_reach=0, **options)(left, right)
-    reached = selecting(refiner, 24, full_search_reach=2, **options)(left, right)
+    checked = selecting(refiner, 24, full_search_reach=0, candidates_only=False, **options)(left, right)
+    reaching = selecting(refiner, 24, full_search_reach=2, **options)
+    reached = reaching(left, right)
     beaten = full_search_margin(left, right, checked.raw_disparity, verification_range(24, left.shape[-1])) < 0
     near = torch.nn.functional.max_pool2d(beaten.float(), 5, stride=1, padding=2) > 0
     assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
     assert torch.equal(reached.validated, checked.validated & ~near)
-    assert torch.equal(reached.p_out, checked.p_out) and torch.equal(reached.disparity, checked.disparity)
+    assert_refined_on_candidates(reaching, reached, checked)
     assert StereoPipeline(refiner, 24).selection.full_search_reach is FULL_SEARCH_REACH is None
     assert StereoPipeline(refiner, 24).settings()["full_search_reach"] == 3  # half the window
     assert StereoPipeline(refiner, 24, Selection(min_full_search_margin=None)).settings()["full_search_reach"] == 0
@@ -279,6 +295,9 @@ def test_pipeline_from_args_takes_every_cli_setting():
     assert pipeline_from_args(args, 48).settings()["discontinuity_margin"] == 1
     args.min_full_search_margin, args.full_search_reach = None, 0
     assert pipeline_from_args(args, 48).selection.min_full_search_margin is None
+    assert pipe.candidates_only  # absent from args: refine the candidates alone
+    args.refine_everywhere = True
+    assert not pipeline_from_args(args, 48).candidates_only
 
 
 def test_a_surface_nearer_than_the_range_is_not_validated():
@@ -321,7 +340,9 @@ def test_weights_with_a_screen_calibration_give_one_probability_whose_threshold_
     assert torch.isfinite(out.p_out).all() and torch.equal(out.screened, out.p_out)
     assert torch.equal(out.validated, out.p_out <= 0.05)
     hard_screens = Selection(screen_calibration=None)
-    hard = StereoPipeline.from_checkpoint(path, max_disparity=24, selection=hard_screens)(left, right)
+    hard = StereoPipeline.from_checkpoint(path, max_disparity=24, selection=hard_screens, candidates_only=False)(
+        left, right
+    )
     stage = out.stage
     torch.testing.assert_close(out.p_out, cal(hard.p_out, hard.raw_disparity, None, stage.full_search_margin))
     assert torch.equal(hard.disparity, out.disparity)  # the selection alone differs
@@ -352,3 +373,44 @@ def test_hard_screens_from_the_command_line_override_a_stored_calibration(weight
     args.hard_screens, args.discontinuity_margin = False, 1
     with pytest.raises(ValueError, match="fitted with"):
         pipeline_from_args(args, 24)  # another margin needs --hard-screens: said, not ignored
+
+
+def test_refining_the_candidates_alone_keeps_the_map(pair):
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    torch.manual_seed(0)
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():  # a refiner whose p_out varies, so the map is neither empty nor full
+        for p in refiner.parameters():
+            p.normal_(0.0, 0.3)
+    for tile in (None, 32):
+        settings = {"levels": 2, "tile": tile}
+        some = StereoPipeline(refiner, 24, Selection(threshold=0.5), **settings)
+        every = StereoPipeline(refiner, 24, Selection(threshold=0.5), candidates_only=False, **settings)
+        a, b = some(left, right), every(left, right)
+        candidates = some.candidates(some.match(left, right))
+        assert 0 < candidates.float().mean() < 1 and a.validated.any()
+        assert torch.equal(a.validated, b.validated)
+        torch.testing.assert_close(a.p_out[candidates], b.p_out[candidates], atol=1e-6, rtol=0)
+        torch.testing.assert_close(a.disparity[candidates], b.disparity[candidates], atol=1e-6, rtol=0)
+        assert (a.p_out[~candidates] == 1).all()  # what the map reports there anyway
+        assert torch.equal(a.disparity[~candidates], a.raw_disparity[~candidates])
+        everywhere = some.predict(some.match(left, right), everywhere=True)
+        torch.testing.assert_close(everywhere[1], b.p_out, atol=0, rtol=0)
+    assert some.with_range(30).candidates_only and not every.with_range(30).candidates_only
+
+
+def test_a_calibrated_selection_refines_every_pixel():
+    # with a calibration the screens are evidence: any pixel may be validated
+    from kstereo.inference.selection import ScreenCalibration
+
+    calibration = ScreenCalibration(("logit",), (1.0,), 0.0, 1, None, 0)
+    hard = {"discontinuity_margin": 1, "min_full_search_margin": None}
+    flat = torch.full((1, 1, 4, 4), 3.0)
+    assert Selection(**hard, screen_calibration=calibration).candidates(flat, 7) is None
+    assert Selection(**hard).candidates(flat, 7).any()
+
+
+def test_candidates_only_must_be_a_bool():
+    with pytest.raises(TypeError, match="candidates_only must be True or False"):
+        StereoPipeline(BayesianRefiner(), 24, candidates_only="yes")

@@ -168,3 +168,66 @@ def test_products_are_padded_to_whole_lanes_with_the_same_result():
     assert padded[2][1][0].shape == (1, 32)  # the last product keeps its one output
     x = torch.randn(50, 10)
     torch.testing.assert_close(run(padded, x), run(steps, x))
+
+
+def blobs(b, h, w, seed=0) -> torch.Tensor:
+    """A bool mask of scattered pixels and runs, as the selection's candidates look."""
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, 1, h, w, generator=g) > 0.6
+
+
+@pytest.mark.parametrize(("h", "w"), [(13, 29), (70, 41)])
+def test_a_mask_computes_its_pixels_alone_with_the_same_result(h, w):
+    model = scrambled()
+    fused = FusedRefiner(model, band_rows=32, chunk_pixels=300)
+    args = inputs(h=h, w=w)
+    mask = blobs(2, h, w)
+    full, part = fused(*args), fused(*args, None, mask)
+    for a, b in zip(full, part, strict=True):
+        torch.testing.assert_close(b[mask], a[mask], atol=1e-6, rtol=0)
+    assert (part.p_out[~mask] == 1).all() and (part.delta[~mask] == 0).all()
+    assert torch.equal(part.disparity[~mask], args[0][~mask])  # the raw disparity
+
+
+def test_a_mask_of_every_pixel_or_none():
+    model = scrambled()
+    fused = FusedRefiner(model, band_rows=16)
+    args = inputs(h=20, w=24)
+    full = fused(*args)
+    every = fused(*args, None, torch.ones(2, 1, 20, 24, dtype=torch.bool))
+    none = fused(*args, None, torch.zeros(2, 1, 20, 24, dtype=torch.bool))
+    for a, b in zip(full, every, strict=True):
+        torch.testing.assert_close(b, a, atol=1e-6, rtol=0)
+    assert (none.p_out == 1).all() and torch.equal(none.disparity, args[0])
+
+
+def test_a_mask_with_cues():
+    model = scrambled(cue_channels=4)
+    d, v, s = inputs(h=24, w=31)
+    cues = torch.rand(2, 4, 24, 31)
+    mask = blobs(2, 24, 31, seed=3)
+    fused = FusedRefiner(model, band_rows=16, chunk_pixels=100)
+    full, part = fused(d, v, s, cues), fused(d, v, s, cues, mask)
+    torch.testing.assert_close(part.p_out[mask], full.p_out[mask], atol=1e-6, rtol=0)
+    torch.testing.assert_close(part.disparity[mask], full.disparity[mask], atol=1e-6, rtol=0)
+
+
+def test_a_bad_mask_names_the_problem():
+    fused = FusedRefiner(BayesianRefiner())
+    d, v, s = inputs()
+    with pytest.raises(TypeError, match="mask must be a bool tensor, got torch.float32"):
+        fused(d, v, s, None, torch.ones_like(d))
+    with pytest.raises(ValueError, match=r"mask \(2, 1, 13, 28\) must have d_raw's shape \(2, 1, 13, 29\)"):
+        fused(d, v, s, None, torch.ones(2, 1, 13, 28, dtype=torch.bool))
+    with pytest.raises(ValueError, match="mask is on meta, d_raw on cpu"):
+        fused(d, v, s, None, torch.ones(2, 1, 13, 29, dtype=torch.bool, device="meta"))
+
+
+def test_the_workspace_keeps_one_buffer_per_key():
+    from kstereo.models._fused_steps import Workspace
+
+    space, like = Workspace(), torch.zeros(1)
+    a = space.rows("a", 10, 4, like)
+    assert a.shape == (10, 4) and space.rows("a", 6, 4, like).data_ptr() == a.data_ptr()
+    assert space.rows("a", 20, 4, like).shape == (20, 4)  # grows when asked for more
+    assert space.rows("b", 3, 4, like).data_ptr() != space.rows("a", 3, 4, like).data_ptr()

@@ -26,7 +26,7 @@ def test_screen_evidence_is_the_pipelines_features_and_errors_on_the_evaluable_p
     evidence = screen_evidence(pipe, scene, SCREEN_FEATURES, max_pixels=None)
     gt, known = evaluable_ground_truth(scene, "tiny", 14)
     stage = pipe.match(scene["left"][None], scene["right"][None], all_maps=True)
-    disparity, p_out = pipe.predict(stage)
+    disparity, p_out = pipe.predict(stage, everywhere=True)  # the evidence is every pixel's
     maps = screen_features(p_out.double(), stage.match.disparity.double(), 3, SCREEN_FEATURES, stage.peak_margin,
                            stage.full_search_margin, 0.0, 3)  # fmt: skip
     assert evidence.features.shape == (int(known.sum()), len(SCREEN_FEATURES)) and evidence.name == "tiny"

@@ -9,9 +9,7 @@ from kstereo.training import RefinerModule
 
 
 def _validate(module: RefinerModule, datamodule: StereoDataModule, **trainer) -> dict:
-    run = L.Trainer(
-        accelerator="cpu", logger=False, enable_progress_bar=False, enable_checkpointing=False, **trainer
-    )
+    run = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_checkpointing=False, **trainer)
     return run.validate(module, datamodule, verbose=False)[0]
 
 
