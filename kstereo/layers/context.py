@@ -11,7 +11,7 @@ from torch import nn
 from kstereo.core.checks import check_finite_number, check_float_tensor, check_odd, check_shape
 from kstereo.layers.padding import replicate_pad2d
 
-__all__ = ["FastContextAggregation", "min_max_avg_pool", "upsample_level", "upsample_level_into"]
+__all__ = ["FastContextAggregation", "min_max_avg_pool", "upsample_level", "upsample_level_into", "upsampling_phases"]
 
 
 def min_max_avg_pool(x: torch.Tensor, window: int) -> torch.Tensor:
@@ -57,10 +57,15 @@ def upsample_level(pooled: torch.Tensor, window: int) -> torch.Tensor:
     )
 
 
-def _phases(window: int) -> list[tuple[int, float]]:
-    """Per output phase ``k`` (position modulo ``window``) of an exact-factor bilinear upsampling:
-    the offset of its first source sample in the source padded by one edge sample on each side,
-    and the weight of the second."""
+def upsampling_phases(window: int) -> list[tuple[int, float]]:
+    """Per output phase ``k`` (position modulo ``window``) of :func:`upsample_level`: the offset
+    of its first source sample in the source padded by one edge sample on each side, and the
+    weight of the second.
+
+    Example:
+        >>> upsampling_phases(2)
+        [(0, 0.75), (1, 0.25)]
+    """
     sources = [(k + 0.5) / window - 0.5 for k in range(window)]  # relative to the phase's cell
     return [(0, 1.0 + s) if s < 0 else (1, s) for s in sources]
 
@@ -110,7 +115,7 @@ def upsample_level_into(pooled: torch.Tensor, window: int, top: int, out: torch.
             f"rows {top}..{top + rows} and width {out_width} must lie inside the upsampled "
             f"{height * window}x{width * window}"
         )
-    phases = _phases(window)
+    phases = upsampling_phases(window)
     padded = torch.cat([pooled[:, :1], pooled, pooled[:, -1:]], 1)
     vertical = pooled.new_empty(batch, height, window, width + 2, channels)
     for k, (o, t) in enumerate(phases):

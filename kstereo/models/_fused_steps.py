@@ -122,14 +122,38 @@ class Workspace:
         return buffer[:rows]
 
 
+def _fuses_leaky_relu(x: torch.Tensor) -> bool:
+    """Whether oneDNN's fused product + leaky ReLU (the op PyTorch's compiler uses on CPUs)
+    takes ``x``: float32 on a CPU build with oneDNN."""
+    return (
+        x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and torch.backends.mkldnn.is_available()
+        and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    )
+
+
 def run(
     steps: list[_Step], x: torch.Tensor, owned: bool = False, workspace: Workspace | None = None, key: object = None
 ) -> torch.Tensor:
     """Apply prepared ``steps`` to pixel rows; activations work in place, on ``x`` itself only if
     ``owned``. With a ``workspace``, the outputs go to its buffers under ``(key, step)``."""
+    fuses = _fuses_leaky_relu(x)
+    skip = False
     for i, (kind, arg) in enumerate(steps):
+        if skip:  # done with the product before it
+            skip = False
+            continue
         if kind == "linear":
             weight, bias = arg
+            if fuses and i + 1 < len(steps) and steps[i + 1][0] == "leaky_relu":
+                # oneDNN's product with the bias and the activation in one pass over the output
+                x, owned, skip = (
+                    torch.ops.mkldnn._linear_pointwise(x, weight, bias, "leaky_relu", [steps[i + 1][1]], ""),
+                    True,
+                    True,
+                )
+                continue
             # one product with the bias: one pass over x, not mm then add_
             out = None if workspace is None else workspace.rows((key, i), x.shape[0], weight.shape[0], x)
             x, owned = torch.addmm(bias, x, weight.t(), out=out), True

@@ -23,6 +23,9 @@ band, not the ~400 MB of full-frame intermediates of the layer-by-layer forward.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -74,6 +77,12 @@ def _place(band: torch.Tensor, values: torch.Tensor, rows: torch.Tensor | None) 
     else:
         flat = band.new_zeros(band.numel())
         band.copy_(flat.index_copy_(0, rows, values).view(band.shape))
+
+
+def _gathers_upsampled(like: torch.Tensor, windows: tuple[int, ...]) -> bool:
+    """Whether the compiled kernel interpolates the levels at chosen pixels: CPU tensors, pool
+    windows that are powers of two (its phases are bit masks)."""
+    return like.device.type == "cpu" and all(w & (w - 1) == 0 for w in windows)
 
 
 def _nested(windows: tuple[int, ...]) -> bool:
@@ -176,13 +185,11 @@ class FusedRefiner(nn.Module):
             source = (high, low, total, count) if nested else (stem, stem, stem, ones)
             high, low, total, count = _block_stats(*source, step)
             previous = window
-            # the level's 1x1 convolution on pixel rows, one product per statistic (no concat)
+            # the level's 1x1 convolution as one (oneDNN channels-last) convolution: the products
+            # of its few outputs run at a fraction of the peak as matrix products
             weight, bias = linear_weights(conv)
-            c = stem.shape[1]
-            out = bias.expand(high.shape[0] * high.shape[2] * high.shape[3], -1).clone()
-            for i, t in enumerate((high, total / count, low)):
-                out.addmm_(t.permute(0, 2, 3, 1).reshape(-1, c), weight[:, i * c : (i + 1) * c].t())
-            levels.append(out.view(*high.shape[:1], *high.shape[2:], -1).permute(0, 3, 1, 2))
+            stats = torch.cat([high, total / count, low], 1)
+            levels.append(F.conv2d(stats, weight.view(*weight.shape, 1, 1), bias))
         return levels
 
     def _upsampled_band(self, coarse: list[torch.Tensor], y0: int, y1: int, width: int, out: torch.Tensor) -> None:
@@ -202,6 +209,35 @@ class FusedRefiner(nn.Module):
                 out[..., offset : offset + channels] = up[..., top : top + y1 - y0, :width].permute(0, 2, 3, 1)
             offset += channels
 
+    def _context_gatherer(
+        self, stem: torch.Tensor, coarse: list[torch.Tensor], y0: int, y1: int, width: int, rows: torch.Tensor
+    ) -> Callable:
+        """A function ``(start, end, out)`` writing the context rows (``stem``'s pixel rows of the
+        band ``y0:y1``, then the upsampled levels) of ``rows[start:end]`` (flat pixel indices of
+        the band) into ``out``; ``coarse``: the levels' channels-last grids."""
+        from kstereo.models._gather_kernel import gather_context, phase_tables
+
+        windows = self.refiner.context.windows
+        per_image = (y1 - y0) * width
+        image = rows // per_image
+        row = (rows - image * per_image) // width
+        column = rows - image * per_image - row * width
+        grids, tops = [], []
+        for window, level in zip(windows, coarse, strict=True):
+            c0, c1 = max(0, y0 // window - 1), min(level.shape[1], -(-y1 // window) + 1)
+            grids.append(np.ascontiguousarray(level[:, c0:c1].numpy()))  # one layout for the kernel
+            tops.append(y0 - c0 * window)
+        grids, tops = tuple(grids), np.array(tops, np.int64)
+        shifts = np.array([window.bit_length() - 1 for window in windows], np.int64)
+        first, weight = phase_tables(windows, grids[0].dtype)
+        image, row, column, pixels, stem = image.numpy(), row.numpy(), column.numpy(), rows.numpy(), stem.numpy()
+
+        def gather(start: int, end: int, out: torch.Tensor) -> None:
+            args = (image[start:end], row[start:end], column[start:end], out.numpy())
+            gather_context(stem, pixels[start:end], grids, shifts, tops, first, weight, *args)
+
+        return gather
+
     # -- pass 2: per-pixel layers ----------------------------------------------------------------
     def _plan(self, split: int) -> dict:
         """This call's weights. The two layers that read the context (the first shared one and
@@ -220,17 +256,20 @@ class FusedRefiner(nn.Module):
             context_w, context_b = torch.cat([first, weight[:, :ctx]]), torch.cat([first_bias, bias])
             plan["outlier_from_shared"] = weight[:, ctx:].t().contiguous()
             plan["outlier"] = prepared(self._outlier)
+        plan["from_context"] = context_w.t().contiguous()
         plan["from_stem"] = context_w[:, :split].t().contiguous()
         plan["from_levels"] = context_w[:, split:].t().contiguous()
         plan["context_bias"] = context_b
         return plan
 
     def _pixels(
-        self, stem: torch.Tensor, levels: torch.Tensor, plan: dict, rows: torch.Tensor | None = None
+        self, stem: torch.Tensor, levels: torch.Tensor | Callable, plan: dict, rows: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """delta and the head's pre-filter logit of pixel rows of stem and context-level
         features: all of them, or those at the indices ``rows``, gathered a chunk at a time
-        (into the workspace, where the chunk's products then find them in cache).
+        (into the workspace, where the chunk's products then find them in cache). ``levels``
+        may instead be a function ``(start, end, out)`` that writes whole context rows (stem,
+        then levels) of ``rows[start:end]`` into ``out``: then one product reads them.
 
         The context is never concatenated: the layers reading it take one product per part.
         """
@@ -240,16 +279,21 @@ class FusedRefiner(nn.Module):
         width, workspace = plan["width"], plan["workspace"]
         for s in range(0, n, self.chunk_pixels):
             e = min(n, s + self.chunk_pixels)
-            stem_rows, level_rows = stem[s:e], levels[s:e]
-            if rows is not None:
-                chunk = rows[s:e]
-                stem_rows = torch.index_select(stem, 0, chunk, out=workspace.rows("stem", e - s, stem.shape[1], stem))
-                level_rows = torch.index_select(
-                    levels, 0, chunk, out=workspace.rows("levels", e - s, levels.shape[1], levels)
-                )
+            stem_rows, level_rows = stem[s:e], None if callable(levels) else levels[s:e]
             both = workspace.rows("context", e - s, plan["context_bias"].shape[0], stem)
-            torch.addmm(plan["context_bias"], stem_rows, plan["from_stem"], out=both)
-            both.addmm_(level_rows, plan["from_levels"])
+            if callable(levels):
+                context = workspace.rows("gathered", e - s, plan["from_context"].shape[0], stem)
+                levels(s, e, context)
+                torch.addmm(plan["context_bias"], context, plan["from_context"], out=both)
+            else:
+                if rows is not None:
+                    chunk = rows[s:e]
+                    stem_rows = workspace.rows("stem", e - s, stem.shape[1], stem)
+                    torch.index_select(stem, 0, chunk, out=stem_rows)
+                    level_rows = workspace.rows("levels", e - s, levels.shape[1], levels)
+                    torch.index_select(levels, 0, chunk, out=level_rows)
+                torch.addmm(plan["context_bias"], stem_rows, plan["from_stem"], out=both)
+                both.addmm_(level_rows, plan["from_levels"])
             shared = run(plan["shared"], both[:, :width], True, workspace, "shared")
             delta[s:e] = run(plan["regression"], shared, False, workspace, "regression")[:, 0]
             if logit is not None:
@@ -287,6 +331,8 @@ class FusedRefiner(nn.Module):
         level_channels = refiner.context.out_channels - stem_channels
         levels = d_raw.new_empty(batch, band_rows, width, level_channels)
         plan = self._plan(stem_channels)
+        gather = computed is not None and _gathers_upsampled(d_raw, refiner.context.windows)
+        grids = [level.permute(0, 2, 3, 1).contiguous() for level in coarse] if gather else []  # views
         for y0, stem in zip(range(0, height, band_rows), stems, strict=True):
             y1 = min(height, y0 + band_rows)
             rows = None if computed is None else computed[:, 0, y0:y1].reshape(-1).nonzero().squeeze(1)
@@ -294,10 +340,14 @@ class FusedRefiner(nn.Module):
                 continue
             if rows is not None and rows.numel() == batch * (y1 - y0) * width:
                 rows = None  # every pixel of the band: no gathering
-            band_levels = levels[:, : y1 - y0]
-            self._upsampled_band(coarse, y0, y1, width, band_levels)
             stem_px = stem.permute(0, 2, 3, 1).reshape(-1, stem_channels)
-            band_delta, band_logit = self._pixels(stem_px, band_levels.reshape(-1, level_channels), plan, rows)
+            if gather and rows is not None:  # the context of the computed pixels alone
+                band_levels = self._context_gatherer(stem_px, grids, y0, y1, width, rows)
+            else:
+                band_levels = levels[:, : y1 - y0]
+                self._upsampled_band(coarse, y0, y1, width, band_levels)
+                band_levels = band_levels.reshape(-1, level_channels)
+            band_delta, band_logit = self._pixels(stem_px, band_levels, plan, rows)
             _place(delta[:, 0, y0:y1], band_delta, rows)
             if logit is not None:
                 _place(logit[:, 0, y0:y1], band_logit, rows)

@@ -22,7 +22,7 @@ def assert_refined_on_candidates(pipe, result, everywhere):
     assert (~candidates).any()
     torch.testing.assert_close(result.p_out, torch.where(candidates, everywhere.p_out, 1.0), atol=1e-6, rtol=0)
     raw = torch.where(candidates, everywhere.disparity, result.raw_disparity)
-    torch.testing.assert_close(result.disparity, raw, atol=1e-6, rtol=0)
+    torch.testing.assert_close(result.disparity, raw, atol=1e-6, rtol=1e-6)
 
 
 def test_pipeline_from_checkpoint(weights, pair):
@@ -391,8 +391,11 @@ def test_refining_the_candidates_alone_keeps_the_map(pair):
         candidates = some.candidates(some.match(left, right))
         assert 0 < candidates.float().mean() < 1 and a.validated.any()
         assert torch.equal(a.validated, b.validated)
-        torch.testing.assert_close(a.p_out[candidates], b.p_out[candidates], atol=1e-6, rtol=0)
-        torch.testing.assert_close(a.disparity[candidates], b.disparity[candidates], atol=1e-6, rtol=0)
+        # random weights amplify the rounding of the gathered context; the shipped weights' outputs
+        # agree to 1e-6 (tests/models/test_fused.py)
+        torch.testing.assert_close(a.p_out[candidates], b.p_out[candidates], atol=5e-6, rtol=0)
+        # float32 disparities of tens of px: 1e-6 of their size (the gathered context rounds otherwise)
+        torch.testing.assert_close(a.disparity[candidates], b.disparity[candidates], atol=1e-6, rtol=1e-6)
         assert (a.p_out[~candidates] == 1).all()  # what the map reports there anyway
         assert torch.equal(a.disparity[~candidates], a.raw_disparity[~candidates])
         everywhere = some.predict(some.match(left, right), everywhere=True)

@@ -21,8 +21,13 @@ def scrambled(**kwargs) -> BayesianRefiner:
 
 def assert_same(model, fused, args, tol=5e-6):
     """Equal to float rounding: within ``tol`` of the output's own scale (the summation order differs)."""
-    want, got = model.predict(*args), fused(*args)
+    assert_outputs_equal(model.predict(*args), fused(*args), tol)
+
+
+def assert_outputs_equal(want, got, tol, where=None):
+    """Each output of ``got`` within ``tol`` of ``want``'s own scale, at the pixels ``where``."""
     for name, a, b in zip(("disparity", "p_out", "delta"), want, got, strict=True):
+        a, b = (a, b) if where is None else (a[where], b[where])
         scale = max(1.0, float(a.abs().max()))
         torch.testing.assert_close(b, a, atol=tol * scale, rtol=0, msg=lambda m, n=name: f"{n}: {m}")
 
@@ -57,7 +62,13 @@ def test_shipped_weights_on_a_matched_pair():
     scene = render_scene(7, RenderConfig(height=96, width=128, max_disparity=40))
     match, cues = HierarchicalZNCCMatcher(40, levels=2).match_with_cues(scene["left"][None], scene["right"][None])
     model = pretrained()
-    assert_same(model, FusedRefiner(model), (*match, cues) if model.cue_channels else tuple(match))
+    args = (*match, cues) if model.cue_channels else tuple(match)
+    assert_same(model, FusedRefiner(model), args)
+    # the candidates alone, as the pipeline refines them: equal to 1e-6 there
+    mask = torch.rand(match.disparity.shape, generator=torch.Generator().manual_seed(0)) > 0.5
+    full, part = FusedRefiner(model)(*args), FusedRefiner(model)(*args, mask=mask)
+    torch.testing.assert_close(part.p_out[mask], full.p_out[mask], atol=1e-6, rtol=0)
+    torch.testing.assert_close(part.delta[mask], full.delta[mask], atol=1e-6, rtol=0)
 
 
 def test_single_pass_whatever_the_mode_and_follows_weight_changes():
@@ -183,8 +194,7 @@ def test_a_mask_computes_its_pixels_alone_with_the_same_result(h, w):
     args = inputs(h=h, w=w)
     mask = blobs(2, h, w)
     full, part = fused(*args), fused(*args, None, mask)
-    for a, b in zip(full, part, strict=True):
-        torch.testing.assert_close(b[mask], a[mask], atol=1e-6, rtol=0)
+    assert_outputs_equal(full, part, 5e-6, mask)  # the context is gathered: another rounding
     assert (part.p_out[~mask] == 1).all() and (part.delta[~mask] == 0).all()
     assert torch.equal(part.disparity[~mask], args[0][~mask])  # the raw disparity
 
@@ -196,8 +206,7 @@ def test_a_mask_of_every_pixel_or_none():
     full = fused(*args)
     every = fused(*args, None, torch.ones(2, 1, 20, 24, dtype=torch.bool))
     none = fused(*args, None, torch.zeros(2, 1, 20, 24, dtype=torch.bool))
-    for a, b in zip(full, every, strict=True):
-        torch.testing.assert_close(b, a, atol=1e-6, rtol=0)
+    assert_outputs_equal(full, every, 5e-6)
     assert (none.p_out == 1).all() and torch.equal(none.disparity, args[0])
 
 
@@ -207,9 +216,15 @@ def test_a_mask_with_cues():
     cues = torch.rand(2, 4, 24, 31)
     mask = blobs(2, 24, 31, seed=3)
     fused = FusedRefiner(model, band_rows=16, chunk_pixels=100)
-    full, part = fused(d, v, s, cues), fused(d, v, s, cues, mask)
-    torch.testing.assert_close(part.p_out[mask], full.p_out[mask], atol=1e-6, rtol=0)
-    torch.testing.assert_close(part.disparity[mask], full.disparity[mask], atol=1e-6, rtol=0)
+    assert_outputs_equal(fused(d, v, s, cues), fused(d, v, s, cues, mask), 5e-6, mask)
+
+
+def test_a_mask_in_float64_and_with_windows_the_kernel_does_not_take():
+    for model in (scrambled().double(), scrambled(context_windows=(3, 4, 6)).double()):  # (3, 4, 6): no bit masks
+        fused = FusedRefiner(model, band_rows=48, chunk_pixels=200)
+        args = inputs(h=70, w=41, dtype=torch.float64)  # two bands
+        mask = blobs(2, 70, 41, seed=5)
+        assert_outputs_equal(fused(*args), fused(*args, None, mask), 1e-12, mask)
 
 
 def test_a_bad_mask_names_the_problem():
