@@ -61,10 +61,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--real-root", required=True)
     parser.add_argument("--count", type=int, default=2, help="validation scenes per render profile")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--output", default="docs/results/candidates_validation")
     args = parser.parse_args()
+    from kstereo.core.memory import reuse_freed_memory
+
     torch.set_num_threads(2)
+    reuse_freed_memory()  # as the CLIs do: a frame's freed buffers serve the next
     base = {"candidates": StereoPipeline.from_pretrained(160)}
     base["everywhere"] = StereoPipeline.from_pretrained(160, candidates_only=False)
     rows: dict[str, dict[str, dict]] = {}
