@@ -67,7 +67,9 @@ def _print_pipeline(repeats: int, threads: int) -> None:
         print(f"| {name} | {value:.1f} | {f'{value / peer:.2f}' if peer else 'n/a'} | {bound} |")
     print(
         f"\n{REFINER_CANDIDATES}: {100 * shares['candidates']:.1f}% of the pixels are candidates, "
-        f"{100 * shares['computed']:.1f}% computed (with the outlier head's reach)"
+        f"{100 * shares['computed']:.1f}% computed (with the outlier head's reach); the per-pixel layers on "
+        f"them (the candidates' time less the frame's part): {shares['per_pixel_macs_per_s'] / 1e9:.1f} GMAC/s, "
+        f"{100 * shares['per_pixel_share_of_peak']:.0f}% of the peak"
     )
     for name, fps in out["fps"].items():
         print(f"{name}: {fps:.2f} frames/s over {out['frames']} frames")

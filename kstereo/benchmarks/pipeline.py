@@ -20,6 +20,7 @@ __all__ = ["bench_pipeline"]
 
 REFINER_ALL = "refiner (FusedRefiner), every pixel"
 REFINER_CANDIDATES = "refiner (FusedRefiner), the candidates"
+REFINER_FRAME = "refiner (FusedRefiner), no pixel: the frame's part"
 
 
 def _stream_fps(pipe, frames: list, overlap: bool) -> float:
@@ -62,6 +63,11 @@ def bench_pipeline(
         }
     peak = cpu_peak(threads)
     bounds = _bounds(pipe, width, height * width, shares["computed"], peak)
+    # the per-pixel layers' own rate: the candidates' time less the frame's part
+    per_pixel = shares["computed"] * height * width * refiner_macs(pipe.refiner)["per_pixel"]
+    spent = (ms[REFINER_CANDIDATES] - ms[REFINER_FRAME]) / 1000
+    rate = per_pixel / spent if spent > 0 else float("nan")
+    shares["per_pixel_macs_per_s"], shares["per_pixel_share_of_peak"] = rate, rate / peak["float32_macs_per_s"]
     return {
         "ms": ms,
         "bounds": bounds,
@@ -77,6 +83,8 @@ def _stage_calls(pipe, left, right) -> tuple[dict, dict[str, float]]:
     """Each stage of ``pipe`` on one pair as a call to time, the opt-in propagation, and the
     pipeline end to end three ways; with the shares of the frame that are candidates and that
     the refiner computes (the candidates and the outlier head's reach around them)."""
+    import torch
+
     from kstereo.inference import Selection, StereoPipeline
     from kstereo.matching.cues import cue_channels
     from kstereo.matching.propagation import propagate_match
@@ -100,6 +108,7 @@ def _stage_calls(pipe, left, right) -> tuple[dict, dict[str, float]]:
         ),
         REFINER_ALL: lambda: fused(*inputs),
         REFINER_CANDIDATES: lambda: fused(*inputs, mask=candidates),
+        REFINER_FRAME: lambda: fused(*inputs, mask=torch.zeros_like(candidates)),
         "full-search verification (every disparity at full resolution)": lambda: full_search_margin(
             left, right, match.disparity, checked, matcher.window
         ),
@@ -131,5 +140,6 @@ def _bounds(pipe, width: int, pixels: int, computed: float, peak: dict) -> dict[
         "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / f64),
         REFINER_ALL: (f"{every:.0f} float32 MACs/px", 1000 * every * pixels / f32),
         REFINER_CANDIDATES: (f"{some:.0f} float32 MACs/px of the frame", 1000 * some * pixels / f32),
+        REFINER_FRAME: (f"{macs['frame']:.0f} float32 MACs/px", 1000 * macs["frame"] * pixels / f32),
         "full-search": (f"{full_ops:.0f} float32 ops/px", 1000 * full_ops * pixels / f32),
     }

@@ -124,9 +124,11 @@ class Workspace:
 
 def _fuses_leaky_relu(x: torch.Tensor) -> bool:
     """Whether oneDNN's fused product + leaky ReLU (the op PyTorch's compiler uses on CPUs)
-    takes ``x``: float32 on a CPU build with oneDNN."""
+    takes ``x``: float32 on a CPU build with oneDNN, run eagerly (inductor lowers it only with
+    weights it packed itself)."""
     return (
-        x.device.type == "cpu"
+        not torch.compiler.is_compiling()
+        and x.device.type == "cpu"
         and x.dtype == torch.float32
         and torch.backends.mkldnn.is_available()
         and hasattr(torch.ops.mkldnn, "_linear_pointwise")

@@ -81,8 +81,8 @@ def _place(band: torch.Tensor, values: torch.Tensor, rows: torch.Tensor | None) 
 
 def _gathers_upsampled(like: torch.Tensor, windows: tuple[int, ...]) -> bool:
     """Whether the compiled kernel interpolates the levels at chosen pixels: CPU tensors, pool
-    windows that are powers of two (its phases are bit masks)."""
-    return like.device.type == "cpu" and all(w & (w - 1) == 0 for w in windows)
+    windows that are powers of two (its phases are bit masks), run eagerly."""
+    return not torch.compiler.is_compiling() and like.device.type == "cpu" and all(w & (w - 1) == 0 for w in windows)
 
 
 def _nested(windows: tuple[int, ...]) -> bool:

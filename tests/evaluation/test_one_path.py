@@ -29,10 +29,14 @@ def _assert_evaluated_as_the_pipeline_maps(pairs: list[dict], pipelines: dict[st
     for pair, maps in zip(pairs, run.maps, strict=False):
         for name, pipe in pipelines.items():
             ranged = pipe.with_range(int(pair.get("max_disparity") or pipe.max_disparity))
-            out = ranged(pair["left"][None], pair["right"][None])
+            out = ranged(pair["left"][None], pair["right"][None])  # refines the candidates alone
             assert torch.equal(maps["validated"][name], out.validated[0, 0]), name
-            assert torch.equal(maps["preds"][name], out.disparity[0, 0]), name
-            assert torch.equal(maps["p_out"][name], out.p_out[0, 0]), name
+            # the figures rate the network everywhere: its prediction at every pixel
+            stage = ranged.match(pair["left"][None], pair["right"][None], all_maps=True)
+            disparity, p_out = ranged.predict(stage, everywhere=True)
+            screened = ranged.select(stage, disparity, p_out).p_out
+            assert torch.equal(maps["preds"][name], disparity[0, 0]), name
+            assert torch.equal(maps["p_out"][name], screened[0, 0]), name
             per_image = next(r for r in run.results["per_image"][name] if r["name"] == maps["name"])
             known = torch.isfinite(maps["gt"])
             known &= torch.arange(known.shape[-1]) >= ranged.max_disparity
