@@ -107,6 +107,7 @@ class FusedRefiner(nn.Module):
 
     Shape:
         - d_raw: :math:`(B, 1, H, W)`; cost_volume, support: :math:`(B, 2r+1, H, W)`
+        - cues (optional): :math:`(B, K, H, W)`; mask (optional): bool :math:`(B, 1, H, W)`
         - Output: :class:`~kstereo.models.RefinerOutput` of three :math:`(B, 1, H, W)` tensors
 
     Example:
@@ -115,6 +116,11 @@ class FusedRefiner(nn.Module):
         >>> d, v, s = torch.full((1, 1, 40, 50), 30.0), torch.rand(1, 7, 40, 50), torch.ones(1, 7, 40, 50)
         >>> torch.allclose(fused(d, v, s).p_out, refiner.predict(d, v, s).p_out, atol=1e-5)
         True
+        >>> mask = torch.zeros(1, 1, 40, 50, dtype=torch.bool)
+        >>> mask[..., 10:20, 10:30] = True  # refine these pixels alone
+        >>> part, whole = fused(d, v, s, mask=mask), fused(d, v, s)
+        >>> torch.allclose(part.p_out[mask], whole.p_out[mask], atol=1e-6), bool((part.p_out[~mask] == 1).all())
+        (True, True)
     """
 
     def __init__(self, refiner: BayesianRefiner, band_rows: int = 256, chunk_pixels: int = 16384) -> None:
