@@ -27,7 +27,9 @@ def _point_cloud(path: Path, disparity, validated, left, calibration) -> int:
 def write_result(result, left: torch.Tensor, output: str | Path, calibration=None, on_staged=None) -> dict:
     """Write one :class:`~kstereo.inference.pipeline.PipelineResult` into the folder ``output``.
 
-    Files: ``disparity.pfm`` (refined, every pixel), ``p_out.pfm``, ``disparity_semidense.pfm``
+    Files: ``disparity.pfm`` (refined; the raw disparity where the pipeline refines the
+    candidates alone and a screen refused the pixel), ``p_out.pfm`` (1 at such pixels),
+    ``disparity_semidense.pfm``
     (``+inf`` where not validated), ``raw_disparity.pfm``, their PNG pictures and, with a
     calibration, ``points.ply``. The folder appears whole or not at all (it replaces an
     existing one only once every file is written).
