@@ -11,7 +11,10 @@ is walked in bands of rows twice:
    1x1 convolution on the pooled grid;
 2. per band: the context rows (stem + each level upsampled from its pooled grid with one
    pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
-   per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction.
+   per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction. Given a
+   ``mask``, only its pixels and the head's reach around them are computed: a compiled kernel
+   (:mod:`kstereo.models._gather_kernel`) writes each one's context row straight from the
+   stem and the pooled grids, and no band is upsampled whole.
 
 ``python -m kstereo.benchmark refiner`` times it against the layer-by-layer forward
 (``docs/results/benchmark_refiner.md``).
