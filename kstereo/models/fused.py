@@ -168,14 +168,16 @@ class FusedRefiner(nn.Module):
         pad = conv.kernel_size[0] // 2
         height, width = parts[0].shape[-2:]
         band = buffer[:, : y1 - y0 + 2 * pad]  # (B, rows, W + 2 pad, C): filled by transposing copies
-        rows = None
-        if y0 - pad < 0 or y1 + pad > height:  # border band: clamped rows are the vertical padding
-            rows = torch.arange(y0 - pad, y1 + pad, device=band.device).clamp_(0, height - 1)
+        lo, hi = max(y0 - pad, 0), min(y1 + pad, height)  # the rows inside the frame
+        top = lo - (y0 - pad)
         channel = 0
         for part in parts:
-            source = part[:, :, y0 - pad : y1 + pad] if rows is None else part.index_select(2, rows)
-            band[:, :, pad : pad + width, channel : channel + part.shape[1]] = source.permute(0, 2, 3, 1)
+            inside = band[:, top : top + hi - lo, pad : pad + width, channel : channel + part.shape[1]]
+            inside.copy_(part[:, :, lo:hi].permute(0, 2, 3, 1))
             channel += part.shape[1]
+        # a border band's rows outside the frame: the replicate padding, copied once for all parts
+        band[:, :top] = band[:, top : top + 1]
+        band[:, top + hi - lo :] = band[:, top + hi - lo - 1 : top + hi - lo]
         band[:, :, :pad] = band[:, :, pad : pad + 1]
         band[:, :, pad + width :] = band[:, :, pad + width - 1 : pad + width]
         out = F.conv2d(band.permute(0, 3, 1, 2), conv.weight, conv.bias)
