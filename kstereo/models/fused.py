@@ -13,7 +13,7 @@ is walked in bands of rows twice:
    pooled row of halo, which reproduces the full-frame bilinear upsampling), then the
    per-pixel layers in chunks of pixels, and the outlier head's 1x1 reduction. Given a
    ``mask``, only its pixels and the head's reach around them are computed: a compiled kernel
-   (:mod:`kstereo.models._gather_kernel`) writes each one's context row straight from the
+   (:mod:`kstereo.models._fused_kernels`) writes each one's context row straight from the
    stem and the pooled grids, and no band is upsampled whole.
 
 ``python -m kstereo.benchmark refiner`` times it against the layer-by-layer forward
@@ -80,6 +80,28 @@ def _place(band: torch.Tensor, values: torch.Tensor, rows: torch.Tensor | None) 
     else:
         flat = band.new_zeros(band.numel())
         band.copy_(flat.index_copy_(0, rows, values).view(band.shape))
+
+
+def _first_stats_compiled(stem: torch.Tensor) -> bool:
+    """Whether the compiled kernel pools the stem's 2x2 blocks: a channels-last CPU band of even
+    height and width, run eagerly."""
+    return (
+        not torch.compiler.is_compiling()
+        and stem.device.type == "cpu"
+        and stem.shape[-2] % 2 == 0
+        and stem.shape[-1] % 2 == 0
+        and stem.permute(0, 2, 3, 1).is_contiguous()
+    )
+
+
+def _first_block_stats(stem: torch.Tensor) -> torch.Tensor:
+    """``[max | mean | min]`` of the stem's 2x2 blocks, :math:`(B, 3C, H/2, W/2)` channels-last."""
+    from kstereo.models._fused_kernels import first_block_stats
+
+    batch, channels, height, width = stem.shape
+    out = stem.new_empty(batch, height // 2, width // 2, 3 * channels)
+    first_block_stats(stem.permute(0, 2, 3, 1).numpy(), out.numpy())
+    return out.permute(0, 3, 1, 2)
 
 
 def _gathers_upsampled(like: torch.Tensor, windows: tuple[int, ...]) -> bool:
@@ -193,13 +215,19 @@ class FusedRefiner(nn.Module):
         for window, conv in zip(context.windows, context.level_convs, strict=True):
             # when windows nest, pool the previous level: max of maxima, sums of sums
             step = window // previous if nested else window
-            source = (high, low, total, count) if nested else (stem, stem, stem, ones)
-            high, low, total, count = _block_stats(*source, step)
+            if previous == 1 and step == 2 and _first_stats_compiled(stem):
+                stats = _first_block_stats(stem)
+                c = stem.shape[1]
+                high, low = stats[:, :c], stats[:, 2 * c :]
+                total, count = stats[:, c : 2 * c] * 4, torch.full_like(ones[..., ::2, ::2], 4.0)  # exact
+            else:
+                source = (high, low, total, count) if nested else (stem, stem, stem, ones)
+                high, low, total, count = _block_stats(*source, step)
+                stats = torch.cat([high, total / count, low], 1)
             previous = window
             # the level's 1x1 convolution as one (oneDNN channels-last) convolution: the products
             # of its few outputs run at a fraction of the peak as matrix products
             weight, bias = linear_weights(conv)
-            stats = torch.cat([high, total / count, low], 1)
             levels.append(F.conv2d(stats, weight.view(*weight.shape, 1, 1), bias))
         return levels
 
@@ -226,7 +254,7 @@ class FusedRefiner(nn.Module):
         """A function ``(start, end, out)`` writing the context rows (``stem``'s pixel rows of the
         band ``y0:y1``, then the upsampled levels) of ``rows[start:end]`` (flat pixel indices of
         the band) into ``out``; ``coarse``: the levels' channels-last grids."""
-        from kstereo.models._gather_kernel import gather_context, phase_tables
+        from kstereo.models._fused_kernels import gather_context, phase_tables
 
         windows = self.refiner.context.windows
         per_image = (y1 - y0) * width

@@ -246,3 +246,15 @@ def test_the_workspace_keeps_one_buffer_per_key():
     assert a.shape == (10, 4) and space.rows("a", 6, 4, like).data_ptr() == a.data_ptr()
     assert space.rows("a", 20, 4, like).shape == (20, 4)  # grows when asked for more
     assert space.rows("b", 3, 4, like).data_ptr() != space.rows("a", 3, 4, like).data_ptr()
+
+
+def test_the_compiled_first_pooling_equals_the_tensor_one():
+    from kstereo.models.fused import _block_stats, _first_block_stats, _first_stats_compiled
+
+    stem = torch.randn(2, 5, 12, 18).contiguous(memory_format=torch.channels_last)
+    assert _first_stats_compiled(stem) and not _first_stats_compiled(stem[..., :11, :])  # odd: the tensor path
+    assert not _first_stats_compiled(torch.randn(2, 5, 12, 18))  # channels-first
+    high, low, total, count = _block_stats(stem, stem, stem, torch.ones_like(stem[:, :1]), 2)
+    stats = _first_block_stats(stem)
+    assert torch.equal(stats, torch.cat([high, total / count, low], 1))
+    assert torch.equal(stats[:, 5:10] * 4, total)  # the sums, exactly

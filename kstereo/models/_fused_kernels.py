@@ -1,5 +1,10 @@
-"""Compiled CPU kernel (numba) of :class:`~kstereo.models.FusedRefiner`: the context of chosen
-pixels only.
+"""Compiled CPU kernels (numba) of :class:`~kstereo.models.FusedRefiner`: the finest pooling
+level's statistics in one pass, and the context of chosen pixels only.
+
+The finest level pools 2x2 blocks of the stem output, the largest tensor of the frame; as
+three tensor operations (max, sum, min over the four phases) it is read three times, and the
+statistics are then concatenated for the level's convolution. :func:`first_block_stats` reads
+each block once and writes the concatenation directly.
 
 Refining a frame's candidates alone, the per-pixel layers read the context (the stem and the
 upsampled levels) at those pixels; upsampling whole bands and gathering from them would write
@@ -13,6 +18,22 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def first_block_stats(stem, out):  # pragma: no cover
+    """``out[b, y, x]``: ``[max | mean | min]`` over channels of ``stem``'s 2x2 block at ``(2y, 2x)``
+    (channels-last ``(B, H, W, C)`` with even ``H`` and ``W``), the mean as ``((a + b) + c + d) / 4``."""
+    batch, height, width, channels = stem.shape
+    for row in prange(batch * (height // 2)):
+        b, y = row // (height // 2), 2 * (row % (height // 2))
+        for x in range(0, width, 2):
+            o = out[b, y // 2, x // 2]
+            for c in range(channels):
+                p, q, r, s = stem[b, y, x, c], stem[b, y, x + 1, c], stem[b, y + 1, x, c], stem[b, y + 1, x + 1, c]
+                o[c] = max(max(p, q), max(r, s))
+                o[channels + c] = (p + q + r + s) / 4
+                o[2 * channels + c] = min(min(p, q), min(r, s))
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
