@@ -6,6 +6,7 @@ import torch
 
 from kstereo.core.modes import eval_mode
 from kstereo.models import BayesianRefiner, FusedRefiner
+from kstereo.models.fused import check_mask
 
 __all__ = ["refine_tiled", "tile_halo"]
 
@@ -65,6 +66,8 @@ def refine_tiled(
         True
     """
     halo = tile_halo(refiner, tile)
+    if mask is not None:
+        check_mask(mask, d_raw)
     height, width = d_raw.shape[-2:]
     disparity = torch.empty_like(d_raw)
     p_out = torch.empty_like(d_raw)
@@ -85,6 +88,6 @@ def refine_tiled(
                 place = (..., slice(y0, y0 + yk), slice(x0, x0 + xk))  # in the frame
                 disparity[place], p_out[place] = out.disparity[kept], out.p_out[kept]
     if mask is not None and not fused:
-        disparity = torch.where(mask, d_raw, disparity)
+        disparity = torch.where(mask, disparity, d_raw)
         p_out = p_out.masked_fill_(~mask, 1.0)
     return disparity, p_out

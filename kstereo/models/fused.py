@@ -39,7 +39,7 @@ from kstereo.layers.context import upsample_level, upsample_level_into
 from kstereo.models._fused_steps import Workspace, is_pointwise_conv, linear_weights, pointwise_steps, prepared, run
 from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
-__all__ = ["FusedRefiner"]
+__all__ = ["FusedRefiner", "check_mask"]
 
 #: Largest pool window upsampled phase by phase (:func:`~kstereo.layers.context.upsample_level_into`):
 #: beyond it the per-phase calls cost more than they save.
@@ -80,6 +80,20 @@ def _place(band: torch.Tensor, values: torch.Tensor, rows: torch.Tensor | None) 
     else:
         flat = band.new_zeros(band.numel())
         band.copy_(flat.index_copy_(0, rows, values).view(band.shape))
+
+
+def check_mask(mask: torch.Tensor, d_raw: torch.Tensor) -> None:
+    """Raise unless ``mask`` is a bool tensor of ``d_raw``'s shape on its device.
+
+    Example:
+        >>> check_mask(torch.ones(1, 1, 4, 4, dtype=torch.bool), torch.zeros(1, 1, 4, 4))
+    """
+    if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool:
+        raise TypeError(f"mask must be a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
+    if mask.shape != d_raw.shape:
+        raise ValueError(f"mask {tuple(mask.shape)} must have d_raw's shape {tuple(d_raw.shape)}")
+    if mask.device != d_raw.device:
+        raise ValueError(f"mask is on {mask.device}, d_raw on {d_raw.device}")
 
 
 def _first_stats_compiled(stem: torch.Tensor) -> bool:
@@ -405,12 +419,7 @@ class FusedRefiner(nn.Module):
         """The pixels the per-pixel layers compute for ``mask`` (checked against ``like``, the
         ``d_raw`` it goes with): ``mask`` grown by the outlier head's reach, whose spatial filter
         reads the logits around each masked pixel."""
-        if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool:
-            raise TypeError(f"mask must be a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
-        if mask.shape != like.shape:
-            raise ValueError(f"mask {tuple(mask.shape)} must have d_raw's shape {tuple(like.shape)}")
-        if mask.device != like.device:
-            raise ValueError(f"mask is on {mask.device}, d_raw on {like.device}")
+        check_mask(mask, like)
         if self.refiner.outlier is None:
             return mask
         reach = max(self.refiner.head.horizontal.kernel_size[1], self.refiner.head.vertical.kernel_size[0]) // 2
