@@ -98,10 +98,11 @@ def check_mask(mask: torch.Tensor, d_raw: torch.Tensor) -> None:
 
 def _first_stats_compiled(stem: torch.Tensor) -> bool:
     """Whether the compiled kernel pools the stem's 2x2 blocks: a channels-last CPU band of even
-    height and width, run eagerly."""
+    height and width in float32 or float64 (numpy's types), run eagerly."""
     return (
         not torch.compiler.is_compiling()
         and stem.device.type == "cpu"
+        and stem.dtype in (torch.float32, torch.float64)
         and stem.shape[-2] % 2 == 0
         and stem.shape[-1] % 2 == 0
         and stem.permute(0, 2, 3, 1).is_contiguous()
@@ -119,9 +120,14 @@ def _first_block_stats(stem: torch.Tensor) -> torch.Tensor:
 
 
 def _gathers_upsampled(like: torch.Tensor, windows: tuple[int, ...]) -> bool:
-    """Whether the compiled kernel interpolates the levels at chosen pixels: CPU tensors, pool
-    windows that are powers of two (its phases are bit masks), run eagerly."""
-    return not torch.compiler.is_compiling() and like.device.type == "cpu" and all(w & (w - 1) == 0 for w in windows)
+    """Whether the compiled kernel interpolates the levels at chosen pixels: float32 or float64
+    CPU tensors, pool windows that are powers of two (its phases are bit masks), run eagerly."""
+    return (
+        not torch.compiler.is_compiling()
+        and like.device.type == "cpu"
+        and like.dtype in (torch.float32, torch.float64)
+        and all(w & (w - 1) == 0 for w in windows)
+    )
 
 
 def _nested(windows: tuple[int, ...]) -> bool:

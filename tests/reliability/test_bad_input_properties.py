@@ -157,6 +157,9 @@ def test_refiner_names_a_dtype_mismatch_and_runs_in_bfloat16():
     for run in (model, FusedRefiner(model)):
         out = run(d.bfloat16(), v.bfloat16(), s.bfloat16())
         assert out.disparity.dtype == torch.bfloat16 and torch.isfinite(out.disparity.float()).all()
+    mask = torch.rand(1, 1, 20, 30) > 0.5  # the candidates alone: the compiled kernels take no bfloat16
+    out = FusedRefiner(model)(d.bfloat16(), v.bfloat16(), s.bfloat16(), mask=mask)
+    assert out.disparity.dtype == torch.bfloat16 and (out.p_out[~mask] == 1).all()
 
 
 def test_pipeline_takes_half_precision_images():
