@@ -41,6 +41,10 @@ from kstereo.models.refiner import BayesianRefiner, RefinerOutput
 
 __all__ = ["FusedRefiner", "check_mask"]
 
+#: Share of computed pixels from which a masked call computes the whole frame instead
+#: (``docs/results/candidates_validation/candidates.md``: the one scene above it ran slower gathered).
+_DENSE_SHARE = 0.85
+
 #: Largest pool window upsampled phase by phase (:func:`~kstereo.layers.context.upsample_level_into`):
 #: beyond it the per-phase calls cost more than they save.
 _PHASED_UPSAMPLING = 8
@@ -380,6 +384,8 @@ class FusedRefiner(nn.Module):
         refiner = self.refiner
         refiner._check_inputs(d_raw, cost_volume, support, cues)
         computed = None if mask is None else self.computed(mask, d_raw)
+        if computed is not None and computed.float().mean() >= _DENSE_SHARE:
+            computed = None  # nearly every pixel: the whole frame costs less than gathering them
         batch, _, height, width = d_raw.shape
         band_rows = min(self.band_rows, height)
         stems, coarse = self._context_pass(refiner.input_parts(d_raw, cost_volume, support, cues), band_rows)

@@ -258,3 +258,13 @@ def test_the_compiled_first_pooling_equals_the_tensor_one():
     stats = _first_block_stats(stem)
     assert torch.equal(stats, torch.cat([high, total / count, low], 1))
     assert torch.equal(stats[:, 5:10] * 4, total)  # the sums, exactly
+
+
+def test_a_nearly_full_mask_computes_the_frame_and_still_refuses_the_rest():
+    model = scrambled()
+    fused = FusedRefiner(model, band_rows=16)
+    args = inputs(h=20, w=24)
+    mask = torch.rand(2, 1, 20, 24, generator=torch.Generator().manual_seed(4)) > 0.02  # ~98%: the dense path
+    full, part = fused(*args), fused(*args, None, mask)
+    assert_outputs_equal(full, part, 0.0, mask)  # the whole frame's computation: bit-identical
+    assert (~mask).any() and (part.p_out[~mask] == 1).all() and torch.equal(part.disparity[~mask], args[0][~mask])
