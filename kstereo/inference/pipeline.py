@@ -289,7 +289,8 @@ class StereoPipeline(nn.Module):
     @torch.no_grad()
     def refine(self, stage: MatchStage) -> PipelineResult:
         """The refining and selection stages, from :meth:`match`'s output."""
-        return self.select(stage, *self.predict(stage))
+        candidates = self.candidates(stage) if self.candidates_only else None  # the screens, once
+        return self.select(stage, *self._refined(stage, candidates), candidates=candidates)
 
     @torch.no_grad()
     def predict(self, stage: MatchStage, everywhere: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
@@ -324,10 +325,19 @@ class StereoPipeline(nn.Module):
             return out.disparity, out.p_out
         return torch.where(mask, out.disparity, inputs[0]), out.p_out.masked_fill(~mask, 1.0)
 
-    def select(self, stage: MatchStage, disparity: torch.Tensor, p_out: torch.Tensor) -> PipelineResult:
-        """The selection stage: the validated map of refined ``disparity`` and ``p_out``."""
+    def select(
+        self, stage: MatchStage, disparity: torch.Tensor, p_out: torch.Tensor, candidates: torch.Tensor | None = None
+    ) -> PipelineResult:
+        """The selection stage: the validated map of refined ``disparity`` and ``p_out``.
+        ``candidates``: the stage's :meth:`candidates` where already computed, so that the
+        screens are not evaluated twice (``p_out`` then keeps where they pass, ``inf`` elsewhere)."""
         raw = stage.match.disparity
-        screened = self.selection.screen(p_out, raw, self.matcher.window, stage.peak_margin, stage.full_search_margin)
+        if candidates is not None and not self.selection.calibrated:
+            screened = torch.where(candidates, p_out, torch.full_like(p_out, float("inf")))
+        else:
+            screened = self.selection.screen(
+                p_out, raw, self.matcher.window, stage.peak_margin, stage.full_search_margin
+            )
         if self.selection.calibrated:  # one probability: the screens are in it
             p_out = screened
         return PipelineResult(disparity, p_out, raw, screened <= self.selection.threshold, screened, stage)

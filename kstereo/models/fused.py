@@ -333,8 +333,8 @@ class FusedRefiner(nn.Module):
         (into the workspace, where the chunk's products then find them in cache). ``levels``
         may instead be a function ``(start, end, out)`` that writes whole context rows (stem,
         then levels) of ``rows[start:end]`` into ``out``: then one product reads them.
-
-        The context is never concatenated: the layers reading it take one product per part.
+        Otherwise the context is never concatenated: the layers reading it take one product per
+        part (stem, levels).
         """
         n = stem.shape[0] if rows is None else rows.shape[0]
         delta = stem.new_empty(n)

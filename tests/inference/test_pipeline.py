@@ -400,6 +400,11 @@ def test_refining_the_candidates_alone_keeps_the_map(pair):
         assert torch.equal(a.disparity[~candidates], a.raw_disparity[~candidates])
         everywhere = some.predict(some.match(left, right), everywhere=True)
         torch.testing.assert_close(everywhere[1], b.p_out, atol=0, rtol=0)
+        # the candidates given to the selection stand for its screens, to the bit
+        stage = some.match(left, right)
+        for d, p in (some.predict(stage), everywhere):
+            plain, given = some.select(stage, d, p), some.select(stage, d, p, candidates=some.candidates(stage))
+            assert torch.equal(plain.screened, given.screened) and torch.equal(plain.validated, given.validated)
     assert some.with_range(30).candidates_only and not every.with_range(30).candidates_only
 
 
