@@ -302,7 +302,16 @@ class StereoPipeline(nn.Module):
 
     def candidates(self, stage: MatchStage) -> torch.Tensor | None:
         """The pixels of a stage that the map can validate (bool :math:`(B, 1, H, W)`), ``None``
-        where any may (:meth:`~kstereo.inference.selection.Selection.candidates`)."""
+        where any may (:meth:`~kstereo.inference.selection.Selection.candidates`).
+
+        Example:
+            >>> from kstereo.models import BayesianRefiner
+            >>> pipe = StereoPipeline(BayesianRefiner(), 16, levels=2)
+            >>> left = torch.rand(1, 1, 32, 48, generator=torch.Generator().manual_seed(0))
+            >>> stage = pipe.match(left, torch.roll(left, -4, dims=-1))
+            >>> pipe.candidates(stage).shape, bool(pipe.candidates(stage)[..., :3, :].any())  # the edge
+            (torch.Size([1, 1, 32, 48]), False)
+        """
         return self.selection.candidates(
             stage.match.disparity, self.matcher.window, stage.peak_margin, stage.full_search_margin
         )

@@ -91,6 +91,10 @@ def check_mask(mask: torch.Tensor, d_raw: torch.Tensor) -> None:
 
     Example:
         >>> check_mask(torch.ones(1, 1, 4, 4, dtype=torch.bool), torch.zeros(1, 1, 4, 4))
+        >>> check_mask(torch.ones(1, 1, 4, 4), torch.zeros(1, 1, 4, 4))
+        Traceback (most recent call last):
+        ...
+        TypeError: mask must be a bool tensor, got torch.float32
     """
     if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool:
         raise TypeError(f"mask must be a bool tensor, got {getattr(mask, 'dtype', type(mask).__name__)}")
@@ -430,7 +434,17 @@ class FusedRefiner(nn.Module):
     def computed(self, mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         """The pixels the per-pixel layers compute for ``mask`` (checked against ``like``, the
         ``d_raw`` it goes with): ``mask`` grown by the outlier head's reach, whose spatial filter
-        reads the logits around each masked pixel."""
+        reads the logits around each masked pixel.
+
+        Shape:
+            - mask, like: :math:`(B, 1, H, W)`; Output: bool :math:`(B, 1, H, W)`
+
+        Example:
+            >>> mask = torch.zeros(1, 1, 9, 9, dtype=torch.bool)
+            >>> mask[..., 4, 4] = True
+            >>> int(FusedRefiner(BayesianRefiner()).computed(mask, torch.zeros(1, 1, 9, 9)).sum())  # 5x5
+            25
+        """
         check_mask(mask, like)
         if self.refiner.outlier is None:
             return mask
