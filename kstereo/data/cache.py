@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -176,18 +177,23 @@ def draw_crop(seed: int, epoch: int, index: int, items: list[dict], key: str, cr
 
 
 class RandomCrops(Dataset):
-    """``samples`` random ``crop x crop`` windows drawn from a :class:`MatchedCache`, in RAM.
+    """``samples`` random ``crop x crop`` windows drawn from a :class:`MatchedCache` (or from the
+    records of several, alike: e.g. a scene's grey and colour frames), in RAM.
 
     Geometry is untouched (no flips, no rescaling): the truncated volume is tied to the
     rectified pair. ZNCC is invariant to gain and bias, so photometric changes of that kind
     would leave the inputs unchanged; the renderer's noise model varies per scene instead.
     """
 
-    def __init__(self, cache: MatchedCache, crop: int, samples: int, seed: int = 0) -> None:
-        self.records = [cache.record(i) for i in range(len(cache))]  # compact dtypes in RAM
+    def __init__(self, cache: MatchedCache | Sequence[MatchedCache], crop: int, samples: int, seed: int = 0) -> None:
+        caches = [cache] if isinstance(cache, MatchedCache) else list(cache)
+        self.records = [c.record(i) for c in caches for i in range(len(c))]  # compact dtypes in RAM
+        if not self.records:
+            raise ValueError("no cached records to crop from")
         self.crop, self.samples, self.seed = crop, samples, seed
         self.epoch = 0
-        h, w = self.records[0]["d_raw"].shape[-2:]
+        h = min(r["d_raw"].shape[-2] for r in self.records)
+        w = min(r["d_raw"].shape[-1] for r in self.records)
         if crop > h or crop > w:
             raise ValueError(f"crop {crop} is larger than the cached images ({h}x{w})")
 

@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import ConcatDataset, DataLoader
 
 from kstereo.data.apstereo import ApStereoDataset, holdout_names
 from kstereo.data.augment import PhotometricJitter
@@ -28,12 +28,21 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("KSTEREO_CACHE", Path.home() / ".cache" / "kstereo"))
 
 
-def _check_settings(profile: str, crop: int, jitter: str, **counts: int) -> None:
+MODALITIES = ("nir", "rgb")
+
+
+def _check_settings(profile: str, crop: int, jitter: str, modalities, **counts: int) -> None:
     """Fail early, naming the ``data.`` setting, on an unknown profile, a crop under 16 px, a
-    count under 1 or a jitter mode that is unknown or has no jittered variants."""
+    count under 1, a jitter mode that is unknown or has no jittered variants, or modalities
+    that are empty, repeated or unknown."""
     from kstereo.data.render import get_profile
 
     get_profile(profile)  # an unknown name fails here, naming the known ones
+    if isinstance(modalities, str) or not modalities:
+        raise ValueError(f"data.modalities must be a non-empty list of {MODALITIES}, got {modalities!r}")
+    unknown = [m for m in modalities if m not in MODALITIES]
+    if unknown or len(set(modalities)) != len(modalities):
+        raise ValueError(f"data.modalities must list each of {MODALITIES} at most once, got {list(modalities)}")
     if crop < 16:
         raise ValueError(f"data.crop must be at least 16 px, got {crop}")
     for name, value in counts.items():
@@ -81,6 +90,10 @@ class StereoDataModule(L.LightningDataModule):
             ``"online"``: every training crop is matched on the fly from its strip of the pair,
             a fresh jitter on ``(variants - 1) / variants`` of them
             (:class:`~kstereo.data.online.OnlineJitterCrops`).
+        modalities: the frames that train: ``"nir"`` (the active grey frames) and/or ``"rgb"``
+            (the passive colour frames of the same scenes, matched as one colour window, as
+            real colour pairs are). Crops are drawn from all their records alike; the first
+            listed validates.
 
     Example:
         >>> import tempfile
@@ -114,10 +127,12 @@ class StereoDataModule(L.LightningDataModule):
         cues: bool = False,
         variants: int = 1,
         jitter: str = "cached",
+        modalities: tuple[str, ...] | list[str] = ("nir",),
     ) -> None:
         super().__init__()
+        modalities = tuple(modalities) if not isinstance(modalities, str) else modalities
         _check_settings(
-            profile, crop, jitter, batch_size=batch_size, samples_per_epoch=samples_per_epoch,
+            profile, crop, jitter, modalities, batch_size=batch_size, samples_per_epoch=samples_per_epoch,
             train_scenes=train_scenes, val_scenes=val_scenes, variants=variants,
         )  # fmt: skip
         self.root = Path(root).expanduser() if root else None
@@ -136,6 +151,7 @@ class StereoDataModule(L.LightningDataModule):
         self.crop, self.batch_size, self.samples = crop, batch_size, samples_per_epoch
         self.val_split, self.num_workers, self.seed = val_split, num_workers, seed
         self.profile, self.cues, self.variants, self.jitter = profile, cues, variants, jitter
+        self.modalities = modalities
         self.train_crops: RandomCrops | OnlineJitterCrops | None = None
         self.val_cache: MatchedCache | None = None
 
@@ -178,9 +194,14 @@ class StereoDataModule(L.LightningDataModule):
         return choice, None
 
     def _dataset(
-        self, split: str, count: int | None, keep: list[str] | None = None, drop: set[str] = frozenset()
+        self,
+        split: str,
+        count: int | None,
+        keep: list[str] | None = None,
+        drop: set[str] = frozenset(),
+        modality: str = "nir",
     ) -> ApStereoDataset:
-        dataset = ApStereoDataset(self.data_root, split)
+        dataset = ApStereoDataset(self.data_root, split, modality)
         if count is not None and self.root is None:
             dataset.items = dataset.items[:count]
         if keep is not None or drop:
@@ -195,23 +216,26 @@ class StereoDataModule(L.LightningDataModule):
         keep: list[str] | None = None,
         drop: set[str] = frozenset(),
         screens: bool = False,
+        modality: str = "nir",
     ) -> MatchedCache:
-        dataset = self._dataset(split, count, keep, drop)
+        dataset = self._dataset(split, count, keep, drop, modality)
         augment = PhotometricJitter() if variants > 1 else None
-        folder = self.cache_dir / "matched" / self.data_root.name / split
+        # the NIR records keep their folder: caches matched before modalities existed are reused
+        folder = self.cache_dir / "matched" / self.data_root.name / (split if modality == "nir" else f"{split}_{modality}")
         return MatchedCache(
             dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment, screens=screens
         )
 
     def _training_crops(self, drop: set[str]) -> RandomCrops | OnlineJitterCrops:
         if self.jitter == "online":
-            dataset = self._dataset("training", self.train_scenes, drop=drop)
+            parts = [self._dataset("training", self.train_scenes, drop=drop, modality=m) for m in self.modalities]
+            dataset = parts[0] if len(parts) == 1 else ConcatDataset(parts)
             share = (self.variants - 1) / self.variants
             return OnlineJitterCrops(
                 dataset, self.matcher, PhotometricJitter(), self.crop, self.samples, share, self.cues, self.seed
             )
-        train = self._cache("training", self.train_scenes, self.variants, drop=drop)
-        return RandomCrops(train, self.crop, self.samples, self.seed)
+        caches = [self._cache("training", self.train_scenes, self.variants, drop=drop, modality=m) for m in self.modalities]
+        return RandomCrops(caches if len(caches) > 1 else caches[0], self.crop, self.samples, self.seed)
 
     def setup(self, stage: str | None = None) -> None:
         split, held = self._validation_source()
@@ -220,7 +244,7 @@ class StereoDataModule(L.LightningDataModule):
             self.train_crops = self._training_crops(drop)
         if self.val_cache is None and stage in (None, "fit", "validate"):
             # with the selection's maps: validation selects as the pipeline does
-            self.val_cache = self._cache(split, self.val_scenes, keep=held, screens=True)
+            self.val_cache = self._cache(split, self.val_scenes, keep=held, screens=True, modality=self.modalities[0])
 
     def train_dataloader(self) -> DataLoader:
         if self.trainer is not None:

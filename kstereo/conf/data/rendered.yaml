@@ -27,6 +27,9 @@ profile: active
 cues: false
 # Training records per scene: as rendered, then variants - 1 photometrically jittered copies.
 variants: 1
+# The frames that train: nir (the active grey frames) and/or rgb (the passive colour frames of the
+# same scenes, matched as one colour window, as real colour pairs are). The first validates.
+modalities: [nir]
 # cached: those records are matched once; online: each crop is matched on the fly from its strip,
 # a fresh jitter on (variants - 1) / variants of them (kstereo.data.online).
 jitter: cached
