@@ -183,6 +183,7 @@ def test_checkpoint_from_other_architecture_refused_before_any_work(tmp_path, co
         ("model.lr=fast", "lr must be a number"),
         ("model.pixels_per_epoch=-1", "pixels_per_epoch must be > 0"),
         ("data.crop=8", "data.crop must be at least 16 px"),
+        ("data.modalities=[nir,ir]", r"data.modalities must list each of \('nir', 'rgb'\) at most once"),
     ],
 )
 def test_impossible_settings_rejected_in_one_line_before_any_work(tmp_path, compose_cfg, override, match):
