@@ -221,7 +221,9 @@ class StereoDataModule(L.LightningDataModule):
         dataset = self._dataset(split, count, keep, drop, modality)
         augment = PhotometricJitter() if variants > 1 else None
         # the NIR records keep their folder: caches matched before modalities existed are reused
-        folder = self.cache_dir / "matched" / self.data_root.name / (split if modality == "nir" else f"{split}_{modality}")
+        folder = (
+            self.cache_dir / "matched" / self.data_root.name / (split if modality == "nir" else f"{split}_{modality}")
+        )
         return MatchedCache(
             dataset, self.matcher, folder, cues=self.cues, variants=variants, augment=augment, screens=screens
         )
@@ -234,7 +236,9 @@ class StereoDataModule(L.LightningDataModule):
             return OnlineJitterCrops(
                 dataset, self.matcher, PhotometricJitter(), self.crop, self.samples, share, self.cues, self.seed
             )
-        caches = [self._cache("training", self.train_scenes, self.variants, drop=drop, modality=m) for m in self.modalities]
+        caches = [
+            self._cache("training", self.train_scenes, self.variants, drop=drop, modality=m) for m in self.modalities
+        ]
         return RandomCrops(caches if len(caches) > 1 else caches[0], self.crop, self.samples, self.seed)
 
     def setup(self, stage: str | None = None) -> None:

@@ -12,7 +12,9 @@ TINY = dict(train_scenes=2, val_scenes=1, height=48, width=64, max_disparity=40,
 
 @pytest.fixture(scope="module")
 def colour_module(tmp_path_factory):
-    dm = StereoDataModule(cache_dir=tmp_path_factory.mktemp("cache"), samples_per_epoch=64, modalities=["nir", "rgb"], **TINY)
+    dm = StereoDataModule(
+        cache_dir=tmp_path_factory.mktemp("cache"), samples_per_epoch=64, modalities=["nir", "rgb"], **TINY
+    )
     dm.prepare_data()
     dm.setup("fit")
     return dm
@@ -22,7 +24,9 @@ def test_colour_frames_train_beside_the_grey_ones(colour_module):
     dm = colour_module
     matched = dm.cache_dir / "matched" / dm.data_root.name
     grey = MatchedCache(dm._dataset("training", 2), dm.matcher, matched / "training", progress=False)
-    colour = MatchedCache(dm._dataset("training", 2, modality="rgb"), dm.matcher, matched / "training_rgb", progress=False)
+    colour = MatchedCache(
+        dm._dataset("training", 2, modality="rgb"), dm.matcher, matched / "training_rgb", progress=False
+    )
     assert len(dm.train_crops.records) == len(grey) + len(colour) == 4
     # the colour records are the colour frames matched: another cost volume over the same truth
     assert not torch.equal(grey.record(0)["cost_volume"], colour.record(0)["cost_volume"])
