@@ -29,6 +29,10 @@ def _data_description(data) -> str:
     first = profile_seed(data.profile, "training")
     val = profile_seed(data.profile, "validation")
     jitter = f", each also matched after {data.variants - 1} photometric jitter(s)" if data.variants > 1 else ""
+    frames = {"nir": "active grey", "rgb": "passive colour"}
+    modalities = list(data.get("modalities", ["nir"]))
+    if modalities != ["nir"]:
+        jitter += f"; their {' and '.join(frames[m] for m in modalities)} frames train alike, the first validates"
     return (
         f"built-in rendered scenes, profile {data.profile}, {data.width}x{data.height}: {data.train_scenes} training "
         f"(seeds {first}-{first + data.train_scenes - 1}{jitter}), {data.val_scenes} validation "
