@@ -30,6 +30,8 @@ PEAK_MARGINS = (0.0, 0.1, 0.2)
 DISCONTINUITY_MARGINS = (3, 0)
 FULL_SEARCH = ((0.0, 0), (0.0, 3), (None, 0))  # (min_full_search_margin, full_search_reach)
 DEFAULT = {"min_peak_margin": 0.2, "discontinuity_margin": 3, "min_full_search_margin": 0.0, "full_search_reach": 0}
+# What the first run chose, the default since: the reference of a rerun (``--rerun``) with new weights.
+CHOSEN = {"min_peak_margin": 0.0, "discontinuity_margin": 3, "min_full_search_margin": 0.0, "full_search_reach": 3}
 GROSS_CAP = 0.010
 TIE = 0.005
 
@@ -47,10 +49,11 @@ def candidates() -> list[dict]:
     ]
 
 
-def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
-    """The rule above on a validation matrix ``rows[dataset][candidate]``; returns the chosen
-    candidate and a line per candidate saying why it was kept or refused."""
-    default = candidate_name(DEFAULT)
+def choose(rows: dict[str, dict[str, dict]], reference: dict = DEFAULT) -> tuple[str, list[str]]:
+    """The rule above on a validation matrix ``rows[dataset][candidate]``, against the
+    ``reference`` selection (the default then in force); returns the chosen candidate and a line
+    per candidate saying why it was kept or refused."""
+    default = candidate_name(reference)
     renders = [d for d in rows if d != "real"]
     notes, admissible = [], {}
     for name in rows["real"]:
@@ -70,7 +73,7 @@ def choose(rows: dict[str, dict[str, dict]]) -> tuple[str, list[str]]:
 
     def changes(name: str) -> int:
         settings = next(c for c in candidates() if candidate_name(c) == name)
-        return sum(settings[k] != v for k, v in DEFAULT.items())
+        return sum(settings[k] != v for k, v in reference.items())
 
     return min(tied, key=changes), notes
 
@@ -82,6 +85,9 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=4, help="validation scenes per render profile")
     parser.add_argument("--split", default="validation", choices=("validation", "test"))
     parser.add_argument("--only", nargs="*", default=None, help="test: these candidates only (names)")
+    parser.add_argument(
+        "--rerun", action="store_true", help="the default in force is the first run's choice (new weights)"
+    )
     args = parser.parse_args()
 
     from kstereo.core.memory import reuse_freed_memory
@@ -95,7 +101,7 @@ def main() -> None:
     domain_matrix(pipelines, output, args.count, split=args.split, real_root=args.real_root)
     if args.split == "validation":
         rows = json.loads((output / "domains.json").read_text())
-        winner, notes = choose(rows)
+        winner, notes = choose(rows, CHOSEN if args.rerun else DEFAULT)
         lines = ["# The rule's decision", "", *notes, "", f"Chosen: {winner}", ""]
         (output / "decision.md").write_text("\n".join(lines))
         print("\n".join(notes), f"\nchosen: {winner}", sep="\n")
