@@ -55,7 +55,7 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         >>> add_screen_arguments(parser)
         >>> args = parser.parse_args(["--min-full-search-margin", "off"])
         >>> args.discontinuity_margin, args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
-        (None, 0.0, None, None)
+        (None, 0.0, None, 0)
     """
     parser.add_argument(
         "--discontinuity-margin",
@@ -90,8 +90,7 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--full-search-reach",
         type=pixels_setting,
-        default=None,
-        help="never validate pixels within this many px of one the full-search check refuses (window "
-        "fattening beside a wrong raw surface); default: half the matcher's window (3 for the shipped "
-        "weights); 0: the refused pixels alone",
+        default=0,
+        help="never validate pixels within this many px of one the full-search check refuses either (window "
+        "fattening beside a wrong raw surface); default 0: the refused pixels alone",
     )

@@ -57,12 +57,13 @@ __all__ = [
 #: (re-decided on real validation scenes, see above; 0.2 was the renders' choice).
 MIN_PEAK_MARGIN = 0.0
 
-#: The default reach of the full-search check's refusals (:func:`screen_p_out`): ``None``, half
-#: the matcher's window (3 px for the shipped weights), the fattening reach of the refused pixels
-#: (0 where the check is off). Re-decided on renders + real validation scenes
-#: (``docs/results/real_scenes.md``): 0 (the refused pixels alone) let 1.0% of the real
-#: validated pixels be off by more than 1 px, 3 px 0.76%.
-FULL_SEARCH_REACH = None
+#: The default reach of the full-search check's refusals (:func:`screen_p_out`): 0, the refused
+#: pixels alone (``None``: half the matcher's window, the fattening reach of the refused pixels).
+#: Decided on renders + real validation scenes (``docs/results/real_scenes.md``): with the
+#: grey-only weights 0 let 1.0% of the real validated pixels and too many of the hard render
+#: profiles' be off by more than 1 px, so it was half the window; with the colour-trained weights
+#: shipped since, 0 keeps 51.4% of the real validation pixels at 0.64% gross (3 px: 48.3%).
+FULL_SEARCH_REACH = 0
 
 
 def check_screens(min_peak_margin: float, min_full_search_margin: float | None, full_search_reach: int | None) -> None:
@@ -339,8 +340,8 @@ class Selection:
             at full resolution are not validated; the default 0 asks for the best match;
             ``None`` skips the check (and its full search).
         full_search_reach: pixels within this many px of one the full-search check refuses are
-            not validated either; ``None`` (:data:`FULL_SEARCH_REACH`): the matcher's
-            ``window // 2`` with the check, 0 without.
+            not validated either (default :data:`FULL_SEARCH_REACH`: 0, the refused pixels
+            alone); ``None``: the matcher's ``window // 2`` with the check, 0 without.
         screen_calibration: the screens folded into ``p_out`` (:class:`ScreenCalibration`, or its
             fields as a mapping): :meth:`screen` is then the calibrated ``p_out``, with no
             ``inf``, and the map is exactly ``p_out <= threshold``; the screen settings above

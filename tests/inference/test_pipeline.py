@@ -265,12 +265,16 @@ def test_full_search_reach_refuses_the_fattening_reach_of_refused_pixels(pair):
     assert (near & ~beaten & checked.validated).any()  # the reach removes pixels the check kept
     assert torch.equal(reached.validated, checked.validated & ~near)
     assert_refined_on_candidates(reaching, reached, checked)
-    assert StereoPipeline(refiner, 24).selection.full_search_reach is FULL_SEARCH_REACH is None
-    assert StereoPipeline(refiner, 24).settings()["full_search_reach"] == 3  # half the window
-    assert StereoPipeline(refiner, 24, Selection(min_full_search_margin=None)).settings()["full_search_reach"] == 0
+    assert StereoPipeline(refiner, 24).selection.full_search_reach == FULL_SEARCH_REACH == 0
+    assert StereoPipeline(refiner, 24).settings()["full_search_reach"] == 0
+    assert StereoPipeline(refiner, 24, Selection(full_search_reach=None)).settings()["full_search_reach"] == 3
+    no_check = Selection(min_full_search_margin=None, full_search_reach=None)
+    assert StereoPipeline(refiner, 24, no_check).settings()["full_search_reach"] == 0
     default = selecting(refiner, 24, **options)(left, right)
+    assert torch.equal(default.validated, checked.validated)  # the default: the refused pixels alone
+    half_window = selecting(refiner, 24, full_search_reach=None, **options)(left, right)
     near3 = torch.nn.functional.max_pool2d(beaten.float(), 7, stride=1, padding=3) > 0
-    assert torch.equal(default.validated, checked.validated & ~near3)
+    assert torch.equal(half_window.validated, checked.validated & ~near3)  # None: half the window
     with pytest.raises(ValueError, match="full_search_reach > 0 needs the full-search check"):
         Selection(min_full_search_margin=None, full_search_reach=3)
     with pytest.raises(ValueError, match="full_search_reach"):
@@ -289,7 +293,7 @@ def test_pipeline_from_args_takes_every_cli_setting():
     assert pipe.selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
     assert pipe.selection.full_search_reach == FULL_SEARCH_REACH
     assert pipe.selection.discontinuity_margin is None and pipe.settings()["discontinuity_margin"] == 3
-    assert pipe.settings()["full_search_reach"] == 3
+    assert pipe.settings()["full_search_reach"] == 0
     args.full_search_reach, args.discontinuity_margin = 3, 1
     assert pipeline_from_args(args, 48).settings()["full_search_reach"] == 3
     assert pipeline_from_args(args, 48).settings()["discontinuity_margin"] == 1
@@ -318,8 +322,9 @@ def test_a_surface_nearer_than_the_range_is_not_validated():
     assert (range_only >= 0).float().mean() > 0.1
 
 
-def calibrated_weights(weights, tmp_path, margin=3, reach=3):
-    """The fixture's weights with a screen calibration in their meta, as the shipped ones carry."""
+def calibrated_weights(weights, tmp_path, margin=3, reach=FULL_SEARCH_REACH):
+    """The fixture's weights with a screen calibration in their meta (fitted with the default
+    selection's screens), as weights that fold the screens into ``p_out`` carry."""
     from dataclasses import asdict
 
     from kstereo.inference.selection import ScreenCalibration

@@ -37,7 +37,8 @@ SCREENS_OFF = {"discontinuity_margin": 0, "min_peak_margin": 0.0, "min_full_sear
 
 
 def test_validation_outside_a_trainer_needs_the_window_dependent_settings(constant_batch):
-    module = RefinerModule(model={"radius": 3}, selection={"discontinuity_margin": 0}).eval()
+    # a reach of None is half the window, which only the data module knows
+    module = RefinerModule(model={"radius": 3}, selection={"discontinuity_margin": 0, "full_search_reach": None}).eval()
     with pytest.raises(ValueError, match="does not know the matcher's window.*full_search_reach"):
         _validate(module, [constant_batch(1, 16, d_raw=5.0, disparity=5.5)])
 
