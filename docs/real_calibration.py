@@ -23,8 +23,15 @@ CANDIDATES = {
     "A": ("logit", "near_edge", "beaten", "beaten_reach"),
     "B": ("logit", "near_edge", "beaten", "beaten_reach", "peak_margin", "full_search_margin"),
     "C": (
-        "logit", "near_edge", "beaten", "beaten_reach", "peak_margin", "full_search_margin",
-        "logit*near_edge", "logit*beaten", "logit*beaten_reach",
+        "logit",
+        "near_edge",
+        "beaten",
+        "beaten_reach",
+        "peak_margin",
+        "full_search_margin",
+        "logit*near_edge",
+        "logit*beaten",
+        "logit*beaten_reach",
     ),
 }
 CURRENT = "hard screens"
