@@ -71,9 +71,10 @@ def decide(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("matrix", help="the validation matrix's folder (its domains.json)")
+    parser.add_argument("--candidate", default="colour", help="the candidate's name in the matrix")
     args = parser.parse_args()
     folder = Path(args.matrix)
-    adopted, notes = decide(json.loads((folder / "domains.json").read_text()))
+    adopted, notes = decide(json.loads((folder / "domains.json").read_text()), candidate=args.candidate)
     lines = [
         "# The rule's decision",
         "",

@@ -15,7 +15,7 @@ from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
 from kstereo.data.online import OnlineJitterCrops
-from kstereo.data.render import scaled_config, split_digest, write_split
+from kstereo.data.render import profile_seed, scaled_config, split_digest, write_split
 from kstereo.matching import HierarchicalZNCCMatcher
 
 __all__ = ["StereoDataModule", "default_cache_dir"]
@@ -52,6 +52,24 @@ def _check_settings(profile: str, crop: int, jitter: str, modalities, **counts: 
         raise ValueError(f"data.jitter must be 'cached' or 'online', got {jitter!r}")
     if jitter == "online" and counts["variants"] < 2:
         raise ValueError("data.jitter=online jitters (variants - 1) / variants of the crops: set data.variants >= 2")
+
+
+def _profile_with_photos(profile: str, photo_dir: str):
+    """``profile``'s ranges with the image files under ``photo_dir`` added to its photographs
+    (their paths join the renders' digest)."""
+    from dataclasses import replace as replace_ranges
+
+    from kstereo.data.render import get_profile
+    from kstereo.data.render.textures import photo_files
+
+    ranges = get_profile(profile)
+    if not ranges.textures or "photo" not in [kind for kind, _ in ranges.textures]:
+        raise ValueError(f"data.photo_dir needs a profile that draws photo textures (e.g. randomised), not {profile!r}")
+    try:
+        files = photo_files(photo_dir)
+    except ValueError as err:
+        raise DataError(f"data.photo_dir={photo_dir}: {err}") from None
+    return replace_ranges(ranges, name=f"{ranges.name}+photos", photos=(*ranges.photos, *files))
 
 
 class StereoDataModule(L.LightningDataModule):
@@ -94,6 +112,10 @@ class StereoDataModule(L.LightningDataModule):
             (the passive colour frames of the same scenes, matched as one colour window, as
             real colour pairs are). Crops are drawn from all their records alike; the first
             listed validates.
+        photo_dir: a folder of the user's own photographs (every image file under it,
+            :func:`~kstereo.data.render.textures.photo_files`) that texture the rendered scenes
+            beside the profile's own photographs (built-in data; the profile must draw photo
+            textures, as ``randomised`` does). ``None``: scikit-image's alone.
 
     Example:
         >>> import tempfile
@@ -128,6 +150,7 @@ class StereoDataModule(L.LightningDataModule):
         variants: int = 1,
         jitter: str = "cached",
         modalities: tuple[str, ...] | list[str] = ("nir",),
+        photo_dir: str | None = None,
     ) -> None:
         super().__init__()
         modalities = tuple(modalities) if not isinstance(modalities, str) else modalities
@@ -152,6 +175,7 @@ class StereoDataModule(L.LightningDataModule):
         self.val_split, self.num_workers, self.seed = val_split, num_workers, seed
         self.profile, self.cues, self.variants, self.jitter = profile, cues, variants, jitter
         self.modalities = modalities
+        self.ranges = _profile_with_photos(profile, photo_dir) if photo_dir else profile
         self.train_crops: RandomCrops | OnlineJitterCrops | None = None
         self.val_cache: MatchedCache | None = None
 
@@ -161,7 +185,7 @@ class StereoDataModule(L.LightningDataModule):
             return self.root
         cfg = self.render_config  # the digest: renderer version, every setting and the profile's ranges
         kind = "rendered" if self.profile == "active" else f"rendered_{self.profile}"
-        return self.cache_dir / f"{kind}_{cfg.height}x{cfg.width}_{split_digest(cfg, self.profile)}"
+        return self.cache_dir / f"{kind}_{cfg.height}x{cfg.width}_{split_digest(cfg, self.ranges)}"
 
     def prepare_data(self) -> None:
         if self.root is not None:
@@ -169,7 +193,9 @@ class StereoDataModule(L.LightningDataModule):
         root = self.data_root
         for split, count in (("training", self.train_scenes), ("validation", self.val_scenes)):
             log.info("rendering %d built-in %s scenes into %s (once; reused afterwards)", count, split, root)
-            write_split(root, count, split, config=self.render_config, profile=self.profile)
+            # the profile's own seeds, also with the user's photos: the same scenes, other textures
+            first = profile_seed(self.profile, split)
+            write_split(root, count, split, first, config=self.render_config, profile=self.ranges)
 
     def _validation_source(self) -> tuple[str, list[str] | None]:
         """``(split folder, frame names or None for all)`` of the validation data."""

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger("kstereo.train")
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -53,6 +53,11 @@ def build(cfg: DictConfig):
 
     from kstereo.training.checkpoint import AtomicCheckpointIO
 
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:  # instantiate would silently drop them and take the code's defaults
+        raise ValueError(
+            f"set {', '.join(missing)} on the command line (e.g. {missing[0]}=...): the config leaves it ???"
+        )
     L.seed_everything(cfg.seed, workers=True)
     datamodule = hydra.utils.instantiate(cfg.data)
     module = hydra.utils.instantiate(cfg.model, _convert_="all")

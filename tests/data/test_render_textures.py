@@ -1,7 +1,19 @@
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 
-from kstereo.data.render.textures import PHOTOS, TEXTURE_KINDS, Textures, load_photo, modulate, pattern_value
+from kstereo.data.render.textures import (
+    PHOTOS,
+    TEXTURE_KINDS,
+    Textures,
+    is_photo,
+    load_photo,
+    modulate,
+    pattern_value,
+    photo_files,
+)
 
 
 def test_every_listed_photo_loads_offline():
@@ -9,8 +21,48 @@ def test_every_listed_photo_loads_offline():
         photo = load_photo(name)
         assert photo.shape[:2] == (1, 3) and max(photo.shape[-2:]) <= 512, name
         assert abs(float(photo.mean())) < 1e-3 and abs(float(photo.std()) - 1) < 1e-3, name
-    with pytest.raises(ValueError, match="unknown photo 'eagle'"):
+    with pytest.raises(ValueError, match="unknown photo 'eagle': neither an image file"):
         load_photo("eagle")
+
+
+def test_a_folder_of_the_users_photos(tmp_path):
+    from kstereo.data.io import write_image
+
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    rng = np.random.default_rng(0)
+    write_image(scene / "left.png", rng.random((40, 60, 3)).astype(np.float32), 8)
+    write_image(tmp_path / "grey.png", rng.random((700, 30)).astype(np.float32), 8)
+    (tmp_path / "notes.txt").write_text("not an image")
+    files = photo_files(tmp_path)
+    assert [Path(f).name for f in files] == ["grey.png", "left.png"] and all(is_photo(f) for f in files)
+    colour, grey = load_photo(files[1]), load_photo(files[0])
+    assert colour.shape == (1, 3, 40, 60) and not torch.equal(colour[0, 0], colour[0, 1])
+    assert grey.shape == (1, 3, 512, 22)  # the long side area-downsampled to 512
+    assert abs(float(grey.mean())) < 1e-4 and abs(float(grey.std()) - 1) < 1e-3
+    assert not is_photo(str(tmp_path / "missing.png")) and not is_photo(str(tmp_path / "notes.txt"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no image files"):
+        photo_files(tmp_path / "empty")
+    with pytest.raises(ValueError, match="not found"):
+        photo_files(tmp_path / "nowhere")
+
+
+def test_the_data_module_textures_with_the_users_photos(tmp_path):
+    from kstereo.data.datamodule import StereoDataModule
+    from kstereo.data.io import DataError, write_image
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    write_image(photos / "a.png", np.random.default_rng(1).random((50, 50, 3)).astype(np.float32), 8)
+    tiny = dict(cache_dir=tmp_path / "cache", train_scenes=1, val_scenes=1, height=48, width=64, max_disparity=40)
+    plain = StereoDataModule(profile="randomised", **tiny)
+    own = StereoDataModule(profile="randomised", photo_dir=str(photos), **tiny)
+    assert own.ranges.photos[-1] == str((photos / "a.png").resolve()) and own.data_root != plain.data_root
+    with pytest.raises(ValueError, match="photo textures"):
+        StereoDataModule(photo_dir=str(photos), **tiny)  # active draws none
+    with pytest.raises(DataError, match="data.photo_dir=.*not found"):
+        StereoDataModule(profile="randomised", photo_dir=str(tmp_path / "nowhere"), **tiny)
 
 
 @pytest.mark.parametrize("kind", ["stripes", "checker", "bricks"])

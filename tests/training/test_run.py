@@ -196,6 +196,27 @@ def test_impossible_settings_rejected_in_one_line_before_any_work(tmp_path, comp
     assert not cache.exists()  # nothing rendered
 
 
+def test_a_mandatory_setting_left_unset_is_named_before_any_work(tmp_path, compose_cfg):
+    cache = tmp_path / "cache"
+    cfg = compose_cfg("+experiment=quick", f"data.cache_dir={cache}", "data.val_scenes=???", f"run_dir={tmp_path}")
+    with pytest.raises(ValueError) as info:
+        train(cfg)  # Hydra's instantiate would drop it and take the code's default
+    assert (
+        _one_line(info.value)
+        == "set data.val_scenes on the command line (e.g. data.val_scenes=...): the config leaves it ???"
+    )
+    assert not cache.exists()
+
+
+def test_a_missing_photo_folder_is_named_before_any_work(tmp_path, compose_cfg):
+    cache = tmp_path / "cache"
+    overrides = ("+experiment=robust_photos", f"data.photo_dir={tmp_path / 'nowhere'}", f"data.cache_dir={cache}")
+    with pytest.raises(Exception) as info:
+        train(compose_cfg(*overrides, f"run_dir={tmp_path}"))
+    assert re.search(r"data.photo_dir=.*nowhere: photo folder .*not found", _one_line(info.value))
+    assert not cache.exists()
+
+
 def test_bad_weight_averaging_start_rejected_in_one_line_before_any_work(tmp_path, compose_cfg):
     cache = tmp_path / "cache"
     cfg = compose_cfg("+experiment=quick", f"data.cache_dir={cache}", "average_weights_from=-1", f"run_dir={tmp_path}")

@@ -22,13 +22,15 @@ def pipe():
     return StereoPipeline(BayesianRefiner(radius=2), 14, Selection(screen_calibration=None), levels=2)
 
 
-def test_screen_evidence_is_the_pipelines_features_and_errors_on_the_evaluable_pixels(scene, pipe):
+@pytest.mark.parametrize("reach", [0, 3])
+def test_screen_evidence_is_the_pipelines_features_and_errors_on_the_evaluable_pixels(scene, pipe, reach):
+    pipe = StereoPipeline(pipe.refiner, 14, Selection(screen_calibration=None, full_search_reach=reach), levels=2)
     evidence = screen_evidence(pipe, scene, SCREEN_FEATURES, max_pixels=None)
     gt, known = evaluable_ground_truth(scene, "tiny", 14)
     stage = pipe.match(scene["left"][None], scene["right"][None], all_maps=True)
     disparity, p_out = pipe.predict(stage, everywhere=True)  # the evidence is every pixel's
     maps = screen_features(p_out.double(), stage.match.disparity.double(), 3, SCREEN_FEATURES, stage.peak_margin,
-                           stage.full_search_margin, 0.0, 3)  # fmt: skip
+                           stage.full_search_margin, 0.0, reach)  # fmt: skip
     assert evidence.features.shape == (int(known.sum()), len(SCREEN_FEATURES)) and evidence.name == "tiny"
     torch.testing.assert_close(evidence.features, maps.permute(0, 2, 3, 1)[known[:, 0]])
     assert torch.equal(evidence.outlier, ((disparity - gt).abs() > 1)[known])
@@ -37,7 +39,7 @@ def test_screen_evidence_is_the_pipelines_features_and_errors_on_the_evaluable_p
 
 
 def test_screen_evidence_refuses_a_calibrated_pipeline_and_a_pair_without_ground_truth(scene, pipe):
-    cal = ScreenCalibration(("logit",), (1.0,), 0.0, 3, 0.0, 3)
+    cal = ScreenCalibration(("logit",), (1.0,), 0.0, 3, 0.0, pipe.selection.reach(pipe.matcher.window))
     calibrated = StereoPipeline(pipe.refiner, 14, Selection(screen_calibration=cal), levels=2)
     with pytest.raises(ValueError, match="hard screens"):
         screen_evidence(calibrated, scene, ("logit",))

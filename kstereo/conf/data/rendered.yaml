@@ -30,6 +30,9 @@ variants: 1
 # The frames that train: nir (the active grey frames) and/or rgb (the passive colour frames of the
 # same scenes, matched as one colour window, as real colour pairs are). The first validates.
 modalities: [nir]
+# A folder of your own photographs (every image file under it) that texture the rendered scenes
+# beside scikit-image's; the profile must draw photo textures (randomised does). null: none.
+photo_dir: null
 # cached: those records are matched once; online: each crop is matched on the fly from its strip,
 # a fresh jitter on (variants - 1) / variants of them (kstereo.data.online).
 jitter: cached

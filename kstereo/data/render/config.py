@@ -6,7 +6,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 
-from kstereo.data.render.textures import PHOTOS, TEXTURE_KINDS
+from kstereo.data.render.textures import PHOTOS, TEXTURE_KINDS, is_photo
 
 __all__ = ["BITS", "PATTERN_KINDS", "RENDERER_VERSION", "RenderConfig", "config_digest"]
 
@@ -124,9 +124,9 @@ class RenderConfig:
             out.append(f"textures={self.textures!r}: (kind, weight > 0) pairs of {TEXTURE_KINDS}")
         if "photo" in kinds and not self.photos:
             out.append("textures include 'photo' but photos is empty")
-        unknown = [p for p in self.photos if p not in PHOTOS]
+        unknown = [p for p in self.photos if not is_photo(p)]
         if unknown:
-            out.append(f"photos {unknown} do not load offline; use {PHOTOS}")
+            out.append(f"photos {unknown} are neither image files nor offline photos {PHOTOS}")
         if not 0 < self.dot_density <= 1:
             out.append(f"dot_density={self.dot_density} is not in (0, 1]")
         for name in ("objects", "thin_objects", "slanted_objects", "grilles", "texture_scale", "texture_period"):

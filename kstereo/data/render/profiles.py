@@ -33,7 +33,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from kstereo.data.render.config import BITS, PATTERN_KINDS, RenderConfig
-from kstereo.data.render.textures import HELD_OUT_PHOTOS, PHOTOS, TEXTURE_KINDS, TRAINING_PHOTOS
+from kstereo.data.render.textures import HELD_OUT_PHOTOS, PHOTOS, TEXTURE_KINDS, TRAINING_PHOTOS, is_photo
 
 __all__ = [
     "PROFILES",
@@ -142,10 +142,12 @@ class DomainRanges:
             value = getattr(self, key)
             if value is not None and not (len(value) == 2 and lo <= value[0] <= value[1] <= hi):
                 out.append(f"{key}={value} is not a range lo <= hi inside {(lo, hi)}")
-        for key, choices in (("pattern_kinds", PATTERN_KINDS), ("bits", BITS), ("photos", PHOTOS)):
+        for key, choices in (("pattern_kinds", PATTERN_KINDS), ("bits", BITS)):
             value = getattr(self, key)
             if value is not None and (not value or any(v not in choices for v in value)):
                 out.append(f"{key}={value}: choose from {choices}")
+        if self.photos is not None and (not self.photos or not all(is_photo(p) for p in self.photos)):
+            out.append(f"photos={self.photos}: image files or offline photos of {PHOTOS}")
         if self.textures is not None and (
             not self.textures or any(k not in TEXTURE_KINDS or w <= 0 for k, w in self.textures)
         ):

@@ -29,7 +29,9 @@ __all__ = [
     "TEXTURE_KINDS",
     "TRAINING_PHOTOS",
     "Textures",
+    "is_photo",
     "load_photo",
+    "photo_files",
     "modulate",
     "pattern_value",
 ]
@@ -45,6 +47,39 @@ TRAINING_PHOTOS = (
 #: Photographs the training distribution never sees: the evaluation profiles texture with these.
 HELD_OUT_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "retina")
 PHOTOS = TRAINING_PHOTOS + HELD_OUT_PHOTOS
+#: Image files a folder of the user's own photographs contributes (:func:`photo_files`).
+PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+def is_photo(name: str) -> bool:
+    """Whether ``name`` is a photograph :func:`load_photo` reads: one of :data:`PHOTOS`, or an
+    image file (:data:`PHOTO_SUFFIXES`) that exists.
+
+    Example:
+        >>> is_photo("camera"), is_photo("no_such_photo.png")
+        (True, False)
+    """
+    from pathlib import Path
+
+    return name in PHOTOS or (Path(name).suffix.lower() in PHOTO_SUFFIXES and Path(name).is_file())
+
+
+def photo_files(folder) -> tuple[str, ...]:
+    """The image files under ``folder`` (recursively, sorted): a folder of the user's own photos
+    (e.g. ``shared/real/unlabelled``: both views of each scene) as photo textures.
+
+    Raises:
+        ValueError: the folder does not exist or holds no image file.
+    """
+    from pathlib import Path
+
+    root = Path(folder).expanduser()
+    if not root.is_dir():
+        raise ValueError(f"photo folder {root}: not found")
+    files = tuple(str(p.resolve()) for p in sorted(root.rglob("*")) if p.suffix.lower() in PHOTO_SUFFIXES)
+    if not files:
+        raise ValueError(f"photo folder {root}: no image files ({', '.join(PHOTO_SUFFIXES)})")
+    return files
 
 
 @dataclass
@@ -79,7 +114,8 @@ class Textures:
 
 @cache
 def load_photo(name: str, max_side: int = 512) -> torch.Tensor:
-    """A scikit-image photograph as a (1, 3, h, w) float32 image of zero mean and unit deviation.
+    """A photograph as a (1, 3, h, w) float32 image of zero mean and unit deviation: one of
+    scikit-image's (:data:`PHOTOS`), or an image file of the user's (:func:`photo_files`).
 
     Large photographs are area-downsampled to ``max_side``. Loaded once per process.
 
@@ -88,13 +124,19 @@ def load_photo(name: str, max_side: int = 512) -> torch.Tensor:
         >>> photo.shape, abs(float(photo.mean())) < 1e-4, round(float(photo.std()), 3)
         (torch.Size([1, 3, 512, 512]), True, 1.0)
     """
-    if name not in PHOTOS:
-        raise ValueError(f"unknown photo {name!r}; offline photos: {', '.join(PHOTOS)}")
+    if not is_photo(name):
+        raise ValueError(f"unknown photo {name!r}: neither an image file nor an offline photo ({', '.join(PHOTOS)})")
     import numpy as np
-    import skimage.data
 
-    image = np.asarray(getattr(skimage.data, name)(), dtype=np.float32)
-    image = image / (255.0 if image.max() > 1 else 1.0)
+    if name in PHOTOS:
+        import skimage.data
+
+        image = np.asarray(getattr(skimage.data, name)(), dtype=np.float32)
+        image = image / (255.0 if image.max() > 1 else 1.0)
+    else:
+        from kstereo.data.io import read_image
+
+        image = read_image(name)  # float32 in [0, 1]
     tensor = torch.from_numpy(image[..., None] if image.ndim == 2 else image[..., :3]).permute(2, 0, 1)[None]
     tensor = tensor.expand(1, 3, *tensor.shape[-2:]).contiguous()
     factor = max(tensor.shape[-2:]) / max_side
