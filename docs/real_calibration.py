@@ -19,20 +19,12 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+_SOFT_SCREENS = ("logit", "near_edge", "beaten", "beaten_reach")
+_MARGINS = ("peak_margin", "full_search_margin")
 CANDIDATES = {
-    "A": ("logit", "near_edge", "beaten", "beaten_reach"),
-    "B": ("logit", "near_edge", "beaten", "beaten_reach", "peak_margin", "full_search_margin"),
-    "C": (
-        "logit",
-        "near_edge",
-        "beaten",
-        "beaten_reach",
-        "peak_margin",
-        "full_search_margin",
-        "logit*near_edge",
-        "logit*beaten",
-        "logit*beaten_reach",
-    ),
+    "A": _SOFT_SCREENS,
+    "B": (*_SOFT_SCREENS, *_MARGINS),
+    "C": (*_SOFT_SCREENS, *_MARGINS, "logit*near_edge", "logit*beaten", "logit*beaten_reach"),
 }
 CURRENT = "hard screens"
 RENDER_PROFILES = ("active", "sparse", "ambient", "passive", "lowlight", "randomised")
