@@ -11,9 +11,23 @@ from kstereo.training.run import CONFIG_DIR, build
 CONF = Path(CONFIG_DIR)
 
 
+def _own_photos(folder: Path) -> str:
+    """A folder holding one photograph, for the experiments that texture with the user's own."""
+    import numpy as np
+
+    from kstereo.data.io import write_image
+
+    folder.mkdir()
+    write_image(folder / "photo.png", np.random.default_rng(0).random((32, 32, 3)).astype(np.float32), 8)
+    return str(folder)
+
+
 def test_every_experiment_instantiates_without_rendering(experiment, compose_cfg, tmp_path):
     cache = tmp_path / "cache"
-    cfg = compose_cfg(f"+experiment={experiment}", f"data.cache_dir={cache}", f"run_dir={tmp_path / 'run'}")
+    overrides = [f"+experiment={experiment}", f"data.cache_dir={cache}", f"run_dir={tmp_path / 'run'}"]
+    if compose_cfg(f"+experiment={experiment}").data.photo_dir:  # its folder is the user's: give it one
+        overrides.append(f"data.photo_dir={_own_photos(tmp_path / 'photos')}")
+    cfg = compose_cfg(*overrides)
     datamodule, module, trainer = build(cfg)
     assert datamodule.crop == cfg.data.crop and datamodule.batch_size == cfg.data.batch_size
     assert module.model.has_outlier_branch == cfg.model.model.outlier_branch
