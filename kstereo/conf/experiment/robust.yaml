@@ -1,5 +1,5 @@
 # @package _global_
-# The shipped weights' recipe: the paper's model and loss (model/refiner.yaml), trained for
+# The grey-only recipe of the weights shipped before robust_colour: the paper's model and loss (model/refiner.yaml), trained for
 # honest p_out beyond the built-in renderer (issue #12):
 # - data: the domain-randomised render distribution (profile `randomised`: projector on and
 #   off, dot densities 5-50%, photographs and repetitive textures, exposure, gain, gamma,
