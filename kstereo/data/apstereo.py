@@ -13,7 +13,10 @@ from torch.utils.data import Dataset
 
 from kstereo.data.io import DataError, grey_tensor, read_image, read_pfm
 
-__all__ = ["ApStereoDataset", "holdout_names", "scene_of"]
+__all__ = ["MODALITIES", "ApStereoDataset", "holdout_names", "scene_of"]
+
+#: The frames of a scene: the active grey (NIR) ones and the passive colour (RGB) ones.
+MODALITIES = ("nir", "rgb")
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 #: Public loaders of the real set treat 0 < d < 5000 as valid ground truth.
@@ -54,7 +57,7 @@ class ApStereoDataset(Dataset):
     """
 
     def __init__(self, root: str | Path, split: str = "training", modality: str = "nir") -> None:
-        if modality not in ("nir", "rgb"):
+        if modality not in MODALITIES:
             raise ValueError(f"modality must be 'nir' or 'rgb', got {modality!r}")
         self.root = Path(root)
         self.split = split

@@ -10,7 +10,7 @@ from pathlib import Path
 import lightning as L
 from torch.utils.data import ConcatDataset, DataLoader
 
-from kstereo.data.apstereo import ApStereoDataset, holdout_names
+from kstereo.data.apstereo import MODALITIES, ApStereoDataset, holdout_names
 from kstereo.data.augment import PhotometricJitter
 from kstereo.data.cache import MatchedCache, RandomCrops
 from kstereo.data.io import DataError
@@ -26,9 +26,6 @@ log = logging.getLogger(__name__)
 def default_cache_dir() -> Path:
     """``$KSTEREO_CACHE`` or ``~/.cache/kstereo``."""
     return Path(os.environ.get("KSTEREO_CACHE", Path.home() / ".cache" / "kstereo"))
-
-
-MODALITIES = ("nir", "rgb")
 
 
 def _check_settings(profile: str, crop: int, jitter: str, modalities, **counts: int) -> None:

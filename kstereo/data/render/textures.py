@@ -70,6 +70,20 @@ def photo_files(folder) -> tuple[str, ...]:
 
     Raises:
         ValueError: the folder does not exist or holds no image file.
+
+    Example:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> import numpy as np
+        >>> from kstereo.data.io import write_image
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> write_image(folder / "wall.png", np.full((8, 8, 3), 0.5, np.float32), 8)
+        >>> [Path(f).name for f in photo_files(folder)]
+        ['wall.png']
+        >>> photo_files("no/such/folder")
+        Traceback (most recent call last):
+        ...
+        ValueError: photo folder no/such/folder: not found
     """
     from pathlib import Path
 
