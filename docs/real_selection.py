@@ -17,6 +17,10 @@ The rule was fixed before any figure of it was seen (``docs/results/real_scenes.
   wins.
 
 The test part is measured afterwards, for the chosen and the current default only.
+
+``--edges`` runs the later rule of ``docs/results/real_edges/README.md`` on the same matrix and
+by the same test: the discontinuity margin per side of a raw step (:data:`EDGE_CANDIDATES`),
+the other settings those in force (:data:`IN_FORCE`).
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ FULL_SEARCH = ((0.0, 0), (0.0, 3), (None, 0))  # (min_full_search_margin, full_s
 DEFAULT = {"min_peak_margin": 0.2, "discontinuity_margin": 3, "min_full_search_margin": 0.0, "full_search_reach": 0}
 # What the first run chose, the default since: the reference of a rerun (``--rerun``) with new weights.
 CHOSEN = {"min_peak_margin": 0.0, "discontinuity_margin": 3, "min_full_search_margin": 0.0, "full_search_reach": 3}
+# In force since the rerun (reach 0); the reference of the edge rule (``--edges``).
+IN_FORCE = {**CHOSEN, "full_search_reach": 0, "low_side_margin": None}
+EDGE_MARGINS = ((3, None), (3, 2), (3, 1), (3, 0), (2, None), (2, 1), (2, 0))  # (margin, low-side margin)
 GROSS_CAP = 0.010
 TIE = 0.005
 
@@ -39,7 +46,9 @@ TIE = 0.005
 def candidate_name(settings: dict) -> str:
     full = settings["min_full_search_margin"]
     check = "off" if full is None else f"reach {settings['full_search_reach']}"
-    return f"peak {settings['min_peak_margin']:g}, edges {settings['discontinuity_margin']}, full search {check}"
+    low = settings.get("low_side_margin")
+    edges = f"{settings['discontinuity_margin']}" + ("" if low is None else f" (low side {low})")
+    return f"peak {settings['min_peak_margin']:g}, edges {edges}, full search {check}"
 
 
 def candidates() -> list[dict]:
@@ -49,7 +58,14 @@ def candidates() -> list[dict]:
     ]
 
 
-def choose(rows: dict[str, dict[str, dict]], reference: dict = DEFAULT) -> tuple[str, list[str]]:
+def edge_candidates() -> list[dict]:
+    """The edge rule's candidates: :data:`IN_FORCE` with each of :data:`EDGE_MARGINS`."""
+    return [{**IN_FORCE, "discontinuity_margin": m, "low_side_margin": low} for m, low in EDGE_MARGINS]
+
+
+def choose(
+    rows: dict[str, dict[str, dict]], reference: dict = DEFAULT, pool: list[dict] | None = None
+) -> tuple[str, list[str]]:
     """The rule above on a validation matrix ``rows[dataset][candidate]``, against the
     ``reference`` selection (the default then in force); returns the chosen candidate and a line
     per candidate saying why it was kept or refused."""
@@ -72,8 +88,8 @@ def choose(rows: dict[str, dict[str, dict]], reference: dict = DEFAULT) -> tuple
     tied = [n for n, d in admissible.items() if d >= best - TIE]
 
     def changes(name: str) -> int:
-        settings = next(c for c in candidates() if candidate_name(c) == name)
-        return sum(settings[k] != v for k, v in reference.items())
+        settings = next(c for c in (pool or candidates()) if candidate_name(c) == name)
+        return sum(settings.get(k) != v for k, v in reference.items())
 
     return min(tied, key=changes), notes
 
@@ -88,6 +104,7 @@ def main() -> None:
     parser.add_argument(
         "--rerun", action="store_true", help="the default in force is the first run's choice (new weights)"
     )
+    parser.add_argument("--edges", action="store_true", help="the edge rule: a margin per side of a raw step")
     args = parser.parse_args()
 
     from kstereo.core.memory import reuse_freed_memory
@@ -95,13 +112,15 @@ def main() -> None:
     from kstereo.inference import Selection, StereoPipeline
 
     reuse_freed_memory()
-    chosen = [c for c in candidates() if args.only is None or candidate_name(c) in args.only]
+    pool = edge_candidates() if args.edges else candidates()
+    chosen = [c for c in pool if args.only is None or candidate_name(c) in args.only]
     pipelines = {candidate_name(c): StereoPipeline.from_pretrained(160, Selection(**c)) for c in chosen}
     output = Path(args.output)
     domain_matrix(pipelines, output, args.count, split=args.split, real_root=args.real_root)
     if args.split == "validation":
         rows = json.loads((output / "domains.json").read_text())
-        winner, notes = choose(rows, CHOSEN if args.rerun else DEFAULT)
+        reference = IN_FORCE if args.edges else CHOSEN if args.rerun else DEFAULT
+        winner, notes = choose(rows, reference, pool)
         lines = ["# The rule's decision", "", *notes, "", f"Chosen: {winner}", ""]
         (output / "decision.md").write_text("\n".join(lines))
         print("\n".join(notes), f"\nchosen: {winner}", sep="\n")

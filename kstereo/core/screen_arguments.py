@@ -47,8 +47,9 @@ def pixels_setting(text: str) -> int:
 
 
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--discontinuity-margin``, ``--min-peak-margin``, ``--min-full-search-margin``,
-    ``--hard-screens`` and ``--full-search-reach``, with the library's defaults.
+    """``--discontinuity-margin``, ``--low-side-margin``, ``--min-peak-margin``,
+    ``--min-full-search-margin``, ``--hard-screens`` and ``--full-search-reach``, with the
+    library's defaults.
 
     Example:
         >>> parser = argparse.ArgumentParser()
@@ -63,6 +64,13 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="never validate pixels this close (px) to a step of the raw disparity or the frame edge (window "
         "fattening; default: half the matcher's window, 3 for the shipped weights); 0: no such screen",
+    )
+    parser.add_argument(
+        "--low-side-margin",
+        type=pixels_setting,
+        default=None,
+        help="the discontinuity margin on a step's low-disparity side, where window fattening does not err "
+        "(px, at most --discontinuity-margin); default: the same margin on both sides",
     )
     parser.add_argument(
         "--min-peak-margin",

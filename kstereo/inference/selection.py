@@ -88,6 +88,12 @@ def check_screens(min_peak_margin: float, min_full_search_margin: float | None, 
         raise ValueError("full_search_reach > 0 needs the full-search check: min_full_search_margin is None")
 
 
+def _near_edge(disparity: torch.Tensor, margin: int, low_side_margin: int | None) -> torch.Tensor:
+    """Near a raw-disparity step (``low_side_margin`` on its low side) or the frame's edge."""
+    low = None if low_side_margin is None else min(low_side_margin, margin)
+    return near_discontinuity(disparity, margin, low_side_margin=low) | near_frame_edge(disparity, margin)
+
+
 def _check_map(x: torch.Tensor, name: str, like: torch.Tensor) -> None:
     check_shape(x, name, ["B", "1", "H", "W"])
     if x.shape != like.shape:
@@ -103,6 +109,7 @@ def screen_p_out(
     full_search_margin: torch.Tensor | None = None,
     min_full_search_margin: float | None = None,
     full_search_reach: int = 0,
+    low_side_margin: int | None = None,
 ) -> torch.Tensor:
     """``p_out`` where a pixel may be validated, ``inf`` within ``margin`` of a raw-disparity step
     or of the frame's edge (where the window hangs over the border), with ``peak_margin`` where
@@ -116,6 +123,9 @@ def screen_p_out(
     refuses the background pixels whose windows see the background alone, but the ones within
     half a window of the true edge still match the foreground best and pass it. They lie within
     ``window // 2`` of a refused pixel, with no step of the raw map nearby.
+
+    ``low_side_margin`` narrows the margin on a step's low-disparity side, where window
+    fattening does not err (:func:`~kstereo.matching.discontinuities.near_discontinuity`).
 
     ``screen_p_out(...) <= threshold`` is the semi-dense map; ``margin=0``,
     ``min_peak_margin=0`` and ``min_full_search_margin=None`` return ``p_out``.
@@ -144,7 +154,7 @@ def screen_p_out(
     check_screens(min_peak_margin, min_full_search_margin, full_search_reach)
     if full_search_reach is None:
         raise ValueError("screen_p_out needs a whole full_search_reach (Selection.reach resolves its default)")
-    refused = near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin) if margin else None
+    refused = _near_edge(disparity, margin, low_side_margin) if margin else None
     if min_peak_margin > 0:
         if peak_margin is None:
             raise ValueError("min_peak_margin > 0 needs the peak_margin map (the matcher's peak_margin cue)")
@@ -168,7 +178,8 @@ def screen_p_out(
 #: the network's ``logit(p_out)``; near a raw-disparity step or the frame's edge; the
 #: full-search check failing; within its reach of such a pixel; the coarsest level's peak
 #: margin (clamped to [0, 1]); the full-search margin (clamped to [-1, 1]); the logit's
-#: products with the three screens.
+#: products with the three screens; no screen refusing the pixel; the logit there alone (a
+#: screened pixel's ``p_out`` then does not depend on the network); near an edge and beaten.
 SCREEN_FEATURES = (
     "logit",
     "near_edge",
@@ -179,6 +190,9 @@ SCREEN_FEATURES = (
     "logit*near_edge",
     "logit*beaten",
     "logit*beaten_reach",
+    "unscreened",
+    "logit*unscreened",
+    "near_edge*beaten",
 )
 _FULL_SEARCH_FEATURES = ("beaten", "beaten_reach", "full_search_margin")
 
@@ -211,6 +225,7 @@ def screen_features(
     full_search_margin: torch.Tensor | None = None,
     min_full_search_margin: float | None = 0.0,
     full_search_reach: int = 0,
+    low_side_margin: int | None = None,
 ) -> torch.Tensor:
     """The evidence :data:`SCREEN_FEATURES` ``names`` of every pixel, one channel each, in
     ``p_out``'s dtype: what a :class:`ScreenCalibration` weighs.
@@ -236,13 +251,20 @@ def screen_features(
     maps: dict[str, torch.Tensor] = {}
     logit = torch.logit(p_out.clamp(0.0, 1.0), eps=1e-6).clamp(-_LOGIT_LIMIT, _LOGIT_LIMIT)
     maps["logit"] = logit
-    if _reads(names, ("near_edge",)):
-        near = near_discontinuity(disparity, margin) | near_frame_edge(disparity, margin)
-        maps["near_edge"] = near.to(p_out.dtype)
+    if _reads(names, ("near_edge", "unscreened")):
+        maps["near_edge"] = _near_edge(disparity, margin, low_side_margin).to(p_out.dtype)
     if _reads(names, _FULL_SEARCH_FEATURES):
         beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
         maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
         maps["full_search_margin"] = full_search_margin.to(p_out.dtype).clamp(-1.0, 1.0)
+    if _reads(names, ("unscreened",)):
+        screened = maps["near_edge"] > 0
+        if min_full_search_margin is not None:
+            if "beaten" not in maps:
+                beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
+                maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
+            screened = screened | (maps["beaten"] > 0) | (maps["beaten_reach"] > 0)
+        maps["unscreened"] = (~screened).to(p_out.dtype)
     if "peak_margin" in names:
         if peak_margin is None:
             raise ValueError("the peak_margin feature needs the peak_margin map (the matcher's peak_margin cue)")
@@ -265,9 +287,13 @@ class ScreenCalibration:
         features: names of :data:`SCREEN_FEATURES`, ``"logit"`` among them.
         weights: one weight per feature.
         bias: the constant term.
-        discontinuity_margin, min_full_search_margin, full_search_reach: the screens' settings
-            the features were computed with; a :class:`Selection` holding this calibration must
-            have the same (its features would mean something else).
+        discontinuity_margin, min_full_search_margin, full_search_reach, low_side_margin: the
+            screens' settings the features were computed with; a :class:`Selection` holding this
+            calibration must have the same (its features would mean something else).
+
+    A calibration whose only network term is ``logit*unscreened`` gives a screened pixel a
+    ``p_out`` that the network cannot change (:attr:`screened_independent`): the pipeline then
+    refines only the pixels that can pass the threshold.
 
     Example:
         >>> cal = ScreenCalibration(("logit", "near_edge"), (1.0, 4.0), 0.0, 1, None, 0)
@@ -282,25 +308,34 @@ class ScreenCalibration:
     discontinuity_margin: int
     min_full_search_margin: float | None
     full_search_reach: int
+    low_side_margin: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "features", tuple(self.features))
         object.__setattr__(self, "weights", tuple(float(w) for w in self.weights))
         unknown = [n for n in self.features if n not in SCREEN_FEATURES]
-        if unknown or "logit" not in self.features:
-            raise ValueError(f"features must be names of SCREEN_FEATURES with 'logit' among them, got {self.features}")
+        if unknown or not _reads(self.features, ("logit",)):
+            raise ValueError(f"features must be names of SCREEN_FEATURES that read 'logit', got {self.features}")
         if len(self.weights) != len(self.features):
             raise ValueError(f"{len(self.weights)} weights for {len(self.features)} features {self.features}")
         for w in (*self.weights, self.bias):
             check_finite_number(w, "a calibration weight")
         check_finite_number(self.discontinuity_margin, "discontinuity_margin", minimum=0, integer=True)
         check_screens(0.0, self.min_full_search_margin, self.full_search_reach)
+        if self.low_side_margin is not None:
+            check_finite_number(self.low_side_margin, "low_side_margin", minimum=0, integer=True)
         if self.min_full_search_margin is None and _reads(self.features, _FULL_SEARCH_FEATURES):
             raise ValueError("the full-search features need min_full_search_margin (the check)")
 
     @property
     def needs_peak_margin(self) -> bool:
         return "peak_margin" in self.features
+
+    @property
+    def screened_independent(self) -> bool:
+        """Whether a screened pixel's ``p_out`` is independent of the network's (the network
+        enters as ``logit*unscreened`` alone)."""
+        return all(name == "logit*unscreened" for name in self.features if "logit" in name.split("*"))
 
     def __call__(
         self,
@@ -319,6 +354,7 @@ class ScreenCalibration:
             full_search_margin,
             self.min_full_search_margin,
             self.full_search_reach,
+            self.low_side_margin,
         )
         weights = torch.tensor(self.weights, dtype=features.dtype, device=features.device).view(1, -1, 1, 1)
         return torch.sigmoid((features * weights).sum(1, keepdim=True) + self.bias)
@@ -349,6 +385,9 @@ class Selection:
             default): the calibration stored with the weights
             (:meth:`~kstereo.inference.StereoPipeline.from_checkpoint` resolves it), hard
             screens where they have none.
+        low_side_margin: the discontinuity margin on a step's low-disparity side, where window
+            fattening does not err (:func:`~kstereo.matching.discontinuities.near_discontinuity`);
+            ``None``: the discontinuity margin on both sides; more than it counts as it.
 
     Example:
         >>> selection = Selection(min_full_search_margin=None)
@@ -367,9 +406,12 @@ class Selection:
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN
     full_search_reach: int | None = FULL_SEARCH_REACH
     screen_calibration: ScreenCalibration | Mapping | str | None = "weights"
+    low_side_margin: int | None = None
 
     def __post_init__(self) -> None:
         check_probability(self.threshold, "threshold")
+        if self.low_side_margin is not None:
+            check_finite_number(self.low_side_margin, "low_side_margin", minimum=0, integer=True)
         if self.discontinuity_margin is not None:
             check_finite_number(self.discontinuity_margin, "discontinuity_margin", minimum=0, integer=True)
         check_screens(self.min_peak_margin, self.min_full_search_margin, self.full_search_reach)
@@ -409,11 +451,12 @@ class Selection:
         if not self.calibrated:
             return
         cal = self.screen_calibration
-        asked = (margin, self.min_full_search_margin, reach)
-        fitted = (cal.discontinuity_margin, cal.min_full_search_margin, cal.full_search_reach)
+        asked = (margin, self.min_full_search_margin, reach, self.low_side_margin)
+        fitted = (cal.discontinuity_margin, cal.min_full_search_margin, cal.full_search_reach, cal.low_side_margin)
         if asked != fitted:
             raise ValueError(
-                "the p_out calibration was fitted with (discontinuity margin, full-search margin, reach) = "
+                "the p_out calibration was fitted with (discontinuity margin, full-search margin, reach, "
+                "low-side margin) = "
                 f"{fitted}, this selection asks for {asked}: keep those settings, or choose hard screens "
                 "(screen_calibration=None, --hard-screens)"
             )
@@ -460,6 +503,7 @@ class Selection:
             full_search_margin,
             self.min_full_search_margin,
             self.reach(window),
+            self.low_side_margin,
         )
 
     def candidates(
@@ -470,7 +514,10 @@ class Selection:
         full_search_margin: torch.Tensor | None = None,
     ) -> torch.Tensor | None:
         """The pixels no hard screen refuses, whatever ``p_out``: the only ones the map can
-        validate. ``None`` with a calibration, where the screens are evidence and any pixel may count.
+        validate. With a calibration: ``None`` where the screens are evidence and any pixel may
+        count; where a screened pixel's ``p_out`` does not depend on the network
+        (:attr:`ScreenCalibration.screened_independent`), the unscreened pixels and the screened
+        ones whose calibrated ``p_out`` passes the threshold.
 
         Example:
             >>> d = torch.tensor([5.0, 5, 5, 5, 5, 9, 9, 9, 9, 9]).repeat(1, 1, 3, 1)
@@ -478,7 +525,16 @@ class Selection:
             [False, True, True, False, False, False, False, True, True, False]
         """
         if self.calibrated:
-            return None
+            cal = self.screen_calibration
+            if not cal.screened_independent:
+                return None
+            self.check(window)
+            any_p = torch.full_like(raw_disparity, 0.5)
+            unscreened = screen_features(any_p, raw_disparity, cal.discontinuity_margin, ("unscreened",), None,
+                                         full_search_margin, cal.min_full_search_margin, cal.full_search_reach,
+                                         cal.low_side_margin)  # fmt: skip
+            passing = cal(any_p, raw_disparity, peak_margin, full_search_margin) <= self.threshold
+            return (unscreened > 0) | passing
         screened = self.screen(torch.zeros_like(raw_disparity), raw_disparity, window, peak_margin, full_search_margin)
         return torch.isfinite(screened)
 
@@ -503,7 +559,8 @@ class Selection:
             features = ", ".join(f for f in self.screen_calibration.features if f != "logit") or "none"
             return f"{parts[0]}, p_out calibrated with the screens as evidence ({features}; margin {margin} px)"
         if margin:
-            parts.append(f"more than {margin} px from a step of the raw disparity or the frame edge")
+            low = "" if self.low_side_margin is None else f" ({min(self.low_side_margin, margin)} px on its low side)"
+            parts.append(f"more than {margin} px from a step of the raw disparity{low} or the frame edge")
         if self.min_peak_margin:
             parts.append(f"peak margin >= {self.min_peak_margin}")
         if self.min_full_search_margin is not None:

@@ -44,15 +44,26 @@ def discontinuity_margin(margin: int | None, window: int) -> int:
     return margin
 
 
-def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) -> torch.Tensor:
+def near_discontinuity(
+    disparity: torch.Tensor, margin: int, jump: float = 1.0, low_side_margin: int | None = None
+) -> torch.Tensor:
     """``True`` within ``margin`` px (Chebyshev) of a step larger than ``jump`` in ``disparity``.
 
     Both pixels of a step count as on it; ``margin=0`` flags those alone.
+
+    Window fattening errs on one side of a step only: a background pixel beside a depth edge
+    takes the foreground's larger disparity, so the raw step lands inside the background and the
+    wrong pixels lie on its high-disparity side. With ``low_side_margin`` a pixel that has a
+    disparity higher than its own by more than ``jump`` within ``margin + 1`` px (it lies on a
+    step's low side) is flagged only within ``low_side_margin`` px of the step; the high side keeps
+    ``margin``.
 
     Args:
         disparity: a raw disparity map.
         margin: reach around each step, px.
         jump: the smallest step between neighbours (px) that counts as a discontinuity.
+        low_side_margin: reach on a step's low-disparity side, at most ``margin``; ``None``:
+            ``margin`` on both sides.
 
     Shape:
         - Input: :math:`(B, 1, H, W)`
@@ -64,17 +75,35 @@ def near_discontinuity(disparity: torch.Tensor, margin: int, jump: float = 1.0) 
         [0, 0, 1, 1, 1, 1, 0, 0]
         >>> near_discontinuity(d, 1, jump=4.0).any().item()  # a 4 px step is not larger than 4
         False
+        >>> near_discontinuity(d, 2, low_side_margin=0)[0, 0, 0].int().tolist()  # 5 is the low side
+        [0, 0, 0, 1, 1, 1, 1, 0]
     """
     check_shape(disparity, "disparity", ["B", "1", "H", "W"])
     check_float_tensor(disparity, "disparity")
     check_finite_number(margin, "margin", minimum=0, integer=True)
     check_finite_number(jump, "jump", minimum=0.0)
+    if low_side_margin is not None:
+        check_finite_number(low_side_margin, "low_side_margin", minimum=0, integer=True)
+        if low_side_margin > margin:
+            raise ValueError(f"low_side_margin ({low_side_margin}) must be at most margin ({margin})")
     steps_x = (disparity[..., :, 1:] - disparity[..., :, :-1]).abs() > jump
     steps_y = (disparity[..., 1:, :] - disparity[..., :-1, :]).abs() > jump
     on_step = (
         F.pad(steps_x, (1, 0)) | F.pad(steps_x, (0, 1)) | F.pad(steps_y, (0, 0, 1, 0)) | F.pad(steps_y, (0, 0, 0, 1))
     )
-    return dilate_mask(on_step, margin) if margin else on_step
+    near = dilate_mask(on_step, margin) if margin else on_step
+    if low_side_margin is None or low_side_margin == margin:
+        return near
+    # the step's high pixel lies one px past its low one: look margin + 1 px far
+    low_side = _local_max(disparity, margin + 1) - disparity > jump
+    return (near & ~low_side) | (dilate_mask(on_step, low_side_margin) if low_side_margin else on_step)
+
+
+def _local_max(x: torch.Tensor, margin: int) -> torch.Tensor:
+    """The maximum over each ``2 margin + 1`` square, as two 1D passes (the frame's border pads nothing)."""
+    k = 2 * margin + 1
+    rows = F.max_pool2d(x, (1, k), stride=1, padding=(0, margin))
+    return F.max_pool2d(rows, (k, 1), stride=1, padding=(margin, 0))
 
 
 def near_frame_edge(like: torch.Tensor, margin: int) -> torch.Tensor:
@@ -94,6 +123,7 @@ class NearDiscontinuity(nn.Module):
         margin: reach around each step, px (``window // 2`` of the matcher: how far window
             fattening reaches).
         jump: the smallest step (px) that counts.
+        low_side_margin: reach on a step's low-disparity side (:func:`near_discontinuity`).
 
     Shape:
         - Input: :math:`(B, 1, H, W)`
@@ -104,14 +134,15 @@ class NearDiscontinuity(nn.Module):
         False
     """
 
-    def __init__(self, margin: int, jump: float = 1.0) -> None:
+    def __init__(self, margin: int, jump: float = 1.0, low_side_margin: int | None = None) -> None:
         super().__init__()
         check_finite_number(margin, "margin", minimum=0, integer=True)
         check_finite_number(jump, "jump", minimum=0.0)
-        self.margin, self.jump = margin, float(jump)
+        self.margin, self.jump, self.low_side_margin = margin, float(jump), low_side_margin
+        near_discontinuity(torch.zeros(1, 1, 1, 1), margin, jump, low_side_margin)  # the settings' checks
 
     def forward(self, disparity: torch.Tensor) -> torch.Tensor:
-        return near_discontinuity(disparity, self.margin, self.jump)
+        return near_discontinuity(disparity, self.margin, self.jump, self.low_side_margin)
 
     def extra_repr(self) -> str:
-        return f"margin={self.margin}, jump={self.jump}"
+        return f"margin={self.margin}, jump={self.jump}, low_side_margin={self.low_side_margin}"

@@ -424,6 +424,31 @@ def test_a_calibrated_selection_refines_every_pixel():
     assert Selection(**hard).candidates(flat, 7).any()
 
 
+def test_screened_rates_refine_the_pixels_that_can_pass_alone_and_keep_the_map(pair):
+    # a calibration that gives screened pixels fixed rates: the network cannot change their p_out
+    from kstereo.inference.selection import ScreenCalibration
+
+    _, scene = pair
+    left, right = scene["left"][None], scene["right"][None]
+    torch.manual_seed(0)
+    refiner = BayesianRefiner(radius=3).eval()
+    with torch.no_grad():
+        for p in refiner.parameters():
+            p.normal_(0.0, 0.3)
+    features = ("logit*unscreened", "near_edge", "beaten", "near_edge*beaten")
+    cal = ScreenCalibration(features, (1.0, -1.5, 0.5, 1.0), 0.0, 3, 0.0, FULL_SEARCH_REACH, 1)
+    for t in (0.5, 0.1):  # near an edge (0.18) passes 0.5, not 0.1
+        selection = Selection(t, screen_calibration=cal, low_side_margin=1)
+        some = StereoPipeline(refiner, 24, selection, levels=2)
+        every = StereoPipeline(refiner, 24, selection, levels=2, candidates_only=False)
+        a, b = some(left, right), every(left, right)
+        candidates = some.candidates(some.match(left, right))
+        assert 0 < candidates.float().mean() < 1
+        assert torch.equal(a.validated, b.validated) and torch.equal(a.validated, a.p_out <= t)
+        torch.testing.assert_close(a.p_out, b.p_out, atol=5e-6, rtol=0)  # screened: the same rates
+        assert torch.equal(a.disparity[~candidates], a.raw_disparity[~candidates])
+
+
 def test_candidates_only_must_be_a_bool():
     with pytest.raises(TypeError, match="candidates_only must be True or False"):
         StereoPipeline(BayesianRefiner(), 24, candidates_only="yes")

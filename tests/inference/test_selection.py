@@ -120,6 +120,7 @@ def test_selection_equals_screen_p_out_with_its_settings():
         "min_full_search_margin": 0.0,
         "full_search_reach": 1,
         "screen_calibration": "weights",  # unresolved: no weights file behind it
+        "low_side_margin": None,
     }
     assert "within 1 px" in selection.describe(5) and "more than 2 px" in selection.describe(5)
 
@@ -218,7 +219,7 @@ def test_a_calibration_refuses_other_screen_settings_and_the_peak_screen():
         Selection(min_peak_margin=0.2, screen_calibration=cal)
     with pytest.raises(ValueError, match="calibration must be"):
         Selection(screen_calibration="shipped")
-    with pytest.raises(ValueError, match="'logit' among them"):
+    with pytest.raises(ValueError, match="that read 'logit'"):
         ScreenCalibration(("near_edge",), (1.0,), 0.0, 3, 0.0, 3)
     with pytest.raises(ValueError, match="2 weights for 1 features"):
         ScreenCalibration(("logit",), (1.0, 2.0), 0.0, 3, 0.0, 3)
@@ -237,3 +238,49 @@ def test_a_calibration_round_trips_through_the_settings_as_json():
     stored = settings["screen_calibration"]
     assert Selection().with_stored_calibration(stored) == Selection(screen_calibration=calibration())
     assert Selection(screen_calibration=None).with_stored_calibration(stored).screen_calibration is None
+
+
+def test_a_low_side_margin_is_the_selections_setting_and_screen_p_outs():
+    d, p = step(), torch.rand(1, 1, 6, 20) * 0.01
+    selection = Selection(discontinuity_margin=2, min_full_search_margin=None, low_side_margin=0)
+    expected = screen_p_out(p, d, 2, low_side_margin=0)
+    assert torch.equal(selection.screen(p, d, 7), expected)
+    assert torch.isinf(expected[..., 2:4, 9:13]).all() and not torch.isinf(expected[..., 2:4, 6:9]).any()
+    assert selection.settings(7)["low_side_margin"] == 0 and "0 px on its low side" in selection.describe(7)
+    wider = Selection(discontinuity_margin=1, min_full_search_margin=None, low_side_margin=2)  # counts as 1
+    assert torch.equal(wider.screen(p, d, 7), Selection(discontinuity_margin=1, min_full_search_margin=None).screen(p, d, 7))
+    with pytest.raises(ValueError, match="low_side_margin"):
+        Selection(low_side_margin=-1)
+
+
+def rates(margin=2, reach=1, low=None):
+    """A calibration that gives screened pixels fixed rates: near an edge 0.2, beaten 0.5."""
+    logit = torch.logit(torch.tensor([0.2, 0.5])).tolist()
+    return ScreenCalibration(("logit*unscreened", "near_edge", "beaten", "beaten_reach"), (1.0, logit[0], logit[1], 0.0),
+                             0.0, margin, 0.0, reach, low)  # fmt: skip
+
+
+def test_screened_pixels_can_take_rates_the_network_cannot_change():
+    d, p = step(8, 20), torch.rand(1, 1, 8, 20) * 0.98 + 0.01
+    full = full_search_map(d)
+    cal = rates()
+    assert cal.screened_independent and not calibration().screened_independent
+    out = cal(p, d, full_search_margin=full)
+    unscreened = screen_features(p, d, 2, ("unscreened",), None, full, 0.0, 1)[0, 0].bool()
+    torch.testing.assert_close(out[0, 0][unscreened], p[0, 0][unscreened])  # the network's p_out
+    assert torch.equal(cal(torch.rand_like(p), d, full_search_margin=full)[0, 0][~unscreened], out[0, 0][~unscreened])
+    near = screen_features(p, d, 2, ("near_edge",))[0, 0].bool()
+    torch.testing.assert_close(out[0, 0][near & unscreened.logical_not()].unique()[0], torch.tensor(0.2))
+    for t, can_pass in ((0.05, unscreened), (0.3, unscreened | near)):
+        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=cal)
+        candidates = chosen.candidates(d, 7, full_search_margin=full)
+        assert torch.equal(candidates[0, 0], can_pass)
+        assert torch.equal(chosen.validated(p, d, 7, full_search_margin=full) & ~candidates, torch.zeros_like(candidates))
+    assert Selection(0.05, 2, full_search_reach=1, screen_calibration=calibration()).candidates(d, 7) is None
+
+
+def test_a_rates_calibration_knows_its_low_side_margin():
+    cal = rates(low=0)
+    Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=cal, low_side_margin=0).check(7)
+    with pytest.raises(ValueError, match="low-side margin"):
+        Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=cal).check(7)

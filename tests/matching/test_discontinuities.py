@@ -32,7 +32,27 @@ class TestNearDiscontinuity:
         d = step().transpose(-1, -2).contiguous()
         assert near_discontinuity(d, 1)[0, 0, 8:12].all() and not near_discontinuity(d, 1)[0, 0, :8].any()
 
+    @pytest.mark.parametrize("low", [0, 1, 2])
+    def test_the_low_side_keeps_its_own_margin(self, low):
+        out = near_discontinuity(step(), 3, low_side_margin=low)[0, 0]  # 5 left of column 10, 9 from it
+        columns = out.any(0).nonzero().flatten().tolist()
+        assert columns == list(range(9 - low, 14))  # the high side keeps 3 px past its step pixel
+        assert out[:, columns].all()
+        mirrored = near_discontinuity(step().flip(-1), 3, low_side_margin=low)[0, 0]
+        assert torch.equal(mirrored, out.flip(-1))  # the side is the disparity's, not the direction's
+        assert torch.equal(near_discontinuity(step(), 3, low_side_margin=3), near_discontinuity(step(), 3))
+
+    def test_a_raised_band_keeps_its_middle_and_its_surroundings(self):
+        d = torch.full((1, 1, 5, 30), 5.0)
+        d[..., 10:20] = 9.0  # a raised band: its surroundings are the low sides, its inside the high one
+        out = near_discontinuity(d, 2, low_side_margin=0)[0, 0, 2]
+        assert out.nonzero().flatten().tolist() == [9, 10, 11, 12, 17, 18, 19, 20]
+
     def test_exceptions(self):
+        with pytest.raises(ValueError, match="low_side_margin \\(3\\) must be at most margin \\(2\\)"):
+            near_discontinuity(step(), 2, low_side_margin=3)
+        with pytest.raises(ValueError, match="low_side_margin"):
+            NearDiscontinuity(2, low_side_margin=-1)
         with pytest.raises(ValueError, match="disparity must have shape"):
             near_discontinuity(torch.zeros(1, 2, 4, 4), 1)
         with pytest.raises(TypeError, match="disparity"):
@@ -45,12 +65,13 @@ class TestNearDiscontinuity:
     def test_module_equals_function(self):
         d = torch.randint(0, 6, (2, 1, 12, 13)).float()
         assert torch.equal(NearDiscontinuity(2, jump=2.0)(d), near_discontinuity(d, 2, 2.0))
+        assert torch.equal(NearDiscontinuity(2, low_side_margin=1)(d), near_discontinuity(d, 2, low_side_margin=1))
         assert "margin=2" in repr(NearDiscontinuity(2, jump=2.0))
 
     def test_dynamo(self):
         d = torch.randint(0, 6, (1, 1, 12, 13)).float()
-        compiled = torch.compile(NearDiscontinuity(2), backend="eager")
-        assert torch.equal(compiled(d), near_discontinuity(d, 2))
+        compiled = torch.compile(NearDiscontinuity(2, low_side_margin=0), backend="eager")
+        assert torch.equal(compiled(d), near_discontinuity(d, 2, low_side_margin=0))
 
 
 def test_discontinuity_margin_defaults_to_half_the_window():
