@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["add_screen_arguments", "full_search_margin_setting", "pixels_setting"]
+__all__ = ["add_screen_arguments", "full_search_margin_setting", "low_side_setting", "pixels_setting"]
 
 
 def full_search_margin_setting(text: str) -> float | None:
@@ -46,6 +46,17 @@ def pixels_setting(text: str) -> int:
     return value
 
 
+def low_side_setting(text: str) -> int | None:
+    """``--low-side-margin``'s value: whole pixels, or ``same`` (``None``: the discontinuity
+    margin on both sides).
+
+    Example:
+        >>> low_side_setting("1"), low_side_setting("same")
+        (1, None)
+    """
+    return None if text.strip().lower() in ("same", "none") else pixels_setting(text)
+
+
 def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
     """``--discontinuity-margin``, ``--low-side-margin``, ``--min-peak-margin``,
     ``--min-full-search-margin``, ``--hard-screens`` and ``--full-search-reach``, with the
@@ -55,22 +66,23 @@ def add_screen_arguments(parser: argparse.ArgumentParser) -> None:
         >>> parser = argparse.ArgumentParser()
         >>> add_screen_arguments(parser)
         >>> args = parser.parse_args(["--min-full-search-margin", "off"])
-        >>> args.discontinuity_margin, args.min_peak_margin, args.min_full_search_margin, args.full_search_reach
-        (None, 0.0, None, 0)
+        >>> args.discontinuity_margin, args.low_side_margin, args.min_peak_margin, args.min_full_search_margin
+        (2, 1, 0.0, None)
     """
     parser.add_argument(
         "--discontinuity-margin",
         type=pixels_setting,
-        default=None,
+        default=2,
         help="never validate pixels this close (px) to a step of the raw disparity or the frame edge (window "
-        "fattening; default: half the matcher's window, 3 for the shipped weights); 0: no such screen",
+        "fattening; default 2, chosen on real and rendered validation scenes; 3 is half the shipped weights' "
+        "window); 0: no such screen",
     )
     parser.add_argument(
         "--low-side-margin",
-        type=pixels_setting,
-        default=None,
+        type=low_side_setting,
+        default=1,
         help="the discontinuity margin on a step's low-disparity side, where window fattening does not err "
-        "(px, at most --discontinuity-margin); default: the same margin on both sides",
+        "(px, at most --discontinuity-margin; default 1); 'same': --discontinuity-margin on both sides",
     )
     parser.add_argument(
         "--min-peak-margin",

@@ -187,7 +187,7 @@ class StereoPipeline(nn.Module):
 
         Example:
             >>> StereoPipeline(BayesianRefiner(), 64).settings()["discontinuity_margin"]
-            3
+            2
         """
         matcher = self.matcher
         return {
@@ -309,7 +309,7 @@ class StereoPipeline(nn.Module):
             >>> pipe = StereoPipeline(BayesianRefiner(), 16, levels=2)
             >>> left = torch.rand(1, 1, 32, 48, generator=torch.Generator().manual_seed(0))
             >>> stage = pipe.match(left, torch.roll(left, -4, dims=-1))
-            >>> pipe.candidates(stage).shape, bool(pipe.candidates(stage)[..., :3, :].any())  # the edge
+            >>> pipe.candidates(stage).shape, bool(pipe.candidates(stage)[..., :2, :].any())  # the edge
             (torch.Size([1, 1, 32, 48]), False)
         """
         return self.selection.candidates(

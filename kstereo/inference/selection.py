@@ -4,8 +4,11 @@ The pipeline reads as match -> refine -> select. The refiner gives every pixel a
 :class:`Selection` turns it into the validated map with the screens that ``p_out`` does not
 see by itself, each named by one setting:
 
-- ``discontinuity_margin``: pixels near a step of the raw disparity or the frame's edge
-  (window fattening, windows over the border; :mod:`kstereo.matching.discontinuities`);
+- ``discontinuity_margin`` and ``low_side_margin``: pixels near a step of the raw disparity or
+  the frame's edge (window fattening, windows over the border;
+  :mod:`kstereo.matching.discontinuities`), with a narrower margin on a step's low-disparity
+  side, where fattening does not err (2 px and 1 px, re-decided on real validation scenes:
+  ``docs/results/real_edges/``);
 - ``min_peak_margin``: ambiguous matches, whose coarsest-level full search found a rival peak
   almost as high as the best (the ``peak_margin`` cue). Such a wrong period of a repetitive
   texture is consistent over a whole surface, with a strong peak at the finest level, and the
@@ -43,7 +46,9 @@ from kstereo.matching.discontinuities import dilate_mask, discontinuity_margin, 
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN
 
 __all__ = [
+    "DISCONTINUITY_MARGIN",
     "FULL_SEARCH_REACH",
+    "LOW_SIDE_MARGIN",
     "MIN_PEAK_MARGIN",
     "SCREEN_FEATURES",
     "ScreenCalibration",
@@ -56,6 +61,14 @@ __all__ = [
 #: Pixels whose coarsest-level peak margin is below this are never validated: 0, no such screen
 #: (re-decided on real validation scenes, see above; 0.2 was the renders' choice).
 MIN_PEAK_MARGIN = 0.0
+
+#: The default discontinuity margin (px) and its narrower reach on a step's low-disparity side,
+#: where window fattening does not err: 2 and 1, for the 7 px window of the shipped weights.
+#: Decided on renders + real validation scenes (``docs/results/real_edges/``): the real
+#: validation density 51.4% -> 55.0% at 0.64% -> 0.96% of the validated pixels off by more
+#: than 1 px (the cap 1.0%); half the window on both sides (3, ``None``) was the default before.
+DISCONTINUITY_MARGIN = 2
+LOW_SIDE_MARGIN = 1
 
 #: The default reach of the full-search check's refusals (:func:`screen_p_out`): 0, the refused
 #: pixels alone (``None``: half the matcher's window, the fattening reach of the refused pixels).
@@ -179,7 +192,8 @@ def screen_p_out(
 #: full-search check failing; within its reach of such a pixel; the coarsest level's peak
 #: margin (clamped to [0, 1]); the full-search margin (clamped to [-1, 1]); the logit's
 #: products with the three screens; no screen refusing the pixel; the logit there alone (a
-#: screened pixel's ``p_out`` then does not depend on the network); near an edge and beaten.
+#: screened pixel's ``p_out`` then does not depend on the network); near an edge and beaten, or
+#: within the reach.
 SCREEN_FEATURES = (
     "logit",
     "near_edge",
@@ -193,6 +207,7 @@ SCREEN_FEATURES = (
     "unscreened",
     "logit*unscreened",
     "near_edge*beaten",
+    "near_edge*beaten_reach",
 )
 _FULL_SEARCH_FEATURES = ("beaten", "beaten_reach", "full_search_margin")
 
@@ -367,8 +382,8 @@ class Selection:
     Args:
         threshold: pixels with ``p_out <= threshold`` (and past every screen) are validated.
         discontinuity_margin: pixels within this many px of a step of the raw disparity or of
-            the frame's edge are not validated; ``None``: the matcher's ``window // 2``, how far
-            a window reaches; 0: no such screen.
+            the frame's edge are not validated (default :data:`DISCONTINUITY_MARGIN`); ``None``:
+            the matcher's ``window // 2``, how far a window reaches; 0: no such screen.
         min_peak_margin: pixels whose coarsest-level peak margin is below this are not
             validated (:data:`MIN_PEAK_MARGIN`); 0: no such screen.
         min_full_search_margin: pixels whose raw disparity (+- 1 px) matches worse than this
@@ -386,11 +401,12 @@ class Selection:
             (:meth:`~kstereo.inference.StereoPipeline.from_checkpoint` resolves it), hard
             screens where they have none.
         low_side_margin: the discontinuity margin on a step's low-disparity side, where window
-            fattening does not err (:func:`~kstereo.matching.discontinuities.near_discontinuity`);
-            ``None``: the discontinuity margin on both sides; more than it counts as it.
+            fattening does not err (:func:`~kstereo.matching.discontinuities.near_discontinuity`;
+            default :data:`LOW_SIDE_MARGIN`); ``None``: the discontinuity margin on both sides;
+            more than it counts as it.
 
     Example:
-        >>> selection = Selection(min_full_search_margin=None)
+        >>> selection = Selection(discontinuity_margin=None, min_full_search_margin=None)  # half the window
         >>> p = torch.tensor([[[[0.01, 0.2, 0.04, 0.0]]]])
         >>> selection.validated(p, torch.full_like(p, 5.0), window=1).tolist()
         [[[[True, False, True, True]]]]
@@ -401,12 +417,12 @@ class Selection:
     """
 
     threshold: float = 0.05
-    discontinuity_margin: int | None = None
+    discontinuity_margin: int | None = DISCONTINUITY_MARGIN
     min_peak_margin: float = MIN_PEAK_MARGIN
     min_full_search_margin: float | None = MIN_FULL_SEARCH_MARGIN
     full_search_reach: int | None = FULL_SEARCH_REACH
     screen_calibration: ScreenCalibration | Mapping | str | None = "weights"
-    low_side_margin: int | None = None
+    low_side_margin: int | None = LOW_SIDE_MARGIN
 
     def __post_init__(self) -> None:
         check_probability(self.threshold, "threshold")
@@ -550,8 +566,11 @@ class Selection:
         """The rule in words, for reports.
 
         Example:
-            >>> Selection(min_peak_margin=0.2, min_full_search_margin=None).describe(7)
-            'p_out <= 0.05, more than 3 px from a step of the raw disparity or the frame edge, peak margin >= 0.2'
+            >>> for part in Selection(min_peak_margin=0.2, min_full_search_margin=None).describe(7).split(", "):
+            ...     print(part)
+            p_out <= 0.05
+            more than 2 px from a step of the raw disparity (1 px on its low side) or the frame edge
+            peak margin >= 0.2
         """
         margin = self.margin(window)
         parts = [f"p_out <= {self.threshold}"]

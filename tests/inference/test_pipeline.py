@@ -2,7 +2,13 @@ import pytest
 import torch
 
 from kstereo.inference import StereoPipeline
-from kstereo.inference.selection import FULL_SEARCH_REACH, MIN_PEAK_MARGIN, Selection
+from kstereo.inference.selection import (
+    DISCONTINUITY_MARGIN,
+    FULL_SEARCH_REACH,
+    LOW_SIDE_MARGIN,
+    MIN_PEAK_MARGIN,
+    Selection,
+)
 from kstereo.matching.discontinuities import near_discontinuity
 from kstereo.matching.verification import MIN_FULL_SEARCH_MARGIN, full_search_margin, verification_range
 from kstereo.models import BayesianRefiner
@@ -194,7 +200,7 @@ def test_discontinuity_margin_keeps_the_validated_map_away_from_raw_steps_and_th
         refiner.head.reduce.bias.fill_(-20.0)  # p_out ~ 0: every pixel passes the threshold
     others_off = {"min_peak_margin": 0, "min_full_search_margin": None}
     plain = selecting(refiner, 24, discontinuity_margin=0, **others_off)(left, right)
-    guarding = selecting(refiner, 24, **others_off)  # window // 2 = 3
+    guarding = selecting(refiner, 24, discontinuity_margin=None, low_side_margin=None, **others_off)  # 3 px
     guarded = guarding(left, right)
     assert torch.equal(plain.validated, plain.p_out <= 0.05)
     near = near_discontinuity(plain.raw_disparity, 3)
@@ -292,7 +298,8 @@ def test_pipeline_from_args_takes_every_cli_setting():
     assert chosen == (0.1, 2, 0.3, 48)
     assert pipe.selection.min_full_search_margin == MIN_FULL_SEARCH_MARGIN  # absent from args: the default
     assert pipe.selection.full_search_reach == FULL_SEARCH_REACH
-    assert pipe.selection.discontinuity_margin is None and pipe.settings()["discontinuity_margin"] == 3
+    assert pipe.selection.discontinuity_margin == DISCONTINUITY_MARGIN == pipe.settings()["discontinuity_margin"] == 2
+    assert pipe.selection.low_side_margin == LOW_SIDE_MARGIN == 1
     assert pipe.settings()["full_search_reach"] == 0
     args.full_search_reach, args.discontinuity_margin = 3, 1
     assert pipeline_from_args(args, 48).settings()["full_search_reach"] == 3
@@ -322,7 +329,7 @@ def test_a_surface_nearer_than_the_range_is_not_validated():
     assert (range_only >= 0).float().mean() > 0.1
 
 
-def calibrated_weights(weights, tmp_path, margin=3, reach=FULL_SEARCH_REACH):
+def calibrated_weights(weights, tmp_path, margin=DISCONTINUITY_MARGIN, reach=FULL_SEARCH_REACH):
     """The fixture's weights with a screen calibration in their meta (fitted with the default
     selection's screens), as weights that fold the screens into ``p_out`` carry."""
     from dataclasses import asdict
@@ -331,7 +338,7 @@ def calibrated_weights(weights, tmp_path, margin=3, reach=FULL_SEARCH_REACH):
     from kstereo.inference.weights import save_weights
 
     features = ("logit", "near_edge", "beaten", "beaten_reach")
-    cal = ScreenCalibration(features, (1.2, 2.0, 4.0, 1.0), -0.3, margin, 0.0, reach)
+    cal = ScreenCalibration(features, (1.2, 2.0, 4.0, 1.0), -0.3, margin, 0.0, reach, LOW_SIDE_MARGIN)
     return save_weights(weights, tmp_path / "calibrated.pt", meta={"levels": 2, "screen_calibration": asdict(cal)}), cal
 
 
@@ -436,9 +443,9 @@ def test_screened_rates_refine_the_pixels_that_can_pass_alone_and_keep_the_map(p
         for p in refiner.parameters():
             p.normal_(0.0, 0.3)
     features = ("logit*unscreened", "near_edge", "beaten", "near_edge*beaten")
-    cal = ScreenCalibration(features, (1.0, -1.5, 0.5, 1.0), 0.0, 3, 0.0, FULL_SEARCH_REACH, 1)
+    cal = ScreenCalibration(features, (1.0, -1.5, 0.5, 1.0), 0.0, 3, 0.0, FULL_SEARCH_REACH, 1)  # 3 px: a wider band
     for t in (0.5, 0.1):  # near an edge (0.18) passes 0.5, not 0.1
-        selection = Selection(t, screen_calibration=cal, low_side_margin=1)
+        selection = Selection(t, 3, screen_calibration=cal, low_side_margin=1)
         some = StereoPipeline(refiner, 24, selection, levels=2)
         every = StereoPipeline(refiner, 24, selection, levels=2, candidates_only=False)
         a, b = some(left, right), every(left, right)

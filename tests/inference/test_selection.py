@@ -108,7 +108,7 @@ def test_selection_equals_screen_p_out_with_its_settings():
     peak[..., 0, :] = 0.1
     full = torch.full_like(d, 0.3)
     full[..., -1, 4] = -0.5
-    selection = Selection(threshold=0.06, discontinuity_margin=None, min_peak_margin=0.2, full_search_reach=1)
+    selection = Selection(0.06, None, 0.2, full_search_reach=1, low_side_margin=None)  # half the window, both sides
     maps = {"peak_margin": peak, "full_search_margin": full}
     expected = screen_p_out(p, d, 2, peak, 0.2, full, 0.0, 1)  # window 5: margin 2
     assert torch.equal(selection.screen(p, d, 5, **maps), expected)
@@ -197,26 +197,30 @@ def test_screen_features_clamp_the_logit_and_name_bad_input():
 def test_a_calibrated_selection_is_one_probability_and_its_map_is_p_out_below_the_threshold():
     d, p = step(8, 20), torch.rand(1, 1, 8, 20)
     full = full_search_map(d)
-    selection = Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration())
+    selection = Selection(
+        discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration(), low_side_margin=None
+    )
     folded = selection.screen(p, d, 7, full_search_margin=full)
     assert torch.isfinite(folded).all() and ((folded > 0) & (folded < 1)).all()
     features = screen_features(p, d, 2, calibration().features, None, full, 0.0, 1)
     weights = torch.tensor(calibration().weights).view(1, -1, 1, 1)
     torch.testing.assert_close(folded, torch.sigmoid((features * weights).sum(1, keepdim=True) - 0.5))
     for t in (0.01, 0.05, 0.2):  # the map is p_out <= t, whatever t
-        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=calibration())
+        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=calibration(), low_side_margin=None)
         assert torch.equal(chosen.validated(p, d, 7, full_search_margin=full), folded <= t)
 
 
 def test_a_calibration_refuses_other_screen_settings_and_the_peak_screen():
     cal = calibration()
     with pytest.raises(ValueError, match="fitted with"):
-        Selection(discontinuity_margin=0, full_search_reach=1, screen_calibration=cal).check(7)
+        Selection(discontinuity_margin=0, full_search_reach=1, screen_calibration=cal, low_side_margin=None).check(7)
     with pytest.raises(ValueError, match="fitted with"):
-        Selection(discontinuity_margin=2, screen_calibration=cal).check(7)  # reach 3 for a window of 7
-    Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=cal).check(7)
+        Selection(discontinuity_margin=2, screen_calibration=cal, low_side_margin=None).check(
+            7
+        )  # reach 3 for a window of 7
+    Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=cal, low_side_margin=None).check(7)
     with pytest.raises(ValueError, match="hard screen"):
-        Selection(min_peak_margin=0.2, screen_calibration=cal)
+        Selection(min_peak_margin=0.2, screen_calibration=cal, low_side_margin=None)
     with pytest.raises(ValueError, match="calibration must be"):
         Selection(screen_calibration="shipped")
     with pytest.raises(ValueError, match="that read 'logit'"):
@@ -230,7 +234,9 @@ def test_a_calibration_refuses_other_screen_settings_and_the_peak_screen():
 def test_a_calibration_round_trips_through_the_settings_as_json():
     import json
 
-    selection = Selection(discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration())
+    selection = Selection(
+        discontinuity_margin=2, full_search_reach=1, screen_calibration=calibration(), low_side_margin=None
+    )
     settings = json.loads(json.dumps(selection.settings(7)))
     again = Selection(**settings)
     assert again == selection and again.calibrated
@@ -248,7 +254,9 @@ def test_a_low_side_margin_is_the_selections_setting_and_screen_p_outs():
     assert torch.isinf(expected[..., 2:4, 9:13]).all() and not torch.isinf(expected[..., 2:4, 6:9]).any()
     assert selection.settings(7)["low_side_margin"] == 0 and "0 px on its low side" in selection.describe(7)
     wider = Selection(discontinuity_margin=1, min_full_search_margin=None, low_side_margin=2)  # counts as 1
-    assert torch.equal(wider.screen(p, d, 7), Selection(discontinuity_margin=1, min_full_search_margin=None).screen(p, d, 7))
+    assert torch.equal(
+        wider.screen(p, d, 7), Selection(discontinuity_margin=1, min_full_search_margin=None).screen(p, d, 7)
+    )
     with pytest.raises(ValueError, match="low_side_margin"):
         Selection(low_side_margin=-1)
 
@@ -256,8 +264,8 @@ def test_a_low_side_margin_is_the_selections_setting_and_screen_p_outs():
 def rates(margin=2, reach=1, low=None):
     """A calibration that gives screened pixels fixed rates: near an edge 0.2, beaten 0.5."""
     logit = torch.logit(torch.tensor([0.2, 0.5])).tolist()
-    return ScreenCalibration(("logit*unscreened", "near_edge", "beaten", "beaten_reach"), (1.0, logit[0], logit[1], 0.0),
-                             0.0, margin, 0.0, reach, low)  # fmt: skip
+    features = ("logit*unscreened", "near_edge", "beaten", "beaten_reach")
+    return ScreenCalibration(features, (1.0, logit[0], logit[1], 0.0), 0.0, margin, 0.0, reach, low)
 
 
 def test_screened_pixels_can_take_rates_the_network_cannot_change():
@@ -272,11 +280,16 @@ def test_screened_pixels_can_take_rates_the_network_cannot_change():
     near = screen_features(p, d, 2, ("near_edge",))[0, 0].bool()
     torch.testing.assert_close(out[0, 0][near & unscreened.logical_not()].unique()[0], torch.tensor(0.2))
     for t, can_pass in ((0.05, unscreened), (0.3, unscreened | near)):
-        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=cal)
+        chosen = Selection(t, 2, full_search_reach=1, screen_calibration=cal, low_side_margin=None)
         candidates = chosen.candidates(d, 7, full_search_margin=full)
         assert torch.equal(candidates[0, 0], can_pass)
-        assert torch.equal(chosen.validated(p, d, 7, full_search_margin=full) & ~candidates, torch.zeros_like(candidates))
-    assert Selection(0.05, 2, full_search_reach=1, screen_calibration=calibration()).candidates(d, 7) is None
+        assert torch.equal(
+            chosen.validated(p, d, 7, full_search_margin=full) & ~candidates, torch.zeros_like(candidates)
+        )
+    assert (
+        Selection(0.05, 2, full_search_reach=1, screen_calibration=calibration(), low_side_margin=None).candidates(d, 7)
+        is None
+    )
 
 
 def test_a_rates_calibration_knows_its_low_side_margin():
