@@ -148,8 +148,10 @@ def run(
             continue
         if kind == "linear":
             weight, bias = arg
-            if fuses and i + 1 < len(steps) and steps[i + 1][0] == "leaky_relu":
-                # oneDNN's product with the bias and the activation in one pass over the output
+            if fuses and x.is_contiguous() and i + 1 < len(steps) and steps[i + 1][0] == "leaky_relu":
+                # oneDNN's product with the bias and the activation in one pass over the output; it
+                # would copy a strided input (a slice of the context's product) first, which MKL's
+                # addmm reads in place
                 x, owned, skip = (
                     torch.ops.mkldnn._linear_pointwise(x, weight, bias, "leaky_relu", [steps[i + 1][1]], ""),
                     True,
