@@ -8,10 +8,11 @@ each block once and writes the concatenation directly.
 
 Refining a frame's candidates alone, the per-pixel layers read the context (the stem and the
 upsampled levels) at those pixels; upsampling whole bands and gathering from them would write
-every pixel to read a few. The kernel copies each pixel's stem row and interpolates each level
-straight from its pooled grid, with the sampling of
-:func:`~kstereo.layers.context.upsample_level` (an exact factor, edges replicated), into one
-row, so that the layers reading the context take one product.
+every pixel to read a few. Each level is first interpolated between its rows for every row of
+the band (:func:`rows_between`, cheap: the grids are 2 to 16 times narrower than the frame);
+the kernel then copies each pixel's stem row and interpolates each level between two columns,
+with the sampling of :func:`~kstereo.layers.context.upsample_level` (an exact factor, edges
+replicated), into one row, so that the layers reading the context take one product.
 """
 
 from __future__ import annotations
@@ -37,34 +38,50 @@ def first_block_stats(stem, out):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def gather_context(stem, pixels, levels, shifts, tops, first, weight, image, row, column, out):  # pragma: no cover
+def rows_between(pooled, shift, top, first, weight, rows, out):  # pragma: no cover
+    """``out[b, r, x]``: the pooled grid (channels-last ``(B, h, w, C)``) interpolated between its
+    rows for band row ``r``, at ``r + top`` of the grid upsampled by ``2 ** shift``, every column
+    ``x`` of the grid: the first half of the bilinear sampling of
+    :func:`~kstereo.layers.context.upsample_level`, done once per band row instead of per pixel.
+    ``first[k]`` and ``weight[k]``: phase ``k``'s first source sample (in the grid padded by one
+    sample) and the weight of the second (:func:`~kstereo.layers.context.upsampling_phases`)."""
+    batch, height, width, channels = pooled.shape
+    for job in prange(batch * rows):
+        b, r = job // rows, job % rows
+        y = r + top
+        ky = y & ((1 << shift) - 1)
+        y0 = min(max((y >> shift) + first[ky] - 1, 0), height - 1)
+        y1 = min(max((y >> shift) + first[ky], 0), height - 1)
+        wy = weight[ky]
+        for x in range(width):
+            for c in range(channels):
+                a = pooled[b, y0, x, c]
+                out[b, r, x, c] = a + wy * (pooled[b, y1, x, c] - a)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def gather_context(stem, pixels, between, shifts, first, weight, image, row, column, out):  # pragma: no cover
     """``out[i]``: the context row of pixel ``pixels[i]``: its ``stem`` row (pixel rows of the band),
-    then every level (channels-last ``(B, h, w, C)`` pooled rows, in order) upsampled by
-    ``2 ** shifts[j]`` at ``(image[i], row[i] + tops[j], column[i])``, channels side by side.
-    ``first[j, k]`` and ``weight[j, k]``: phase ``k``'s first source sample (in the grid padded by
-    one sample) and the weight of the second (:func:`~kstereo.layers.context.upsampling_phases`)."""
+    then every level upsampled by ``2 ** shifts[j]`` at column ``column[i]`` of band row ``row[i]``
+    of image ``image[i]``, channels side by side. ``between[j]``: level ``j`` already interpolated
+    between its rows for every band row (:func:`rows_between`); ``first[j, k]``, ``weight[j, k]``:
+    as there, for the columns."""
     for i in prange(row.shape[0]):
-        b, x = image[i], column[i]
+        b, x, r = image[i], column[i], row[i]
         source = stem[pixels[i]]
         for c in range(stem.shape[1]):
             out[i, c] = source[c]
         channel = stem.shape[1]
-        for j in range(len(levels)):
-            pooled = levels[j]
-            height, width, channels = pooled.shape[1], pooled.shape[2], pooled.shape[3]
+        for j in range(len(between)):
+            level = between[j]
+            width, channels = level.shape[2], level.shape[3]
             s = shifts[j]
-            y = row[i] + tops[j]
-            ky, kx = y & ((1 << s) - 1), x & ((1 << s) - 1)
-            y0 = min(max((y >> s) + first[j, ky] - 1, 0), height - 1)
-            y1 = min(max((y >> s) + first[j, ky], 0), height - 1)
+            kx = x & ((1 << s) - 1)
             x0 = min(max((x >> s) + first[j, kx] - 1, 0), width - 1)
             x1 = min(max((x >> s) + first[j, kx], 0), width - 1)
-            wy, wx = weight[j, ky], weight[j, kx]
+            wx = weight[j, kx]
             for c in range(channels):
-                a, below = pooled[b, y0, x0, c], pooled[b, y1, x0, c]
-                left = a + wy * (below - a)
-                a, below = pooled[b, y0, x1, c], pooled[b, y1, x1, c]
-                right = a + wy * (below - a)
+                left, right = level[b, r, x0, c], level[b, r, x1, c]
                 out[i, channel + c] = left + wx * (right - left)
             channel += channels
 

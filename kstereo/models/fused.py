@@ -282,26 +282,29 @@ class FusedRefiner(nn.Module):
         """A function ``(start, end, out)`` writing the context rows (``stem``'s pixel rows of the
         band ``y0:y1``, then the upsampled levels) of ``rows[start:end]`` (flat pixel indices of
         the band) into ``out``; ``coarse``: the levels' channels-last grids."""
-        from kstereo.models._fused_kernels import gather_context, phase_tables
+        from kstereo.models._fused_kernels import gather_context, phase_tables, rows_between
 
         windows = self.refiner.context.windows
         per_image = (y1 - y0) * width
         image = rows // per_image
         row = (rows - image * per_image) // width
         column = rows - image * per_image - row * width
-        grids, tops = [], []
-        for window, level in zip(windows, coarse, strict=True):
+        first, weight = phase_tables(windows, stem.numpy().dtype)
+        between = []
+        for j, (window, level) in enumerate(zip(windows, coarse, strict=True)):
             c0, c1 = max(0, y0 // window - 1), min(level.shape[1], -(-y1 // window) + 1)
-            grids.append(np.ascontiguousarray(level[:, c0:c1].numpy()))  # one layout for the kernel
-            tops.append(y0 - c0 * window)
-        grids, tops = tuple(grids), np.array(tops, np.int64)
+            grid = np.ascontiguousarray(level[:, c0:c1].numpy())  # one layout for the kernel
+            out = np.empty((grid.shape[0], y1 - y0, grid.shape[2], grid.shape[3]), grid.dtype)
+            shift = window.bit_length() - 1
+            rows_between(grid, shift, y0 - c0 * window, first[j], weight[j], y1 - y0, out)
+            between.append(out)
+        between = tuple(between)
         shifts = np.array([window.bit_length() - 1 for window in windows], np.int64)
-        first, weight = phase_tables(windows, grids[0].dtype)
         image, row, column, pixels, stem = image.numpy(), row.numpy(), column.numpy(), rows.numpy(), stem.numpy()
 
         def gather(start: int, end: int, out: torch.Tensor) -> None:
             args = (image[start:end], row[start:end], column[start:end], out.numpy())
-            gather_context(stem, pixels[start:end], grids, shifts, tops, first, weight, *args)
+            gather_context(stem, pixels[start:end], between, shifts, first, weight, *args)
 
         return gather
 
@@ -330,22 +333,30 @@ class FusedRefiner(nn.Module):
         return plan
 
     def _pixels(
-        self, stem: torch.Tensor, levels: torch.Tensor | Callable, plan: dict, rows: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        self,
+        stem: torch.Tensor,
+        levels: torch.Tensor | Callable,
+        plan: dict,
+        rows: torch.Tensor | None = None,
+        span: tuple[int, int] | None = None,
+        regress: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """delta and the head's pre-filter logit of pixel rows of stem and context-level
-        features: all of them, or those at the indices ``rows``, gathered a chunk at a time
-        (into the workspace, where the chunk's products then find them in cache). ``levels``
-        may instead be a function ``(start, end, out)`` that writes whole context rows (stem,
-        then levels) of ``rows[start:end]`` into ``out``: then one product reads them.
-        Otherwise the context is never concatenated: the layers reading it take one product per
-        part (stem, levels).
+        features: all of them, or those at the indices ``rows`` (``rows[span[0]:span[1]]``
+        with ``span``), gathered a chunk at a time (into the workspace, where the chunk's
+        products then find them in cache). ``levels`` may instead be a function
+        ``(start, end, out)`` that writes whole context rows (stem, then levels) of
+        ``rows[start:end]`` into ``out``: then one product reads them. Otherwise the context is
+        never concatenated: the layers reading it take one product per part (stem, levels).
+        Without ``regress`` only the logit is computed (``delta`` is ``None``).
         """
-        n = stem.shape[0] if rows is None else rows.shape[0]
-        delta = stem.new_empty(n)
+        first, last = span or (0, stem.shape[0] if rows is None else rows.shape[0])
+        n = last - first
+        delta = stem.new_empty(n) if regress else None
         logit = stem.new_empty(n) if self.refiner.outlier is not None else None
         width, workspace = plan["width"], plan["workspace"]
-        for s in range(0, n, self.chunk_pixels):
-            e = min(n, s + self.chunk_pixels)
+        for s in range(first, last, self.chunk_pixels):
+            e = min(last, s + self.chunk_pixels)
             stem_rows, level_rows = stem[s:e], None if callable(levels) else levels[s:e]
             both = workspace.rows("context", e - s, plan["context_bias"].shape[0], stem)
             if callable(levels):
@@ -362,10 +373,11 @@ class FusedRefiner(nn.Module):
                 torch.addmm(plan["context_bias"], stem_rows, plan["from_stem"], out=both)
                 both.addmm_(level_rows, plan["from_levels"])
             shared = run(plan["shared"], both[:, :width], True, workspace, "shared")
-            delta[s:e] = run(plan["regression"], shared, False, workspace, "regression")[:, 0]
+            if delta is not None:
+                delta[s - first : e - first] = run(plan["regression"], shared, False, workspace, "regression")[:, 0]
             if logit is not None:
                 outlier = both[:, width:].addmm_(shared, plan["outlier_from_shared"])
-                logit[s:e] = run(plan["outlier"], outlier, True, workspace, "outlier")[:, 0]
+                logit[s - first : e - first] = run(plan["outlier"], outlier, True, workspace, "outlier")[:, 0]
         return delta, logit
 
     @torch.no_grad()
@@ -380,7 +392,8 @@ class FusedRefiner(nn.Module):
         """The single-pass prediction; with ``mask`` (bool :math:`(B, 1, H, W)`), of its pixels alone.
 
         The per-pixel layers then run on the masked pixels and the outlier head's reach around
-        them (its spatial filter reads that neighbourhood), gathered into rows; the stem and the
+        them (its spatial filter reads that neighbourhood; there the regression is skipped, only
+        the logits are needed), gathered into rows; the stem and the
         pooled context still cover the frame, since every pooled block reads it. The masked
         pixels' outputs equal the whole frame's; every other pixel gets ``delta = 0`` (the raw
         disparity) and ``p_out = 1``.
@@ -409,6 +422,12 @@ class FusedRefiner(nn.Module):
                 continue
             if rows is not None and rows.numel() == batch * (y1 - y0) * width:
                 rows = None  # every pixel of the band: no gathering
+            split = None
+            if rows is not None and refiner.outlier is not None:
+                # the masked pixels first: the others, in the head's reach alone, need no delta
+                inner = mask[:, 0, y0:y1].reshape(-1)[rows]
+                rows = torch.cat([rows[inner], rows[~inner]])
+                split = int(inner.sum())
             stem_px = stem.permute(0, 2, 3, 1).reshape(-1, stem_channels)
             if gather and rows is not None:  # the context of the computed pixels alone
                 band_levels = self._context_gatherer(stem_px, grids, y0, y1, width, rows)
@@ -416,8 +435,14 @@ class FusedRefiner(nn.Module):
                 band_levels = levels[:, : y1 - y0]
                 self._upsampled_band(coarse, y0, y1, width, band_levels)
                 band_levels = band_levels.reshape(-1, level_channels)
-            band_delta, band_logit = self._pixels(stem_px, band_levels, plan, rows)
-            _place(delta[:, 0, y0:y1], band_delta, rows)
+            if split is None:
+                band_delta, band_logit = self._pixels(stem_px, band_levels, plan, rows)
+                _place(delta[:, 0, y0:y1], band_delta, rows)
+            else:
+                band_delta, inner_logit = self._pixels(stem_px, band_levels, plan, rows, (0, split))
+                _, reach_logit = self._pixels(stem_px, band_levels, plan, rows, (split, rows.numel()), False)
+                _place(delta[:, 0, y0:y1], band_delta, rows[:split])
+                band_logit = torch.cat([inner_logit, reach_logit])
             if logit is not None:
                 _place(logit[:, 0, y0:y1], band_logit, rows)
 
