@@ -62,9 +62,9 @@ def bench_pipeline(
             "StereoPipeline.stream": _stream_fps(pipe, pairs, True),
         }
     peak = cpu_peak(threads)
-    bounds = _bounds(pipe, width, height * width, shares["computed"], peak)
+    bounds = _bounds(pipe, width, height * width, shares, peak)
     # the per-pixel layers' own rate: the candidates' time less the frame's part
-    per_pixel = shares["computed"] * height * width * refiner_macs(pipe.refiner)["per_pixel"]
+    per_pixel = height * width * computed_macs(refiner_macs(pipe.refiner), shares)
     spent = (ms[REFINER_CANDIDATES] - ms[REFINER_FRAME]) / 1000
     rate = per_pixel / spent if spent > 0 else float("nan")
     shares["per_pixel_macs_per_s"], shares["per_pixel_share_of_peak"] = rate, rate / peak["float32_macs_per_s"]
@@ -124,17 +124,30 @@ def _stage_calls(pipe, left, right) -> tuple[dict, dict[str, float]]:
     return calls, shares
 
 
-def _bounds(pipe, width: int, pixels: int, computed: float, peak: dict) -> dict[str, tuple[str, float]]:
+def computed_macs(macs: dict[str, float], shares: dict[str, float]) -> float:
+    """Per-pixel multiply-adds a masked call computes per frame pixel: every layer on the
+    ``candidates`` share, the outlier branch alone on the rest of the ``computed`` share (the
+    head's reach, which skips the regression).
+
+    Example:
+        >>> computed_macs({"per_pixel": 100.0, "regression": 30.0}, {"candidates": 0.5, "computed": 0.75})
+        67.5
+    """
+    reach = shares["computed"] - shares["candidates"]
+    return shares["candidates"] * macs["per_pixel"] + reach * (macs["per_pixel"] - macs["regression"])
+
+
+def _bounds(pipe, width: int, pixels: int, shares: dict, peak: dict) -> dict[str, tuple[str, float]]:
     """Each stage's arithmetic (ops or MACs a pixel) and the time it takes at ``peak`` (ms) for
-    ``pixels`` pixels: the matcher, the refiner on every pixel and on the ``computed`` share,
-    and the full-search check."""
+    ``pixels`` pixels: the matcher, the refiner on every pixel and on the candidates (with the
+    ``shares`` computed), and the full-search check."""
     from kstereo.matching.verification import verification_range
 
     matcher = pipe.matcher
     matcher_ops = matcher_ops_per_pixel(matcher)
     full_ops = full_search_ops_per_pixel(verification_range(matcher.max_disparity, width), matcher.window)
     macs = refiner_macs(pipe.refiner)
-    every, some = macs["frame"] + macs["per_pixel"], macs["frame"] + computed * macs["per_pixel"]
+    every, some = macs["frame"] + macs["per_pixel"], macs["frame"] + computed_macs(macs, shares)
     f32, f64 = peak["float32_macs_per_s"], peak["float64_macs_per_s"]
     return {
         "matcher": (f"{matcher_ops:.0f} float64 ops/px", 1000 * matcher_ops * pixels / f64),

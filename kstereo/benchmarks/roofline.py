@@ -106,12 +106,16 @@ def refiner_macs(refiner) -> dict[str, float]:
     """Multiply-adds per full-resolution pixel of a refiner's single pass, in two parts:
     ``frame``, what every pixel costs whatever it computes (the stem, the context convolutions at
     their pooled resolution, 1 / window^2, and the head's spatial filter), and ``per_pixel``, the
-    1x1 layers that :class:`~kstereo.models.FusedRefiner` runs on the pixels it is asked for.
+    1x1 layers that :class:`~kstereo.models.FusedRefiner` runs on the pixels it is asked for;
+    ``regression``: the part of ``per_pixel`` that the pixels computed only for the outlier
+    head's reach skip.
 
     Example:
         >>> from kstereo.models import BayesianRefiner
         >>> macs = refiner_macs(BayesianRefiner())
         >>> macs["frame"] + macs["per_pixel"] == refiner_macs_per_pixel(BayesianRefiner())
+        True
+        >>> 0 < macs["regression"] < macs["per_pixel"]
         True
     """
     from torch import nn
@@ -122,20 +126,27 @@ def refiner_macs(refiner) -> dict[str, float]:
     frame_convs = {refiner.stem[0], *windows}
     if refiner.outlier is not None:
         frame_convs |= {refiner.head.horizontal, refiner.head.vertical}
-    out = {"frame": 0.0, "per_pixel": 0.0}
+    regression = set(refiner.regression.modules())
+    out = {"frame": 0.0, "per_pixel": 0.0, "regression": 0.0}
     for module in refiner.modules():
         if isinstance(module, VariationalConv1x1):
-            out["per_pixel"] += module.weight_mu.numel()
+            macs, part = module.weight_mu.numel(), "per_pixel"
         elif isinstance(module, nn.Conv2d):
             macs = module.weight.numel() / windows.get(module, 1) ** 2
-            out["frame" if module in frame_convs else "per_pixel"] += macs
+            part = "frame" if module in frame_convs else "per_pixel"
+        else:
+            continue
+        out[part] += macs
+        if module in regression:
+            out["regression"] += macs
     return out
 
 
 def refiner_macs_per_pixel(refiner) -> float:
     """Multiply-adds per full-resolution pixel of a refiner's single pass: every convolution's
     weights, the context convolutions at their pooled resolution (1 / window^2)."""
-    return sum(refiner_macs(refiner).values())
+    macs = refiner_macs(refiner)
+    return macs["frame"] + macs["per_pixel"]
 
 
 def matcher_ops_per_pixel(matcher) -> float:

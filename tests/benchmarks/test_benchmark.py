@@ -50,12 +50,15 @@ def test_pipeline_benchmark_small():
     every = macs["frame"] + macs["per_pixel"]
     label, refiner_ms = out["bounds"][REFINER_ALL]
     assert label == f"{every:.0f} float32 MACs/px" and 10_000 < every < 30_000
-    # the bound is that work over the CPU's peak; on the candidates, the frame's part and the
-    # per-pixel part on the share computed
+    # the bound is that work over the CPU's peak; on the candidates, the frame's part, the
+    # per-pixel part on the candidates and the outlier branch alone on the head's reach
     assert refiner_ms == pytest.approx(1000 * every * 96 * 128 / cpu_peak(2)["float32_macs_per_s"])
     share = out["shares"]["computed"]
     assert 0 <= out["shares"]["candidates"] <= share <= 1
-    some = macs["frame"] + share * macs["per_pixel"]
+    candidates = out["shares"]["candidates"]
+    some = (
+        macs["frame"] + candidates * macs["per_pixel"] + (share - candidates) * (macs["per_pixel"] - macs["regression"])
+    )
     assert out["bounds"][REFINER_CANDIDATES][1] == pytest.approx(
         1000 * some * 96 * 128 / cpu_peak(2)["float32_macs_per_s"]
     )
