@@ -100,10 +100,18 @@ def near_discontinuity(
 
 
 def _local_max(x: torch.Tensor, margin: int) -> torch.Tensor:
-    """The maximum over each ``2 margin + 1`` square, as two 1D passes (the frame's border pads nothing)."""
-    k = 2 * margin + 1
-    rows = F.max_pool2d(x, (1, k), stride=1, padding=(0, margin))
-    return F.max_pool2d(rows, (k, 1), stride=1, padding=(margin, 0))
+    """The maximum over each ``2 margin + 1`` square inside the frame, as shifted maxima along
+    the rows then the columns: a few passes over the map, far cheaper on a CPU than a float max
+    pooling (the same values: a maximum is exact)."""
+    out = x
+    for dim in (-1, -2):
+        source, out = out, out.clone()
+        size = out.shape[dim]
+        for k in range(1, min(margin, size - 1) + 1):
+            ahead, behind = out.narrow(dim, 0, size - k), out.narrow(dim, k, size - k)
+            torch.maximum(ahead, source.narrow(dim, k, size - k), out=ahead)
+            torch.maximum(behind, source.narrow(dim, 0, size - k), out=behind)
+    return out
 
 
 def near_frame_edge(like: torch.Tensor, margin: int) -> torch.Tensor:

@@ -89,3 +89,16 @@ def test_near_discontinuity_equals_a_square_max_pooling(margin):
     steps = near_discontinuity(d, 0)
     want = torch.nn.functional.max_pool2d(steps.float(), 2 * margin + 1, stride=1, padding=margin) > 0
     assert torch.equal(near_discontinuity(d, margin), want)
+
+
+@pytest.mark.parametrize("margin", [1, 3])
+def test_the_low_side_test_reads_a_square_max_pooling(margin):
+    from kstereo.matching.discontinuities import _local_max
+
+    torch.manual_seed(margin)
+    d = torch.randint(0, 40, (2, 1, 23, 31)).float()
+    k = 2 * margin + 1
+    want = torch.nn.functional.max_pool2d(d, k, stride=1, padding=margin)  # -inf beyond the frame
+    assert torch.equal(_local_max(d, margin), want)
+    tiny = torch.tensor([[[[1.0, 5.0]]]])
+    assert _local_max(tiny, 3).tolist() == [[[[5.0, 5.0]]]]  # a frame narrower than the window
