@@ -417,17 +417,9 @@ class FusedRefiner(nn.Module):
         grids = [level.permute(0, 2, 3, 1).contiguous() for level in coarse] if gather else []  # views
         for y0, stem in zip(range(0, height, band_rows), stems, strict=True):
             y1 = min(height, y0 + band_rows)
-            rows = None if computed is None else computed[:, 0, y0:y1].reshape(-1).nonzero().squeeze(1)
+            rows, split = self._band_rows(computed, mask, y0, y1)
             if rows is not None and rows.numel() == 0:
                 continue
-            if rows is not None and rows.numel() == batch * (y1 - y0) * width:
-                rows = None  # every pixel of the band: no gathering
-            split = None
-            if rows is not None and refiner.outlier is not None:
-                # the masked pixels first: the others, in the head's reach alone, need no delta
-                inner = mask[:, 0, y0:y1].reshape(-1)[rows]
-                rows = torch.cat([rows[inner], rows[~inner]])
-                split = int(inner.sum())
             stem_px = stem.permute(0, 2, 3, 1).reshape(-1, stem_channels)
             if gather and rows is not None:  # the context of the computed pixels alone
                 band_levels = self._context_gatherer(stem_px, grids, y0, y1, width, rows)
@@ -455,6 +447,22 @@ class FusedRefiner(nn.Module):
             p_out = p_out.masked_fill_(~mask, 1.0)
             delta = delta.masked_fill_(~mask, 0.0)
         return RefinerOutput(d_raw + delta, p_out, delta)
+
+    def _band_rows(
+        self, computed: torch.Tensor | None, mask: torch.Tensor | None, y0: int, y1: int
+    ) -> tuple[torch.Tensor | None, int | None]:
+        """The computed pixels of rows ``y0:y1`` as flat indices of the band, the masked ones
+        first (the others, in the head's reach alone, need no delta), and how many are masked;
+        ``(None, None)``: every pixel of the band, without gathering."""
+        if computed is None:
+            return None, None
+        rows = computed[:, 0, y0:y1].reshape(-1).nonzero().squeeze(1)
+        if rows.numel() == computed[:, 0, y0:y1].numel():
+            return None, None
+        if rows.numel() == 0 or self.refiner.outlier is None:
+            return rows, None
+        inner = mask[:, 0, y0:y1].reshape(-1)[rows]
+        return torch.cat([rows[inner], rows[~inner]]), int(inner.sum())
 
     def computed(self, mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         """The pixels the per-pixel layers compute for ``mask`` (checked against ``like``, the
