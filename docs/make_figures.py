@@ -122,6 +122,44 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     return _save(fig, "semi_dense_screens.png", 80)
 
 
+def low_side_margin(profile: str = "active", index: int = 1) -> Path:
+    """The discontinuity margin per side of a raw step: what 1 px on the low side keeps that
+    half the window on both sides refused, on a validation scene, and whether it is right."""
+    from kstereo import StereoPipeline
+    from kstereo.data.render import profile_seed, scaled_config
+    from kstereo.inference.selection import Selection
+
+    scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
+    left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
+    known = np.isfinite(gt) & ~scene["occlusion"][0].numpy()
+    both = StereoPipeline.from_pretrained(160, Selection(discontinuity_margin=3, low_side_margin=None))
+    sides = StereoPipeline.from_pretrained(160, Selection())  # 2 px, 1 px on the low side
+    before, after = both(left, right), sides(left, right)
+    fig, axes = _pyplot().subplots(1, 4, figsize=(16, 3.6))
+    axes[0].imshow(colorize(after.raw_disparity[0, 0], 0.0, float(np.nanmax(np.where(known, gt, np.nan)))))
+    axes[0].set_title("raw disparity (a validation scene)")
+    runs = (("3 px on both sides", before), ("2 px, 1 px on the low side", after))
+    for ax, (name, out) in zip(axes[1:3], runs, strict=True):
+        density, gross = _validated_error(ax, out, gt, known)
+        ax.set_title(
+            f"validated |error|, {name}\n{100 * density:.1f}% validated, {100 * gross:.2f}% off > 1 px", fontsize=9
+        )
+    gained = after.validated[0, 0].numpy() & ~before.validated[0, 0].numpy() & known
+    wrong = np.abs(after.disparity[0, 0].numpy() - gt) > 1
+    picture = np.full((*gt.shape, 3), 235, np.uint8)
+    picture[gained & ~wrong] = (40, 160, 70)
+    picture[gained & wrong] = (220, 40, 40)
+    axes[3].imshow(picture)
+    share = 100 * (gained & wrong).sum() / max(int(gained.sum()), 1)
+    axes[3].set_title(
+        f"kept by the new margins: {100 * gained.mean():.1f}% of the frame\n(red: off > 1 px, {share:.1f}% of them)",
+        fontsize=9,
+    )
+    for ax in axes:
+        ax.axis("off")
+    return _save(fig, "low_side_margin.png", 80)
+
+
 def grilles(seeds: tuple[int, ...] = (3_100_002, 3_100_004)) -> Path:
     """Grilles (fences, spoked wheels) in the active setting, at most one other object, seeds no
     split uses, and where the shipped pipeline's validated pixels are off."""
@@ -154,3 +192,4 @@ if __name__ == "__main__":
     print(point_cloud())
     print(semi_dense_screens())
     print(grilles())
+    print(low_side_margin())
