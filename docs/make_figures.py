@@ -101,11 +101,12 @@ def semi_dense_screens(profile: str = "passive", index: int = 9) -> Path:
     scene = render_scene(profile_seed(profile, "validation", index), scaled_config(), profile=profile)
     left, right, gt = scene["left"][None], scene["right"][None], scene["disparity"][0].numpy()
     unchecked = {"min_full_search_margin": None}
+    both_sides = {"discontinuity_margin": 3, "low_side_margin": None}  # the margin this figure shows
     selections = {
         "p_out <= 0.05 alone": Selection(discontinuity_margin=0, min_peak_margin=0, **unchecked),
-        "and 3 px from raw steps and the edge": Selection(min_peak_margin=0, **unchecked),
-        "and peak margin >= 0.2": Selection(**unchecked),
-        "and the range's best match (default)": Selection(),
+        "and 3 px from raw steps and the edge": Selection(min_peak_margin=0, **both_sides, **unchecked),
+        "and peak margin >= 0.2": Selection(min_peak_margin=0.2, **both_sides, **unchecked),
+        "and the range's best match": Selection(min_peak_margin=0.2, **both_sides),
     }
     runs = {name: StereoPipeline.from_pretrained(160, selection) for name, selection in selections.items()}
     margin = cue_map(runs["p_out <= 0.05 alone"].matcher.match_with_cues(left, right)[1], "peak_margin")[0, 0]
