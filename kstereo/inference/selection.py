@@ -268,16 +268,14 @@ def screen_features(
     maps["logit"] = logit
     if _reads(names, ("near_edge", "unscreened")):
         maps["near_edge"] = _near_edge(disparity, margin, low_side_margin).to(p_out.dtype)
-    if _reads(names, _FULL_SEARCH_FEATURES):
+    unscreened = _reads(names, ("unscreened",))
+    if _reads(names, _FULL_SEARCH_FEATURES) or (unscreened and min_full_search_margin is not None):
         beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
         maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
         maps["full_search_margin"] = full_search_margin.to(p_out.dtype).clamp(-1.0, 1.0)
-    if _reads(names, ("unscreened",)):
+    if unscreened:
         screened = maps["near_edge"] > 0
-        if min_full_search_margin is not None:
-            if "beaten" not in maps:
-                beaten, beside = _full_search_maps(full_search_margin, min_full_search_margin, full_search_reach, p_out)
-                maps["beaten"], maps["beaten_reach"] = beaten.to(p_out.dtype), beside.to(p_out.dtype)
+        if "beaten" in maps:
             screened = screened | (maps["beaten"] > 0) | (maps["beaten_reach"] > 0)
         maps["unscreened"] = (~screened).to(p_out.dtype)
     if "peak_margin" in names:
@@ -360,17 +358,32 @@ class ScreenCalibration:
         full_search_margin: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The calibrated ``p_out`` :math:`(B, 1, H, W)` of the network's, with the screens as evidence."""
-        features = screen_features(
+        return self._combine(self._features(p_out, raw_disparity, peak_margin, full_search_margin))
+
+    def _features(
+        self,
+        p_out: torch.Tensor,
+        raw_disparity: torch.Tensor,
+        peak_margin: torch.Tensor | None = None,
+        full_search_margin: torch.Tensor | None = None,
+        extra: tuple[str, ...] = (),
+    ) -> torch.Tensor:
+        """Its :func:`screen_features` :math:`(B, F, H, W)` with its settings, then the ``extra`` ones."""
+        return screen_features(
             p_out,
             raw_disparity,
             self.discontinuity_margin,
-            self.features,
+            (*self.features, *extra),
             peak_margin,
             full_search_margin,
             self.min_full_search_margin,
             self.full_search_reach,
             self.low_side_margin,
         )
+
+    def _combine(self, features: torch.Tensor) -> torch.Tensor:
+        """``sigmoid(bias + weights . features)`` of its own features (the first ``len(weights)``)."""
+        features = features[:, : len(self.weights)]
         weights = torch.tensor(self.weights, dtype=features.dtype, device=features.device).view(1, -1, 1, 1)
         return torch.sigmoid((features * weights).sum(1, keepdim=True) + self.bias)
 
@@ -545,12 +558,9 @@ class Selection:
             if not cal.screened_independent:
                 return None
             self.check(window)
-            any_p = torch.full_like(raw_disparity, 0.5)
-            unscreened = screen_features(any_p, raw_disparity, cal.discontinuity_margin, ("unscreened",), None,
-                                         full_search_margin, cal.min_full_search_margin, cal.full_search_reach,
-                                         cal.low_side_margin)  # fmt: skip
-            passing = cal(any_p, raw_disparity, peak_margin, full_search_margin) <= self.threshold
-            return (unscreened > 0) | passing
+            any_p = torch.full_like(raw_disparity, 0.5)  # a screened pixel's p_out does not read it
+            features = cal._features(any_p, raw_disparity, peak_margin, full_search_margin, ("unscreened",))
+            return (features[:, -1:] > 0) | (cal._combine(features) <= self.threshold)
         screened = self.screen(torch.zeros_like(raw_disparity), raw_disparity, window, peak_margin, full_search_margin)
         return torch.isfinite(screened)
 

@@ -177,6 +177,10 @@ def _weighted_pixels(groups: dict[str, Sequence[ScreenEvidence]], columns: int, 
 _RATE_LIMIT = 1e-4  # a cell's rate is kept within [1e-4, 1 - 1e-4]: finite weights
 
 
+def _logit(rate: float) -> float:
+    return math.log(rate / (1 - rate))
+
+
 def fit_screen_rates(
     groups: dict[str, Sequence[ScreenEvidence]],
     pipeline: StereoPipeline,
@@ -187,8 +191,9 @@ def fit_screen_rates(
 
     The cells are the combinations of the screens that refuse a pixel: near an edge, the
     full-search check (``beaten``), its reach, and near an edge together with either. The
-    evidence holds the :data:`RATE_EVIDENCE` columns (:func:`screen_evidence`). A cell without
-    pixels takes the larger rate of its screens alone.
+    evidence holds the :data:`RATE_EVIDENCE` columns (:func:`screen_evidence`). A cell of two
+    screens without pixels takes the larger rate of its screens alone; a screen's own cell without
+    pixels, 0.5.
 
     Returns:
         The calibration (its only network term ``logit*unscreened``, weight 1) and the rate of
@@ -228,9 +233,7 @@ def fit_screen_rates(
         if name not in rates:
             parts = [rates.get(part, 0.0) for part in name.split("*")]
             rates[name] = max(parts) if "*" in name else 0.5
-    logit = {
-        n: math.log(r / (1 - r)) for n, r in ((n, min(max(rates[n], _RATE_LIMIT), 1 - _RATE_LIMIT)) for n in cells)
-    }
+    logit = {n: _logit(min(max(rates[n], _RATE_LIMIT), 1 - _RATE_LIMIT)) for n in cells}
     weights = {n: logit[n] for n in ("near_edge", "beaten", "beaten_reach")}
     for pair in ("near_edge*beaten", "near_edge*beaten_reach"):  # the interaction makes the pair's cell its rate
         a, b = pair.split("*")
