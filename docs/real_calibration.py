@@ -201,7 +201,13 @@ def fit_candidates(real_root: str, count: int) -> dict[str, dict]:
 
 
 def ship(calibration: dict, name: str) -> None:
-    """Write ``calibration`` into the shipped weights' meta (the state dict is unchanged)."""
+    """Write candidate ``name``'s ``calibration`` into the shipped weights' meta."""
+    store_calibration(calibration, f"candidate {name} of docs/results/real_calibration.md")
+
+
+def store_calibration(calibration: dict, what: str) -> None:
+    """Write ``calibration`` (fitted on the validation matrix, as ``what`` says) into the shipped
+    weights' meta; the state dict is unchanged."""
     from kstereo.inference.weights import load_weights, save_weights, shipped_weights
 
     path = shipped_weights()
@@ -209,7 +215,7 @@ def ship(calibration: dict, name: str) -> None:
     meta = {k: v for k, v in config.items() if k != "model"}
     meta["screen_calibration"] = calibration
     meta["screen_calibration_fit"] = (
-        f"candidate {name} of docs/results/real_calibration.md: fitted on the validation matrix "
+        f"{what}: fitted on the validation matrix "
         "(11 real validation scenes + 4 validation scenes of 6 render profiles, half the weight each)"
     )
     save_weights(path, path, meta=meta)

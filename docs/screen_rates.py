@@ -18,7 +18,8 @@ import argparse
 import json
 from pathlib import Path
 
-from real_calibration import RENDER_PROFILES, validation_pairs
+from real_calibration import RENDER_PROFILES, store_calibration, validation_pairs
+from real_calibration import _figures as map_figures
 
 THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DEFAULT_THRESHOLD = 0.05
@@ -75,17 +76,11 @@ def _datasets(split: str, real_root: str | None, count: int):
 
 
 def _figures(err, scale, p, validated) -> dict[str, float]:
-    from kstereo.evaluation.metrics import calibration
-
+    """The map's figures and ECE (:func:`real_calibration._figures`), and what a user who
+    thresholds ``p`` at each of :data:`THRESHOLDS` gets."""
+    row = map_figures(err, scale, validated, [p])
     outlier = err > 1
-    share = max(int(validated.sum()), 1)
-    row = {
-        "mae_validated": float((err * scale)[validated].mean()) if validated.any() else float("nan"),
-        "density": float(validated.float().mean()),
-        "gross1_validated": float((outlier & validated).sum() / share),
-        "ece": calibration(p, outlier)["ece"],
-    }
-    for t in THRESHOLDS:  # what a user who thresholds p_out at t gets
+    for t in THRESHOLDS:
         kept = p <= t
         row[f"outlier share p<={t:g}"] = float((outlier & kept).sum() / max(int(kept.sum()), 1))
         row[f"kept p<={t:g}"] = float(kept.float().mean())
@@ -161,17 +156,7 @@ def _table(rows: dict, scenes: dict) -> list[str]:
 
 def ship(calibration: dict) -> None:
     """Write the rates into the shipped weights' meta (the state dict is unchanged)."""
-    from kstereo.inference.weights import load_weights, save_weights, shipped_weights
-
-    path = shipped_weights()
-    config, _ = load_weights(path)
-    meta = {k: v for k, v in config.items() if k != "model"}
-    meta["screen_calibration"] = calibration
-    meta["screen_calibration_fit"] = (
-        "screened pixels' measured outlier rates (docs/results/screen_rates/): fitted on the validation matrix "
-        "(11 real validation scenes + 4 validation scenes of 6 render profiles, half the weight each)"
-    )
-    save_weights(path, path, meta=meta)
+    store_calibration(calibration, "screened pixels' measured outlier rates (docs/results/screen_rates/)")
 
 
 def main() -> None:
