@@ -19,7 +19,7 @@ The rule was fixed before any figure of it was seen (``docs/results/real_scenes.
 The test part is measured afterwards, for the chosen and the current default only.
 
 ``--edges`` runs the later rule of ``docs/results/real_edges/README.md`` on the same matrix and
-by the same test: the discontinuity margin per side of a raw step (:data:`EDGE_CANDIDATES`),
+by the same test: the discontinuity margin per side of a raw step (:func:`edge_candidates`),
 the other settings those in force (:data:`IN_FORCE`).
 """
 
@@ -52,8 +52,11 @@ def candidate_name(settings: dict) -> str:
 
 
 def candidates() -> list[dict]:
+    """The first rule's candidates, with the margin on both sides of a step, as they were measured
+    (``low_side_margin`` is not left to today's default)."""
     return [
-        {"min_peak_margin": p, "discontinuity_margin": m, "min_full_search_margin": f, "full_search_reach": r}
+        {"min_peak_margin": p, "discontinuity_margin": m, "min_full_search_margin": f, "full_search_reach": r,
+         "low_side_margin": None}  # fmt: skip
         for p, m, (f, r) in itertools.product(PEAK_MARGINS, DISCONTINUITY_MARGINS, FULL_SEARCH)
     ]
 
