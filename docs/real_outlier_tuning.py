@@ -111,7 +111,7 @@ def judge(table: dict) -> tuple[tuple[str, float], list[str]]:
         return DEFAULT, notes + ["- none admissible: the shipped weights and t = 0.05 stay"]
     best = max(admissible.values())
     tied = [c for c, d in admissible.items() if d >= best - TIE]
-    return min(tied, key=lambda c: (sum(a != b for a, b in zip(c, DEFAULT)), -admissible[c])), notes
+    return min(tied, key=lambda c: (sum(a != b for a, b in zip(c, DEFAULT, strict=True)), -admissible[c])), notes
 
 
 def main() -> None:
@@ -136,7 +136,8 @@ def main() -> None:
     real = [scene_record(pipe, refiner, p, "real") for p in real_pairs(args.real_root, names)]
     tuning = [scene_record(pipe, refiner, p, "renders") for prof in PROFILES
               for p in rendered_pairs(TUNING_RENDERS, profile=prof, split="training")]  # fmt: skip
-    judged = {prof: [scene_record(pipe, refiner, p, prof) for p in rendered_pairs(JUDGED_RENDERS, profile=prof, split="validation")]
+    judged = {prof: [scene_record(pipe, refiner, p, prof)
+                     for p in rendered_pairs(JUDGED_RENDERS, profile=prof, split="validation")]
               for prof in PROFILES}  # fmt: skip
     print(f"features of {len(real)} real, {len(tuning)} tuning and {sum(map(len, judged.values()))} judged "
           f"render scenes in {time.perf_counter() - start:.0f} s", flush=True)  # fmt: skip

@@ -76,7 +76,8 @@ def outlier_features(
     Example:
         >>> refiner = BayesianRefiner(radius=2)
         >>> d, v, s = torch.full((1, 1, 8, 8), 4.0), torch.rand(1, 5, 8, 8), torch.ones(1, 5, 8, 8)
-        >>> scene = outlier_features(refiner, d, v, s, None, torch.full_like(d, 4.5), torch.ones_like(d, dtype=torch.bool))
+        >>> everywhere = torch.ones_like(d, dtype=torch.bool)
+        >>> scene = outlier_features(refiner, d, v, s, None, torch.full_like(d, 4.5), everywhere)
         >>> tuple(scene.features.shape), bool(scene.outlier.any())
         ((1, 96, 8, 8), False)
     """

@@ -1,5 +1,6 @@
 import pytest
 import torch
+import torch.nn.functional as F
 
 from kstereo.models import BayesianRefiner
 from kstereo.training.outlier_tuning import (
@@ -60,7 +61,8 @@ def test_with_cues_and_calibration_evidence():
     scene = outlier_features(refiner, d, v, s, cues, d, torch.ones_like(d, dtype=torch.bool))
     assert scene.cues.shape == (1, 2, 12, 16)
     with torch.no_grad():
-        torch.testing.assert_close(branch_p_out(refiner, scene), refiner.predict(d, v, s, cues).p_out, rtol=1e-5, atol=1e-6)
+        expected = refiner.predict(d, v, s, cues).p_out
+        torch.testing.assert_close(branch_p_out(refiner, scene), expected, rtol=1e-5, atol=1e-6)
 
 
 def test_tuning_moves_the_branch_alone_and_fits(refiner):
@@ -69,7 +71,7 @@ def test_tuning_moves_the_branch_alone_and_fits(refiner):
     def loss(model):
         with torch.no_grad():
             bce = [
-                torch.nn.functional.binary_cross_entropy(branch_p_out(model, sc).clamp(1e-7, 1 - 1e-7), sc.outlier.float())
+                F.binary_cross_entropy(branch_p_out(model, sc).clamp(1e-7, 1 - 1e-7), sc.outlier.float())
                 for sc in scenes
             ]
         return float(sum(bce))
