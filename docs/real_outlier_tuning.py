@@ -22,7 +22,7 @@ import torch
 
 PROFILES = ("active", "sparse", "ambient", "passive", "lowlight", "randomised")
 THRESHOLDS = (0.01, 0.02, 0.03, 0.05)  # the first rule; the second adds 0.035, 0.04, 0.045
-TUNING_RENDERS, JUDGED_RENDERS = 2, 4
+TUNING_RENDERS, JUDGED_RENDERS = 2, 4  # the third rule tunes on 6 renders per profile
 GROSS_CAP, ECE_SLACK, ACTIVE_MAE, TIE = 0.010, 0.005, 0.10, 0.005
 DEFAULT = ("shipped", 0.05)
 
@@ -119,6 +119,7 @@ def main() -> None:
     parser.add_argument("--real-root", required=True)
     parser.add_argument("--output", default="docs/results/real_outlier_tuning")
     parser.add_argument("--thresholds", type=float, nargs="+", default=THRESHOLDS, help="the candidates' t")
+    parser.add_argument("--renders", type=int, default=TUNING_RENDERS, help="tuning renders per profile")
     args = parser.parse_args()
 
     from kstereo.core.memory import reuse_freed_memory
@@ -135,7 +136,7 @@ def main() -> None:
     fold_of = {n: f for f, members in folds(names).items() for n in members}
     real = [scene_record(pipe, refiner, p, "real") for p in real_pairs(args.real_root, names)]
     tuning = [scene_record(pipe, refiner, p, "renders") for prof in PROFILES
-              for p in rendered_pairs(TUNING_RENDERS, profile=prof, split="training")]  # fmt: skip
+              for p in rendered_pairs(args.renders, profile=prof, split="training")]  # fmt: skip
     judged = {prof: [scene_record(pipe, refiner, p, prof)
                      for p in rendered_pairs(JUDGED_RENDERS, profile=prof, split="validation")]
               for prof in PROFILES}  # fmt: skip
@@ -163,7 +164,7 @@ def main() -> None:
     config, _ = load_weights(shipped_weights())
     meta = {k: v for k, v in config.items() if k != "model"}
     meta["outlier_tuning"] = {"rule": "docs/results/real_outlier_tuning/README.md", "real_scenes": sorted(names),
-                              "renders_per_profile": TUNING_RENDERS, "profiles": list(PROFILES)}  # fmt: skip
+                              "renders_per_profile": args.renders, "profiles": list(PROFILES)}  # fmt: skip
     for name, model in models.items():  # "all" is the candidate; A and B let the judging be rerun
         state = {k: v.detach() for k, v in model.state_dict().items() if k.startswith(("outlier.", "head."))}
         suffix = "" if name == "all" else f"_{name}"
