@@ -33,22 +33,18 @@ def folds(names: list[str]) -> dict[str, list[str]]:
     return {"A": ordered[0::2], "B": ordered[1::2]}
 
 
-def scene_record(pipe, refiner, pair: dict, group: str) -> dict:
+def scene_record(pipe, pair: dict, group: str) -> dict:
     """One scene's branch features (labels on the pixels the hard screens pass) and what the
-    figures need: the refined disparity's error, the evaluable pixels, the screens' verdict."""
+    figures need: the refined disparity's error and the evaluable pixels."""
     from kstereo.evaluation.runner import evaluable_ground_truth
-    from kstereo.training.outlier_tuning import outlier_features
+    from kstereo.training.outlier_tuning import pair_features
 
+    scene = pair_features(pipe, pair)
     d_max = int(pair.get("max_disparity") or pipe.max_disparity)
-    pipe = pipe.with_range(d_max)
     gt, known = evaluable_ground_truth(pair, repr(pair["name"]), d_max)
-    stage = pipe.match(pair["left"][None], pair["right"][None], all_maps=True)
-    passed = pipe.candidates(stage)
-    match = stage.match
-    scene = outlier_features(refiner, match.disparity, match.cost_volume, match.support, stage.cues, gt, known & passed)
-    err = ((match.disparity + scene.delta) - gt).abs()
+    err = (scene.disparity - gt).abs()
     return {"name": pair["name"], "group": group, "scene": scene, "err": err, "known": known,
-            "passed": passed, "scale": float(pair.get("scale", 1.0))}  # fmt: skip
+            "scale": float(pair.get("scale", 1.0))}  # fmt: skip
 
 
 def figures(records: list[dict], p_outs: list[torch.Tensor], t: float) -> dict:
@@ -60,7 +56,7 @@ def figures(records: list[dict], p_outs: list[torch.Tensor], t: float) -> dict:
     abs_err = 0.0
     ps, outs = [], []
     for r, p in zip(records, p_outs, strict=True):
-        validated = r["known"] & r["passed"] & (p <= t)
+        validated = r["scene"].counted & (p <= t)  # evaluable, past the hard screens, p_out <= t
         kept += int(validated.sum())
         gross += int((validated & (r["err"] > 1)).sum())
         abs_err += float((r["err"] * r["scale"])[validated].sum())
@@ -126,6 +122,7 @@ def main() -> None:
     from kstereo.evaluation.datasets import real_pairs, real_scene_index, real_split, rendered_pairs
     from kstereo.inference import StereoPipeline
     from kstereo.inference.weights import load_weights, save_weights, shipped_weights
+    from kstereo.training.outlier_tuning import branch_state
 
     reuse_freed_memory()
     torch.manual_seed(0)
@@ -134,10 +131,10 @@ def main() -> None:
     refiner = pipe.refiner
     names = real_split(list(real_scene_index(args.real_root)))["validation"]
     fold_of = {n: f for f, members in folds(names).items() for n in members}
-    real = [scene_record(pipe, refiner, p, "real") for p in real_pairs(args.real_root, names)]
-    tuning = [scene_record(pipe, refiner, p, "renders") for prof in PROFILES
+    real = [scene_record(pipe, p, "real") for p in real_pairs(args.real_root, names)]
+    tuning = [scene_record(pipe, p, "renders") for prof in PROFILES
               for p in rendered_pairs(args.renders, profile=prof, split="training")]  # fmt: skip
-    judged = {prof: [scene_record(pipe, refiner, p, prof)
+    judged = {prof: [scene_record(pipe, p, prof)
                      for p in rendered_pairs(JUDGED_RENDERS, profile=prof, split="validation")]
               for prof in PROFILES}  # fmt: skip
     print(f"features of {len(real)} real, {len(tuning)} tuning and {sum(map(len, judged.values()))} judged "
@@ -166,9 +163,10 @@ def main() -> None:
     meta["outlier_tuning"] = {"rule": "docs/results/real_outlier_tuning/README.md", "real_scenes": sorted(names),
                               "renders_per_profile": args.renders, "profiles": list(PROFILES)}  # fmt: skip
     for name, model in models.items():  # "all" is the candidate; A and B let the judging be rerun
-        state = {k: v.detach() for k, v in model.state_dict().items() if k.startswith(("outlier.", "head."))}
         suffix = "" if name == "all" else f"_{name}"
-        save_weights(shipped_weights(), output / f"refiner_tuned{suffix}.pt", meta=meta, state_changes=state)
+        save_weights(
+            shipped_weights(), output / f"refiner_tuned{suffix}.pt", meta=meta, state_changes=branch_state(model)
+        )
     results = {"table": {f"{w}, t = {t}": rows for (w, t), rows in table.items()}, "per_scene": per_scene,
                "folds": folds(names), "chosen": list(chosen), "seconds": time.perf_counter() - start}  # fmt: skip
     (output / "results.json").write_text(json.dumps(results, indent=1))

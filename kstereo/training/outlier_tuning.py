@@ -28,7 +28,15 @@ from kstereo.core.modes import eval_mode
 from kstereo.models import BayesianRefiner
 from kstereo.models.sampling import stochastic_layers
 
-__all__ = ["OutlierFeatures", "branch_p_out", "branch_parameters", "outlier_features", "tune_outlier_branch"]
+__all__ = [
+    "OutlierFeatures",
+    "branch_p_out",
+    "branch_parameters",
+    "branch_state",
+    "outlier_features",
+    "pair_features",
+    "tune_outlier_branch",
+]
 
 
 class OutlierFeatures(NamedTuple):
@@ -37,7 +45,8 @@ class OutlierFeatures(NamedTuple):
     ``features`` :math:`(1, C, H, W)`: the branch's input (context and shared features);
     ``delta`` :math:`(1, 1, H, W)`: the regression's correction (the calibration's evidence reads
     it); ``cues``: the refiner's cue channels or ``None``; ``outlier`` (bool) and ``counted``
-    (bool) :math:`(1, 1, H, W)`: the label and the pixels the loss counts.
+    (bool) :math:`(1, 1, H, W)`: the label and the pixels the loss counts; ``disparity``
+    :math:`(1, 1, H, W)`: the refined disparity the labels were taken from (tuning keeps it).
     """
 
     features: torch.Tensor
@@ -45,6 +54,7 @@ class OutlierFeatures(NamedTuple):
     cues: torch.Tensor | None
     outlier: torch.Tensor
     counted: torch.Tensor
+    disparity: torch.Tensor
 
 
 def _check_branch(refiner: BayesianRefiner) -> None:
@@ -91,9 +101,44 @@ def outlier_features(
         context = refiner.context(refiner.stem(refiner.features(d_raw, cost_volume, support, cues)))
         shared = refiner.shared(context)
         delta = refiner.regression(shared)
-    outlier = ((d_raw + delta) - ground_truth).abs() > outlier_px
+    disparity = d_raw + delta
+    outlier = (disparity - ground_truth).abs() > outlier_px
     kept = None if cues is None else cues[:, : refiner.cue_channels].clone()
-    return OutlierFeatures(torch.cat([context, shared], 1), delta, kept, outlier & counted, counted)
+    return OutlierFeatures(torch.cat([context, shared], 1), delta, kept, outlier & counted, counted, disparity)
+
+
+@torch.no_grad()
+def pair_features(pipeline, pair: dict, outlier_px: float = 1.0) -> OutlierFeatures:
+    """:func:`outlier_features` of a labelled pair through a pipeline with hard screens: matched
+    (searched to the pair's own ``max_disparity`` where it gives one), labelled on the evaluable
+    pixels (as the evaluation counts them) that the pipeline's screens pass.
+
+    Args:
+        pipeline: a :class:`~kstereo.inference.StereoPipeline` whose refiner will be tuned.
+        pair: ``left``, ``right`` :math:`(C, H, W)`, ``disparity`` :math:`(1, H, W)` (``inf`` or
+            0 where unknown), optional ``mask``, ``max_disparity`` and ``name``, as
+            :func:`~kstereo.evaluation.datasets.real_pairs` gives them.
+        outlier_px: an outlier is off by more than this (px, at the pair's resolution).
+
+    Raises:
+        ValueError: the pipeline folds its screens into ``p_out`` (no pixel is refused outright),
+            or the pair lacks what the evaluation needs.
+    """
+    from kstereo.evaluation.runner import evaluable_ground_truth
+
+    if pipeline.selection.calibrated:
+        raise ValueError("tune with hard screens: this pipeline folds its screens into p_out")
+    d_max = int(pair.get("max_disparity") or pipeline.max_disparity)
+    pipe = pipeline.with_range(d_max)
+    gt, known = evaluable_ground_truth(pair, repr(pair.get("name", "?")), d_max)
+    device = next(pipe.refiner.parameters()).device
+    stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
+    counted = known.to(device) & pipe.candidates(stage)
+    match = stage.match
+    cues = stage.cues if pipe.refiner.cue_channels else None  # the stage holds them for any refiner
+    return outlier_features(
+        pipe.refiner, match.disparity, match.cost_volume, match.support, cues, gt.to(device), counted, outlier_px
+    )
 
 
 def branch_p_out(refiner: BayesianRefiner, scene: OutlierFeatures) -> torch.Tensor:
@@ -112,6 +157,18 @@ def branch_parameters(refiner: BayesianRefiner) -> dict[str, torch.nn.Parameter]
     _check_branch(refiner)
     named = [*refiner.outlier.named_parameters("outlier"), *refiner.head.named_parameters("head")]
     return {name: p for name, p in named if not name.endswith("_rho")}
+
+
+def branch_state(refiner: BayesianRefiner) -> dict[str, torch.Tensor]:
+    """The outlier branch's entries of the state dict: pass them as ``state_changes`` to
+    :func:`~kstereo.inference.weights.save_weights` to write tuned weights.
+
+    Example:
+        >>> sorted(branch_state(BayesianRefiner()))[:2]
+        ['head.horizontal.weight', 'head.reduce.bias']
+    """
+    _check_branch(refiner)
+    return {k: v.detach() for k, v in refiner.state_dict().items() if k.startswith(("outlier.", "head."))}
 
 
 def _scene_loss(refiner: BayesianRefiner, scene: OutlierFeatures) -> torch.Tensor:

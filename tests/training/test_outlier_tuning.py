@@ -7,7 +7,9 @@ from kstereo.training.outlier_tuning import (
     OutlierFeatures,
     branch_p_out,
     branch_parameters,
+    branch_state,
     outlier_features,
+    pair_features,
     tune_outlier_branch,
 )
 
@@ -128,3 +130,51 @@ def test_errors(refiner):
         tune_outlier_branch(refiner, [scene], epochs=0)
     with pytest.raises(ValueError, match="scene weight"):
         tune_outlier_branch(refiner, [scene], [-1.0])
+
+
+def _pair_and_pipeline():
+    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.inference import Selection, StereoPipeline
+
+    torch.manual_seed(0)
+    pair = render_scene(3, RenderConfig(height=40, width=64, min_disparity=2, max_disparity=10, supersample=1))
+    return pair, StereoPipeline(BayesianRefiner(radius=2), 14, Selection(screen_calibration=None), levels=2)
+
+
+def test_pair_features_count_the_screened_evaluable_pixels():
+    from kstereo.evaluation.runner import evaluable_ground_truth
+
+    pair, pipe = _pair_and_pipeline()
+    scene = pair_features(pipe, pair)
+    _, known = evaluable_ground_truth(pair, "pair", 14)
+    stage = pipe.match(pair["left"][None], pair["right"][None], all_maps=True)
+    torch.testing.assert_close(scene.counted, known & pipe.candidates(stage))
+    assert 0 < int(scene.counted.sum()) < known.numel()
+    assert not scene.outlier[~scene.counted].any()
+    d, _ = pipe.predict(stage, everywhere=True)
+    torch.testing.assert_close(scene.disparity, d, rtol=0, atol=1e-5)
+
+
+def test_pair_features_refuse_a_calibrated_selection():
+    from kstereo.inference import Selection, StereoPipeline
+    from kstereo.inference.selection import ScreenCalibration
+
+    pair, _ = _pair_and_pipeline()
+    calibration = ScreenCalibration(("logit", "near_edge"), (1.0, 2.0), 0.0, 2, 0.0, 0, 1)
+    pipe = StereoPipeline(BayesianRefiner(radius=2), 14, Selection(screen_calibration=calibration), levels=2)
+    with pytest.raises(ValueError, match="hard screens"):
+        pair_features(pipe, pair)
+
+
+def test_branch_state_writes_loadable_tuned_weights(tmp_path, refiner):
+    from kstereo.inference.weights import load_refiner, save_weights
+
+    scene = _scene(refiner)
+    tuned = tune_outlier_branch(refiner, [scene], epochs=3, lr=1e-2)
+    source = tmp_path / "start.pt"
+    torch.save({"model": {"radius": 2}, "state_dict": refiner.state_dict(), "meta": {}}, source)
+    path = save_weights(source, tmp_path / "tuned.pt", state_changes=branch_state(tuned))
+    loaded, _ = load_refiner(path)
+    d, v, s = _inputs()
+    torch.testing.assert_close(loaded.predict(d, v, s).p_out, tuned.predict(d, v, s).p_out)
+    assert set(branch_state(tuned)) == {k for k in refiner.state_dict() if k.startswith(("outlier.", "head."))}
