@@ -215,7 +215,14 @@ def tune_outlier_branch(
         raise ValueError(f"{len(weights)} weights for {len(scenes)} scenes")
     for w in weights:
         check_finite_number(w, "a scene weight", minimum=0.0)
+    _check_branch(refiner)
+    width = refiner.outlier[0].in_channels  # the branch's input: context and shared features
     for i, scene in enumerate(scenes):
+        if scene.features.shape[1] != width:
+            raise ValueError(
+                f"scene {i} holds {scene.features.shape[1]} feature channels, this refiner's outlier branch reads "
+                f"{width}: compute its features with outlier_features of this refiner"
+            )
         if not bool(scene.counted.any()):
             raise ValueError(f"scene {i} counts no pixel: nothing to learn from it")
     check_finite_number(epochs, "epochs", minimum=1, integer=True)

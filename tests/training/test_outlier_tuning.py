@@ -126,6 +126,11 @@ def test_errors(refiner):
     empty = scene._replace(counted=torch.zeros_like(scene.counted))
     with pytest.raises(ValueError, match="scene 0 counts no pixel"):
         tune_outlier_branch(refiner, [empty])
+    other = BayesianRefiner(radius=2, regression_channels=(48, 32))
+    with pytest.raises(ValueError, match="scene 0 holds 96 feature channels, this refiner's outlier branch reads 88"):
+        tune_outlier_branch(other, [scene])
+    with pytest.raises(ValueError, match="no outlier branch"):
+        tune_outlier_branch(BayesianRefiner(radius=2, outlier_branch=False), [scene])
     with pytest.raises(ValueError, match="epochs"):
         tune_outlier_branch(refiner, [scene], epochs=0)
     with pytest.raises(ValueError, match="scene weight"):
