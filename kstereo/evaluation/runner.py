@@ -23,9 +23,9 @@ from kstereo.evaluation.metrics import (
     subpixel_gain,
 )
 from kstereo.evaluation.per_image import image_row, method_row
-from kstereo.inference.pipeline import PipelineResult, StereoPipeline
+from kstereo.inference.pipeline import MatchStage, PipelineResult, StereoPipeline
 
-__all__ = ["Evaluation", "evaluable_ground_truth", "evaluate_pairs"]
+__all__ = ["Evaluation", "evaluable_ground_truth", "evaluate_pairs", "labelled_stage"]
 
 PARABOLA = "cost interp. (parabola)"
 MAPS_KEPT = 2  # pairs whose full maps are kept for the figures
@@ -149,6 +149,38 @@ def evaluable_ground_truth(pair: dict, index: int | str, max_disparity: int) -> 
     if pair.get("mask") is not None:
         known = known & pair["mask"][None].bool()
     return torch.where(known, gt, torch.full_like(gt, math.inf)), known
+
+
+@torch.no_grad()
+def labelled_stage(
+    pipeline: StereoPipeline, pair: dict
+) -> tuple[StereoPipeline, MatchStage, torch.Tensor, torch.Tensor]:
+    """A labelled pair through ``pipeline``, for fits that read its ground truth: the pipeline
+    searched to the pair's own ``max_disparity`` where it gives one, its matching stage with
+    every map (``all_maps``) on the refiner's device, and :func:`evaluable_ground_truth`'s
+    ``(gt, evaluable)`` for that range (on the pair's device).
+
+    Shape:
+        - pair: ``left``, ``right`` :math:`(C, H, W)`, ``disparity`` :math:`(1, H, W)`
+        - Output: the ranged pipeline, the stage, gt and evaluable :math:`(1, 1, H, W)`
+
+    Raises:
+        ValueError: the pair lacks ``left``, ``right`` or ``disparity``.
+
+    Example:
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> from kstereo.models import BayesianRefiner
+        >>> pair = render_scene(3, RenderConfig(height=40, width=64, min_disparity=2, max_disparity=10, supersample=1))
+        >>> pipe, stage, gt, known = labelled_stage(StereoPipeline(BayesianRefiner(radius=2), 14, levels=2), pair)
+        >>> pipe.max_disparity, tuple(stage.match.disparity.shape), bool(known[..., :14].any())
+        (14, (1, 1, 40, 64), False)
+    """
+    d_max = int(pair.get("max_disparity") or pipeline.max_disparity)
+    gt, known = evaluable_ground_truth(pair, repr(pair.get("name", "?")), d_max)
+    pipe = pipeline.with_range(d_max)
+    device = next(pipe.refiner.parameters()).device
+    stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
+    return pipe, stage, gt, known
 
 
 def _summarise_method(err: torch.Tensor, scale: torch.Tensor, known: torch.Tensor, p: torch.Tensor | None, t: float):

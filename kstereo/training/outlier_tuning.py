@@ -124,17 +124,14 @@ def pair_features(pipeline, pair: dict, outlier_px: float = 1.0) -> OutlierFeatu
         ValueError: the pipeline folds its screens into ``p_out`` (no pixel is refused outright),
             or the pair lacks what the evaluation needs.
     """
-    from kstereo.evaluation.runner import evaluable_ground_truth
+    from kstereo.evaluation.runner import labelled_stage
 
     if pipeline.selection.calibrated:
         raise ValueError("tune with hard screens: this pipeline folds its screens into p_out")
-    d_max = int(pair.get("max_disparity") or pipeline.max_disparity)
-    pipe = pipeline.with_range(d_max)
-    gt, known = evaluable_ground_truth(pair, repr(pair.get("name", "?")), d_max)
-    device = next(pipe.refiner.parameters()).device
-    stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
-    counted = known.to(device) & pipe.candidates(stage)
+    pipe, stage, gt, known = labelled_stage(pipeline, pair)
     match = stage.match
+    device = match.disparity.device
+    counted = known.to(device) & pipe.candidates(stage)
     cues = stage.cues if pipe.refiner.cue_channels else None  # the stage holds them for any refiner
     return outlier_features(
         pipe.refiner, match.disparity, match.cost_volume, match.support, cues, gt.to(device), counted, outlier_px

@@ -78,15 +78,11 @@ def screen_evidence(
         >>> tuple(evidence.features.shape), evidence.outlier.dtype
         ((100, 2), torch.bool)
     """
-    from kstereo.evaluation.runner import evaluable_ground_truth
+    from kstereo.evaluation.runner import labelled_stage
 
     if pipeline.selection.calibrated:
         raise ValueError("calibrate a pipeline with hard screens: this one folds its screens into p_out already")
-    d_max = int(pair.get("max_disparity") or pipeline.max_disparity)
-    gt, known = evaluable_ground_truth(pair, repr(pair.get("name", "?")), d_max)  # the pixels evaluation counts
-    pipe = pipeline.with_range(d_max)
-    device = next(pipe.refiner.parameters()).device
-    stage = pipe.match(pair["left"][None].to(device), pair["right"][None].to(device), all_maps=True)
+    pipe, stage, gt, known = labelled_stage(pipeline, pair)  # the pixels evaluation counts
     disparity, p_out = pipe.predict(stage, everywhere=True)  # the network's p_out at every pixel
     selection, window = pipe.selection, pipe.matcher.window
     features = screen_features(

@@ -146,3 +146,21 @@ def test_surfaces_nearer_than_the_search_range_are_also_reported_apart():
 def _run_results() -> dict:
     """A run whose ground truth lies within the search range everywhere."""
     return evaluate_pairs(_pairs(None), {"refiner": _pipe(24)}, progress=False).results
+
+
+def test_labelled_stage_searches_the_pairs_range_and_counts_as_the_evaluation():
+    from kstereo.data.render import RenderConfig, render_scene
+    from kstereo.evaluation.runner import evaluable_ground_truth, labelled_stage
+
+    pair = render_scene(5, RenderConfig(height=40, width=64, min_disparity=2, max_disparity=10, supersample=1))
+    pair = {**pair, "max_disparity": 12}
+    pipeline = StereoPipeline(BayesianRefiner(radius=2), 20, Selection(screen_calibration=None), levels=2)
+    pipe, stage, gt, known = labelled_stage(pipeline, pair)
+    assert pipe.max_disparity == 12 and pipeline.max_disparity == 20  # the caller's pipeline is kept
+    expected_gt, expected_known = evaluable_ground_truth(pair, "pair", 12)
+    assert torch.equal(known, expected_known) and torch.equal(gt, expected_gt)
+    direct = pipe.match(pair["left"][None], pair["right"][None], all_maps=True)
+    assert torch.equal(stage.match.disparity, direct.match.disparity)
+    assert stage.full_search_margin is not None and stage.cues is not None  # every map
+    with pytest.raises(ValueError, match="lacks disparity"):
+        labelled_stage(pipeline, {k: v for k, v in pair.items() if k != "disparity"})
