@@ -77,11 +77,21 @@ def outlier_features(
 
     Args:
         refiner: the refiner whose branch will be tuned.
-        d_raw, cost_volume, support, cues: the refiner's inputs (:math:`(1, \\cdot, H, W)`).
-        ground_truth: :math:`(1, 1, H, W)`, any value where ``counted`` is False.
-        counted: bool :math:`(1, 1, H, W)`: the pixels the loss counts (e.g. evaluable and
-            passed by the selection's hard screens).
+        d_raw, cost_volume, support, cues: the refiner's inputs.
+        ground_truth: any value where ``counted`` is False.
+        counted: bool: the pixels the loss counts (e.g. evaluable and passed by the
+            selection's hard screens).
         outlier_px: an outlier is off by more than this (px, at the input's resolution).
+
+    Shape:
+        - d_raw, ground_truth, counted: :math:`(1, 1, H, W)`; cost_volume, support:
+          :math:`(1, 2r+1, H, W)`; cues: :math:`(1, K, H, W)`
+        - Output: :class:`OutlierFeatures`, ``features`` :math:`(1, C, H, W)` and the rest
+          :math:`(1, 1, H, W)` (``cues``: the first ``cue_channels`` of the cues)
+
+    Raises:
+        ValueError: the refiner has no outlier branch, ``counted`` is not a bool mask of the
+            ground truth's shape, or the inputs do not fit the refiner.
 
     Example:
         >>> refiner = BayesianRefiner(radius=2)
@@ -120,9 +130,21 @@ def pair_features(pipeline, pair: dict, outlier_px: float = 1.0) -> OutlierFeatu
             :func:`~kstereo.evaluation.datasets.real_pairs` gives them.
         outlier_px: an outlier is off by more than this (px, at the pair's resolution).
 
+    Shape:
+        - Output: :class:`OutlierFeatures` of :math:`(1, \\cdot, H, W)` tensors
+
     Raises:
         ValueError: the pipeline folds its screens into ``p_out`` (no pixel is refused outright),
             or the pair lacks what the evaluation needs.
+
+    Example:
+        >>> from kstereo.data.render import RenderConfig, render_scene
+        >>> from kstereo.inference import Selection, StereoPipeline
+        >>> pair = render_scene(3, RenderConfig(height=40, width=64, min_disparity=2, max_disparity=10, supersample=1))
+        >>> pipe = StereoPipeline(BayesianRefiner(radius=2), 14, Selection(screen_calibration=None), levels=2)
+        >>> scene = pair_features(pipe, pair)
+        >>> tuple(scene.counted.shape), bool(scene.counted[..., :14].any())  # left of the range: not evaluable
+        ((1, 1, 40, 64), False)
     """
     from kstereo.evaluation.runner import labelled_stage
 
@@ -140,7 +162,20 @@ def pair_features(pipeline, pair: dict, outlier_px: float = 1.0) -> OutlierFeatu
 
 def branch_p_out(refiner: BayesianRefiner, scene: OutlierFeatures) -> torch.Tensor:
     """``p_out`` of a scene's features through the branch, in the pipeline's single pass
-    (differentiable in the branch's weights)."""
+    (differentiable in the branch's weights).
+
+    Shape:
+        - scene: :class:`OutlierFeatures` of this refiner
+        - Output: :math:`(1, 1, H, W)`
+
+    Example:
+        >>> refiner = BayesianRefiner(radius=2)
+        >>> d, v, s = torch.full((1, 1, 8, 8), 4.0), torch.rand(1, 5, 8, 8), torch.ones(1, 5, 8, 8)
+        >>> scene = outlier_features(refiner, d, v, s, None, d, torch.ones_like(d, dtype=torch.bool))
+        >>> with torch.no_grad():
+        ...     torch.allclose(branch_p_out(refiner, scene), refiner.predict(d, v, s).p_out, atol=1e-6)
+        True
+    """
     _check_branch(refiner)
     with eval_mode(refiner), stochastic_layers(refiner, sample=False):
         logit = refiner.head.logits(refiner.outlier(scene.features))
@@ -150,7 +185,13 @@ def branch_p_out(refiner: BayesianRefiner, scene: OutlierFeatures) -> torch.Tens
 
 def branch_parameters(refiner: BayesianRefiner) -> dict[str, torch.nn.Parameter]:
     """The branch's weights that tuning moves: its point weights and variational means (the
-    variational scales stay, so Monte-Carlo passes keep the trained spread)."""
+    variational scales stay, so Monte-Carlo passes keep the trained spread).
+
+    Example:
+        >>> names = branch_parameters(BayesianRefiner())
+        >>> "outlier.0.weight" in names, any(n.endswith("_rho") for n in names)
+        (True, False)
+    """
     _check_branch(refiner)
     named = [*refiner.outlier.named_parameters("outlier"), *refiner.head.named_parameters("head")]
     return {name: p for name, p in named if not name.endswith("_rho")}
@@ -187,13 +228,17 @@ def tune_outlier_branch(
 ) -> BayesianRefiner:
     """A copy of ``refiner`` whose outlier branch is tuned on ``scenes``; the rest is unchanged.
 
+    Shape:
+        - scenes: :class:`OutlierFeatures` of this refiner, each :math:`(1, \\cdot, H_i, W_i)`
+        - Output: a :class:`~kstereo.models.BayesianRefiner` in eval mode
+
     Each epoch takes one Adam step per scene, in an order drawn with ``seed``; a step's loss is
     ``weights[i]`` (default 1) times the scene's mean binary cross-entropy over its counted
     pixels, plus ``pull * sum (w - w_0)^2`` over the tuned weights.
 
     Raises:
-        ValueError: no scene, a scene without counted pixels, a weight per scene missing, or a
-            bad setting.
+        ValueError: no scene, a scene without counted pixels or with another refiner's
+            features, a weight per scene missing, no outlier branch, or a bad setting.
 
     Example:
         >>> gen = torch.Generator().manual_seed(0)
